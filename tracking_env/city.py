@@ -1,0 +1,333 @@
+"""The city: building prisms, free space, the street network and the free-cell graph.
+
+A :class:`City` is built once per map from a :class:`~tracking_env.config.Config` and never
+changes. Buildings are shapely polygons (North-East metres; GeoJSON ``x`` is east and ``y``
+is north) extruded to a height. A cell is a building cell when its centre lies inside a
+footprint; every other cell is free. Footprints of height 0 are open ground and dropped.
+
+Sources:
+
+- :func:`blocks_city`: a square of square blocks (the paper's 6 x 6 map with the defaults),
+  with a seeded density subset and seeded heights: the procedural generator.
+- :func:`geojson_city`: polygon footprints with a numeric height property; optional
+  ``LineString`` features give the street centre-lines, otherwise the street network is the
+  4-connected graph of free cells.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import shapely
+from shapely.geometry import LineString, MultiPolygon, Polygon, box, shape
+
+from tracking_env.config import CityConfig, Config
+from tracking_env.grid import DIRECTIONS, Grid
+
+
+class MapError(ValueError):
+    """A map is malformed or unusable (bad file, building outside the grid, no free cell…)."""
+
+
+@dataclass(frozen=True)
+class Building:
+    """One prism: a footprint polygon (north, east metres) and its height (m)."""
+
+    footprint: Polygon
+    height_m: float
+
+
+@dataclass(frozen=True)
+class StreetNetwork:
+    """Street centre-lines as a graph.
+
+    ``nodes`` is (K, 2) (north, east) metres: intersections, dead ends and bends.
+    ``neighbours[k]`` lists the nodes joined to node k by a straight street segment.
+    """
+
+    nodes: np.ndarray
+    neighbours: tuple[tuple[int, ...], ...]
+
+    @property
+    def n_nodes(self) -> int:
+        return len(self.nodes)
+
+    def is_connected(self) -> bool:
+        """True when every node can be reached from node 0."""
+        if self.n_nodes == 0:
+            return False
+        seen = {0}
+        stack = [0]
+        while stack:
+            for nxt in self.neighbours[stack.pop()]:
+                if nxt not in seen:
+                    seen.add(nxt)
+                    stack.append(nxt)
+        return len(seen) == self.n_nodes
+
+    def distance_to(self, points: np.ndarray) -> np.ndarray:
+        """(M,) distance (m) from each of (M, 2) points to the nearest street segment."""
+        lines = shapely.multilinestrings(
+            [[self.nodes[a], self.nodes[b]] for a, nbrs in enumerate(self.neighbours) for b in nbrs if a < b]
+        )
+        return shapely.distance(shapely.points(np.asarray(points, dtype=float)), lines)
+
+
+@dataclass(frozen=True, eq=False)
+class City:
+    """A map on a grid: buildings, rasters of what they cover, streets, and free-space tests.
+
+    Attributes:
+        grid: the cell geometry.
+        buildings: the prisms.
+        heights_m: (rows, cols) building height over each cell centre (0 on free cells).
+        free: (rows, cols) bool, True where a cell centre is outside every footprint.
+        streets: the street network the street-following target drives on.
+    """
+
+    grid: Grid
+    buildings: tuple[Building, ...]
+    heights_m: np.ndarray
+    free: np.ndarray
+    streets: StreetNetwork
+    fingerprint: str
+    _obstacles: object = field(repr=False)
+
+    @property
+    def n_free(self) -> int:
+        return int(self.free.sum())
+
+    def moves_admissible(self) -> np.ndarray:
+        """(8, rows, cols) bool: the compass move d from cell (r, c) stays on free cells.
+
+        Direction order is :data:`~tracking_env.grid.DIRECTIONS`. The source cell must be free
+        and the destination must be a free cell of the grid. This is the free-cell graph of the
+        UGV and of the target's motion model.
+        """
+        rows, cols = self.grid.shape
+        padded = np.zeros((rows + 2, cols + 2), dtype=bool)
+        padded[1:-1, 1:-1] = self.free
+        dest = np.stack([padded[1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols] for dr, dc in DIRECTIONS])
+        return dest & self.free[None]
+
+    def points_free(self, points: np.ndarray, clearance_m: float = 0.0) -> np.ndarray:
+        """(M,) bool: each of (M, 2) (north, east) points is at least ``clearance_m`` from buildings."""
+        pts = shapely.points(np.asarray(points, dtype=float).reshape(-1, 2))
+        if not self.buildings:
+            return np.ones(len(pts), dtype=bool)
+        return ~self._obstacle(clearance_m).intersects(pts)
+
+    def segment_free(self, start: Sequence[float], end: Sequence[float], clearance_m: float = 0.0) -> bool:
+        """True when the straight segment from ``start`` to ``end`` keeps ``clearance_m`` from buildings."""
+        if not self.buildings:
+            return True
+        return not self._obstacle(clearance_m).intersects(LineString([tuple(start), tuple(end)]))
+
+    def _obstacle(self, clearance_m: float) -> shapely.Geometry:
+        cache: dict[float, shapely.Geometry] = self._obstacles  # type: ignore[assignment]
+        if clearance_m not in cache:
+            union = shapely.union_all([b.footprint for b in self.buildings])
+            grown = union.buffer(clearance_m) if clearance_m > 0 else union
+            shapely.prepare(grown)
+            cache[clearance_m] = grown
+        return cache[clearance_m]
+
+    def in_area(self, points: np.ndarray) -> np.ndarray:
+        """(M,) bool: each of (M, 2) points lies inside the grid's area."""
+        pts = np.asarray(points, dtype=float).reshape(-1, 2)
+        hn, he = self.grid.half_extent_m
+        return (np.abs(pts[:, 0]) <= hn) & (np.abs(pts[:, 1]) <= he)
+
+
+def build_city(config: Config) -> City:
+    """The city a config describes (its grid and city sections)."""
+    grid = Grid.from_config(config.grid)
+    if config.city.layout == "geojson":
+        return geojson_city(grid, config.city)
+    return blocks_city(grid, config.city)
+
+
+def blocks_city(grid: Grid, cfg: CityConfig) -> City:
+    """A square of ``blocks_per_side``² square blocks: the procedural generator.
+
+    Block centres are at ``(i - (n-1)/2) * pitch``; street centre-lines run between them at
+    ``(k - n/2) * pitch`` for k = 0..n, and their crossings are the street network's nodes.
+    ``round(density * n²)`` blocks chosen by ``seed`` hold a building, each with a height
+    drawn uniformly in [height_min_m, height_max_m] from the same seed.
+    """
+    n = cfg.blocks_per_side
+    rng = np.random.default_rng(cfg.seed)
+    n_kept = round(cfg.density * n * n)
+    kept = np.sort(rng.permutation(n * n)[:n_kept])
+    heights = rng.uniform(cfg.height_min_m, cfg.height_max_m, size=n_kept)
+    half = (cfg.block_pitch_m - cfg.street_width_m) / 2.0
+    buildings = []
+    for index, height in zip(kept, heights, strict=True):
+        i, j = divmod(int(index), n)
+        cn = (i - (n - 1) / 2.0) * cfg.block_pitch_m
+        ce = (j - (n - 1) / 2.0) * cfg.block_pitch_m
+        buildings.append(Building(box(cn - half, ce - half, cn + half, ce + half), float(height)))
+    lines = (np.arange(n + 1) - n / 2.0) * cfg.block_pitch_m
+    nodes = np.array([(a, b) for a in lines for b in lines], dtype=float)
+    neighbours = []
+    for k in range(len(nodes)):
+        i, j = divmod(k, n + 1)
+        nbrs = [
+            (i + di) * (n + 1) + (j + dj)
+            for di, dj in ((1, 0), (-1, 0), (0, 1), (0, -1))
+            if 0 <= i + di <= n and 0 <= j + dj <= n
+        ]
+        neighbours.append(tuple(nbrs))
+    return make_city(grid, buildings, StreetNetwork(nodes, tuple(neighbours)))
+
+
+def geojson_city(grid: Grid, cfg: CityConfig) -> City:
+    """Footprints (and optional street centre-lines) from the GeoJSON file ``cfg.geojson_path``."""
+    path = Path(str(cfg.geojson_path))
+    try:
+        data = json.loads(path.read_text())
+    except FileNotFoundError as err:
+        raise MapError(f"GeoJSON map {path} does not exist") from err
+    except (OSError, json.JSONDecodeError) as err:
+        raise MapError(f"GeoJSON map {path} is not readable JSON: {err}") from err
+    if not isinstance(data, dict) or data.get("type") != "FeatureCollection":
+        raise MapError(f"GeoJSON map {path} must be a FeatureCollection")
+    features = data.get("features")
+    if not isinstance(features, list) or not features:
+        raise MapError(f"GeoJSON map {path} has no features")
+    buildings: list[Building] = []
+    street_lines: list[LineString] = []
+    for index, feature in enumerate(features):
+        where = f"GeoJSON map {path}, feature {index}"
+        geometry = _feature_geometry(feature, where)
+        if isinstance(geometry, LineString):
+            street_lines.append(geometry)
+            continue
+        if not isinstance(geometry, (Polygon, MultiPolygon)):
+            raise MapError(f"{where}: geometry {geometry.geom_type} is neither a polygon nor a line")
+        if not geometry.is_valid or geometry.is_empty:
+            raise MapError(f"{where}: the polygon is invalid ({shapely.is_valid_reason(geometry)})")
+        height = (feature.get("properties") or {}).get(cfg.height_property)
+        if isinstance(height, bool) or not isinstance(height, (int, float)) or not height >= 0:
+            raise MapError(f"{where}: property {cfg.height_property!r}={height!r} must be a number >= 0")
+        if height == 0:
+            continue
+        parts = geometry.geoms if isinstance(geometry, MultiPolygon) else [geometry]
+        buildings.extend(Building(part, float(height)) for part in parts)
+    streets = _streets_from_lines(street_lines) if street_lines else None
+    return make_city(grid, buildings, streets)
+
+
+def _feature_geometry(feature: object, where: str) -> shapely.Geometry:
+    if not isinstance(feature, dict) or feature.get("type") != "Feature" or "geometry" not in feature:
+        raise MapError(f"{where}: not a GeoJSON Feature with a geometry")
+    try:
+        geometry = shape(feature["geometry"])
+    except Exception as err:  # shapely raises several types for malformed geometry
+        raise MapError(f"{where}: malformed geometry ({err})") from err
+    # GeoJSON coordinates are (x=east, y=north); the simulation works in (north, east).
+    return shapely.transform(geometry, lambda xy: xy[:, ::-1])
+
+
+def _streets_from_lines(lines: list[LineString]) -> StreetNetwork:
+    index: dict[tuple[float, float], int] = {}
+    edges: set[tuple[int, int]] = set()
+    for line in lines:
+        ids = []
+        for x, y in line.coords:
+            key = (round(x, 6), round(y, 6))
+            ids.append(index.setdefault(key, len(index)))
+        edges.update((min(a, b), max(a, b)) for a, b in itertools.pairwise(ids) if a != b)
+    neighbours: list[list[int]] = [[] for _ in index]
+    for a, b in sorted(edges):
+        neighbours[a].append(b)
+        neighbours[b].append(a)
+    nodes = np.array(list(index), dtype=float)
+    return StreetNetwork(nodes, tuple(tuple(n) for n in neighbours))
+
+
+def _free_cell_streets(grid: Grid, free: np.ndarray) -> StreetNetwork:
+    """The 4-connected graph of free cell centres, for maps with no street centre-lines."""
+    ids = -np.ones(grid.shape, dtype=np.int64)
+    rows, cols = np.nonzero(free)
+    ids[rows, cols] = np.arange(len(rows))
+    neighbours = []
+    for r, c in zip(rows, cols, strict=True):
+        nbrs = []
+        for dr, dc in ((1, 0), (0, 1), (-1, 0), (0, -1)):
+            rr, cc = r + dr, c + dc
+            if 0 <= rr < grid.rows and 0 <= cc < grid.cols and ids[rr, cc] >= 0:
+                nbrs.append(int(ids[rr, cc]))
+        neighbours.append(tuple(nbrs))
+    return StreetNetwork(grid.centre_of(rows, cols).reshape(-1, 2), tuple(neighbours))
+
+
+def make_city(grid: Grid, buildings: list[Building], streets: StreetNetwork | None) -> City:
+    """Validate buildings and streets on a grid and rasterize them into a :class:`City`.
+
+    Raises:
+        MapError: a building outside the grid area, no free cell, a street outside the area
+            or through a building, or a disconnected street network.
+    """
+    hn, he = grid.half_extent_m
+    area = box(-hn, -he, hn, he)
+    for k, b in enumerate(buildings):
+        if not area.contains(b.footprint):
+            n0, e0, n1, e1 = b.footprint.bounds
+            raise MapError(
+                f"building {k} (north {n0:.1f}..{n1:.1f} m, east {e0:.1f}..{e1:.1f} m) lies outside "
+                f"the grid area (north and east within ±{hn:.1f} m, ±{he:.1f} m)"
+            )
+    centres = grid.centres().reshape(-1, 2)
+    heights = np.zeros(grid.n_cells)
+    if buildings:
+        points = shapely.points(centres)
+        tree = shapely.STRtree([b.footprint for b in buildings])
+        point_idx, building_idx = tree.query(points, predicate="within")
+        building_heights = np.array([b.height_m for b in buildings])
+        np.maximum.at(heights, point_idx, building_heights[building_idx])
+        inside = np.zeros(grid.n_cells, dtype=bool)
+        inside[point_idx] = True
+    else:
+        inside = np.zeros(grid.n_cells, dtype=bool)
+    free = ~inside.reshape(grid.shape)
+    if not free.any():
+        raise MapError("the map has no free cell: buildings cover every cell centre")
+    if streets is None:
+        streets = _free_cell_streets(grid, free)
+    _check_streets(streets, buildings, area)
+    digest = hashlib.sha256()
+    digest.update(repr((grid.rows, grid.cols, grid.cell_size_m)).encode())
+    for b in buildings:
+        digest.update(np.round(shapely.get_coordinates(b.footprint), 6).tobytes() + repr(b.height_m).encode())
+    digest.update(streets.nodes.tobytes() + repr(streets.neighbours).encode())
+    return City(
+        grid=grid,
+        buildings=tuple(buildings),
+        heights_m=heights.reshape(grid.shape),
+        free=free,
+        streets=streets,
+        fingerprint=digest.hexdigest()[:16],
+        _obstacles={},
+    )
+
+
+def _check_streets(streets: StreetNetwork, buildings: list[Building], area: Polygon) -> None:
+    if streets.n_nodes == 0:
+        raise MapError("the street network is empty")
+    if not all(area.covers(shapely.points(streets.nodes))):
+        raise MapError("a street node lies outside the grid area")
+    if not streets.is_connected():
+        raise MapError("the street network is disconnected: every street must be reachable")
+    if buildings:
+        union = shapely.union_all([b.footprint for b in buildings])
+        for a, nbrs in enumerate(streets.neighbours):
+            for b in nbrs:
+                if a < b and LineString([streets.nodes[a], streets.nodes[b]]).crosses(union):
+                    raise MapError(f"street segment {a}-{b} passes through a building")

@@ -1,0 +1,495 @@
+"""The one typed, frozen, validated configuration of a tracking world, and the paper's presets.
+
+Every number of the model lives here as a default. A config is a tree of frozen
+dataclasses: :class:`Config` holds the team and episode settings and one section per
+subsystem (:class:`GridConfig`, :class:`CityConfig`, :class:`UAVConfig`,
+:class:`UGVConfig`, :class:`SensorConfig`, :class:`TargetConfig`, :class:`BeliefConfig`,
+:class:`RenderConfig`). Each field declares its allowed range or choices; a value outside
+them, an unknown key, or a value of the wrong type raises :class:`ConfigError` at
+construction with a message naming the field, the value and what is allowed.
+
+Configs round-trip through plain dicts (JSON / YAML friendly)::
+
+    cfg = make_config("fig12", n_uav=2, target={"speed_mps": 5.0})
+    assert Config.from_dict(cfg.to_dict()) == cfg
+
+Units: metres, seconds, metres per second; angles in degrees here (radians inside the
+simulation).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+
+class ConfigError(ValueError):
+    """A configuration value is unknown, of the wrong type, or out of its allowed range."""
+
+
+def _num(default: float, lo: float, hi: float, doc: str, *, lo_open: bool = False) -> Any:
+    """A numeric field allowed in [lo, hi] (or (lo, hi] when ``lo_open``)."""
+    return field(default=default, metadata={"range": (lo, hi, lo_open), "doc": doc})
+
+
+def _choice(default: str, choices: tuple[str, ...], doc: str) -> Any:
+    return field(default=default, metadata={"choices": choices, "doc": doc})
+
+
+def _flag(default: bool, doc: str) -> Any:
+    return field(default=default, metadata={"doc": doc})
+
+
+def _points(default: tuple, width: int, doc: str, lo: float = -1e5, hi: float = 1e5) -> Any:
+    """A tuple of fixed-width numeric tuples (e.g. waypoints as (north, east))."""
+    return field(default=default, metadata={"points": (width, lo, hi), "doc": doc})
+
+
+def _describe_range(lo: float, hi: float, lo_open: bool) -> str:
+    return f"{'(' if lo_open else '['}{lo}, {hi}]"
+
+
+class _Section:
+    """Validation and dict conversion shared by every config dataclass."""
+
+    _name: ClassVar[str] = ""
+
+    def __post_init__(self) -> None:
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            self._validate_field(f, getattr(self, f.name))
+        self._validate_section()
+
+    def _validate_section(self) -> None:
+        """Cross-field checks of one section; overridden where needed."""
+
+    def _fail(self, name: str, value: Any, allowed: str) -> None:
+        raise ConfigError(f"{self._name}{name}={value!r} is not allowed: expected {allowed}")
+
+    def _validate_field(self, f: dataclasses.Field, value: Any) -> None:
+        meta = f.metadata
+        if "range" in meta:
+            lo, hi, lo_open = meta["range"]
+            is_int = isinstance(f.default, int) and not isinstance(f.default, bool)
+            numeric = (int,) if is_int else (int, float)
+            kind = "an integer" if is_int else "a number"
+            allowed = f"{kind} in {_describe_range(lo, hi, lo_open)}"
+            if isinstance(value, bool) or not isinstance(value, numeric):
+                self._fail(f.name, value, allowed)
+            if not math.isfinite(value) or value > hi or value < lo or (lo_open and value == lo):
+                self._fail(f.name, value, allowed)
+            if not is_int and isinstance(value, int):
+                object.__setattr__(self, f.name, float(value))
+        elif "choices" in meta:
+            if value not in meta["choices"]:
+                self._fail(f.name, value, f"one of {list(meta['choices'])}")
+        elif "points" in meta:
+            width, lo, hi = meta["points"]
+            allowed = f"a list of {width}-number entries, each in [{lo}, {hi}]"
+            if not isinstance(value, (tuple, list)):
+                self._fail(f.name, value, allowed)
+            rows = []
+            for row in value:
+                if not isinstance(row, (tuple, list)) or len(row) != width:
+                    self._fail(f.name, value, allowed)
+                for v in row:
+                    bad_type = isinstance(v, bool) or not isinstance(v, (int, float))
+                    if bad_type or not math.isfinite(v) or not lo <= v <= hi:
+                        self._fail(f.name, value, allowed)
+                rows.append(tuple(float(v) for v in row))
+            object.__setattr__(self, f.name, tuple(rows))
+        elif isinstance(f.default, bool):
+            if not isinstance(value, bool):
+                self._fail(f.name, value, "true or false")
+        elif (f.default is None or isinstance(f.default, str)) and not (
+            value is None or isinstance(value, str)
+        ):
+            self._fail(f.name, value, "a string or null")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain nested dict of builtins (tuples become lists)."""
+        out: dict[str, Any] = {}
+        for f in dataclasses.fields(self):  # type: ignore[arg-type]
+            value = getattr(self, f.name)
+            if isinstance(value, _Section):
+                out[f.name] = value.to_dict()
+            elif isinstance(value, tuple):
+                out[f.name] = [list(v) if isinstance(v, tuple) else v for v in value]
+            else:
+                out[f.name] = value
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Any:
+        """Build from a (possibly partial) dict; missing keys take their defaults."""
+        if not isinstance(data, Mapping):
+            raise ConfigError(f"{cls._name or 'config'} must be a mapping, got {data!r}")
+        fields = {f.name: f for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+        unknown = sorted(set(data) - set(fields))
+        if unknown:
+            raise ConfigError(
+                f"unknown {cls._name.rstrip('.') or 'config'} key(s) {unknown}: "
+                f"allowed keys are {sorted(fields)}"
+            )
+        kwargs: dict[str, Any] = {}
+        for name, value in data.items():
+            default = fields[name].default_factory  # type: ignore[misc]
+            section_cls = default if isinstance(default, type) else None
+            if section_cls is not None and issubclass(section_cls, _Section):
+                kwargs[name] = value if isinstance(value, _Section) else section_cls.from_dict(value)
+            else:
+                kwargs[name] = value
+        return cls(**kwargs)
+
+    def replace(self, **changes: Any) -> Any:
+        """A copy with ``changes``; a section may be given as a dict of its own changes."""
+        fields = {f.name for f in dataclasses.fields(self)}  # type: ignore[arg-type]
+        unknown = sorted(set(changes) - fields)
+        if unknown:
+            raise ConfigError(
+                f"unknown {self._name.rstrip('.') or 'config'} key(s) {unknown}: "
+                f"allowed keys are {sorted(fields)}"
+            )
+        resolved = {}
+        for name, value in changes.items():
+            current = getattr(self, name)
+            if isinstance(current, _Section) and isinstance(value, Mapping):
+                resolved[name] = current.replace(**value)
+            else:
+                resolved[name] = value
+        return dataclasses.replace(self, **resolved)  # type: ignore[type-var]
+
+
+@dataclass(frozen=True)
+class GridConfig(_Section):
+    """The belief grid: ``rows x cols`` square cells centred on the origin.
+
+    Cell ``(r, c)`` has its centre at north ``(r - (rows-1)/2) * cell_size_m``, east
+    ``(c - (cols-1)/2) * cell_size_m``: rows grow northward, columns eastward.
+    """
+
+    _name: ClassVar[str] = "grid."
+    rows: int = _num(49, 3, 401, "number of cell rows (north)")
+    cols: int = _num(49, 3, 401, "number of cell columns (east)")
+    cell_size_m: float = _num(5.0, 0.0, 1000.0, "cell side (m)", lo_open=True)
+
+    def _validate_section(self) -> None:
+        if self.rows % 2 == 0 or self.cols % 2 == 0:
+            self._fail("rows/cols", (self.rows, self.cols), "odd counts, so a cell is centred on 0")
+
+
+@dataclass(frozen=True)
+class CityConfig(_Section):
+    """Where the buildings come from and how they are shaped.
+
+    ``layout="blocks"`` builds a square of ``blocks_per_side``² square blocks at
+    ``block_pitch_m`` with streets ``street_width_m`` wide, the street centre-lines at
+    multiples of the pitch offset by half a pitch (the paper's map with the defaults).
+    Heights are drawn uniformly in [``height_min_m``, ``height_max_m``] (equal: all the same)
+    and a seeded ``density`` fraction of the blocks is kept. ``layout="geojson"`` reads
+    polygon footprints with a numeric ``height_property`` from ``geojson_path``.
+    """
+
+    _name: ClassVar[str] = "city."
+    layout: str = _choice("blocks", ("blocks", "geojson"), "building source")
+    blocks_per_side: int = _num(6, 1, 40, "blocks along each axis")
+    block_pitch_m: float = _num(37.5, 0.0, 1000.0, "block centre spacing (m)", lo_open=True)
+    street_width_m: float = _num(12.5, 0.0, 1000.0, "street width (m)", lo_open=True)
+    height_min_m: float = _num(40.0, 0.0, 1000.0, "lowest building (m)")
+    height_max_m: float = _num(40.0, 0.0, 1000.0, "tallest building (m)")
+    density: float = _num(1.0, 0.0, 1.0, "fraction of blocks that hold a building")
+    seed: int = _num(0, 0, 2**63 - 1, "seed of the map generator (density subset, heights)")
+    geojson_path: str | None = field(default=None, metadata={"doc": "GeoJSON file of footprints"})
+    height_property: str = field(default="height", metadata={"doc": "GeoJSON height key"})
+
+    def _validate_section(self) -> None:
+        if self.street_width_m >= self.block_pitch_m:
+            self._fail("street_width_m", self.street_width_m, f"< block_pitch_m ({self.block_pitch_m})")
+        if self.height_max_m < self.height_min_m:
+            self._fail("height_max_m", self.height_max_m, f">= height_min_m ({self.height_min_m})")
+        if self.layout == "geojson" and not self.geojson_path:
+            self._fail("geojson_path", self.geojson_path, "a file path when layout='geojson'")
+
+
+@dataclass(frozen=True)
+class UAVConfig(_Section):
+    """Fixed-wing UAV: coordinated turns at constant airspeed and altitude, gimballed camera."""
+
+    _name: ClassVar[str] = "uav."
+    speed_mps: float = _num(10.0, 0.0, 200.0, "airspeed (m/s); it cannot stop", lo_open=True)
+    altitude_m: float = _num(120.0, 0.0, 5000.0, "flight altitude (m)", lo_open=True)
+    roll_angles_deg: tuple[float, ...] = field(
+        default=(-30.0, -15.0, 0.0, 15.0, 30.0),
+        metadata={"doc": "the roll angles an action selects (deg), each in (-90, 90)"},
+    )
+    camera_fov_deg: float = _num(40.0, 0.0, 179.0, "full field of view (deg)", lo_open=True)
+    gravity_mps2: float = _num(9.81, 0.0, 100.0, "gravity (m/s²)", lo_open=True)
+
+    def _validate_section(self) -> None:
+        rolls = self.roll_angles_deg
+        ok = isinstance(rolls, (tuple, list)) and 1 <= len(rolls) <= 32
+        ok = ok and all(
+            isinstance(a, (int, float)) and not isinstance(a, bool) and -90 < a < 90 for a in rolls
+        )
+        if not ok:
+            self._fail("roll_angles_deg", rolls, "1 to 32 angles, each in (-90, 90) degrees")
+        object.__setattr__(self, "roll_angles_deg", tuple(float(a) for a in rolls))
+
+    @property
+    def footprint_radius_m(self) -> float:
+        """Ground radius seen by the downward camera: altitude * tan(fov / 2) (m)."""
+        return self.altitude_m * math.tan(math.radians(self.camera_fov_deg) / 2.0)
+
+
+@dataclass(frozen=True)
+class UGVConfig(_Section):
+    """Ground vehicle on the streets with an omnidirectional camera seeing a square."""
+
+    _name: ClassVar[str] = "ugv."
+    speed_mps: float = _num(4.0, 0.0, 100.0, "top speed (m/s)", lo_open=True)
+    connectivity: int = _num(4, 4, 8, "4: stay/N/E/S/W moves; 8: diagonals too")
+    camera_height_m: float = _num(1.0, 0.0, 100.0, "camera height above ground (m)")
+    footprint_side_m: float = _num(30.0, 0.0, 1000.0, "side of the seen square (m)", lo_open=True)
+    clearance_m: float = _num(1.0, 0.0, 100.0, "distance kept from building walls (m)")
+
+    def _validate_section(self) -> None:
+        if self.connectivity not in (4, 8):
+            self._fail("connectivity", self.connectivity, "4 or 8")
+
+
+@dataclass(frozen=True)
+class SensorConfig(_Section):
+    """Detection model P_D = p_max * exp(-d² / (2 sigma²)) inside the footprint, with clear LOS."""
+
+    _name: ClassVar[str] = "sensor."
+    p_max: float = _num(1.0, 0.0, 1.0, "peak probability of detection (the paper's eta)", lo_open=True)
+    sigma2_cells: float = _num(20.0, 0.0, 1e6, "Gaussian covariance (cell², the paper's 20)", lo_open=True)
+    target_height_m: float = _num(0.5, 0.0, 100.0, "height of the target point that must be seen (m)")
+    uav_report_noise_cells: float = _num(0.0, 0.0, 100.0, "std of the UAV's reported cell (cells)")
+
+    @property
+    def sigma_m2(self) -> float:
+        """Not used: see :meth:`sigma2_m2`."""
+        raise AttributeError("use sigma2_m2(cell_size_m)")
+
+    def sigma2_m2(self, cell_size_m: float) -> float:
+        """The Gaussian variance in m²: ``sigma2_cells * cell_size_m²``."""
+        return self.sigma2_cells * cell_size_m * cell_size_m
+
+
+@dataclass(frozen=True)
+class TargetConfig(_Section):
+    """The true target's motion (unknown to the vehicles).
+
+    ``waypoints``: a loop through ``waypoints`` starting at the first one. ``streets``: a
+    random walk along street centre-lines, uniform among the legal options at each
+    intersection. ``evasive``: as ``streets``, but at an intersection it takes, with
+    probability ``evasion``, the option whose far end is farthest from the nearest vehicle.
+    """
+
+    _name: ClassVar[str] = "target."
+    motion: str = _choice("waypoints", ("waypoints", "streets", "evasive"), "motion model")
+    speed_mps: float = _num(6.0, 0.0, 100.0, "ground speed (m/s)", lo_open=True)
+    waypoints: tuple[tuple[float, float], ...] = _points(
+        ((75.0, 75.0), (75.0, -75.0), (-75.0, -75.0), (-75.0, 75.0)), 2, "(north, east) loop (m)"
+    )
+    evasion: float = _num(0.8, 0.0, 1.0, "probability the evasive target picks its escape")
+
+    def _validate_section(self) -> None:
+        if len(self.waypoints) < 2:
+            self._fail("waypoints", self.waypoints, "at least 2 (north, east) points")
+
+
+@dataclass(frozen=True)
+class BeliefConfig(_Section):
+    """The second-order occupancy-grid filter over (direction, cell)."""
+
+    _name: ClassVar[str] = "belief."
+    p_continue: float = _num(0.9, 0.0, 1.0, "P_c: probability the target keeps its direction")
+    target_speed_mps: float = _num(6.0, 0.0, 100.0, "speed the motion model assumes (m/s)")
+    substeps: int = _num(0, 0, 100, "cell moves per env step; 0 derives round(v*dt/cell), >= 1")
+    prior: str = _choice("uniform", ("uniform", "point"), "initial belief")
+    prior_point: tuple[tuple[float, float], ...] = _points(((0.0, 0.0),), 2, "point prior (north, east)")
+    floor: float = _num(1e-12, 0.0, 1e-3, "mass below this is set to 0 (no subnormals)")
+
+    def _validate_section(self) -> None:
+        if len(self.prior_point) != 1:
+            self._fail("prior_point", self.prior_point, "exactly one (north, east) point")
+
+
+@dataclass(frozen=True)
+class RenderConfig(_Section):
+    """How frames are drawn; never changes the simulation."""
+
+    _name: ClassVar[str] = "render."
+    size_px: int = _num(640, 64, 4096, "frame width and height (px)")
+    fps: int = _num(10, 1, 240, "frames per second of the human window and of videos")
+    trail_steps: int = _num(30, 0, 10_000, "steps of trail drawn behind each vehicle and the target")
+
+
+@dataclass(frozen=True)
+class Config(_Section):
+    """A whole tracking scenario: team, episode, and one section per subsystem.
+
+    ``uav_starts`` rows are (north m, east m, heading deg); ``ugv_starts`` rows are
+    (north m, east m). Empty means random uniform legal starts at each reset.
+    """
+
+    _name: ClassVar[str] = ""
+    n_uav: int = _num(1, 0, 8, "number of UAVs")
+    n_ugv: int = _num(1, 0, 8, "number of UGVs")
+    dt_s: float = _num(2.0, 0.0, 60.0, "planning interval, one env step (s)", lo_open=True)
+    duration_s: float = _num(1000.0, 0.0, 1e6, "episode length before truncation (s)", lo_open=True)
+    reward: str = _choice("joint_pd", ("joint_pd", "detection"), "team reward")
+    capture_radius_m: float = _num(0.0, 0.0, 1000.0, "a UGV this close ends the episode; 0: off")
+    target_start_random: bool = _flag(False, "random start on the streets (waypoint motion too)")
+    uav_starts: tuple[tuple[float, float, float], ...] = _points((), 3, "fixed UAV starts")
+    ugv_starts: tuple[tuple[float, float], ...] = _points((), 2, "fixed UGV starts")
+    grid: GridConfig = field(default_factory=GridConfig)
+    city: CityConfig = field(default_factory=CityConfig)
+    uav: UAVConfig = field(default_factory=UAVConfig)
+    ugv: UGVConfig = field(default_factory=UGVConfig)
+    sensor: SensorConfig = field(default_factory=SensorConfig)
+    target: TargetConfig = field(default_factory=TargetConfig)
+    belief: BeliefConfig = field(default_factory=BeliefConfig)
+    render: RenderConfig = field(default_factory=RenderConfig)
+
+    def _validate_section(self) -> None:
+        if self.n_uav + self.n_ugv < 1:
+            self._fail("n_uav+n_ugv", self.n_uav + self.n_ugv, "at least one vehicle")
+        if self.uav_starts and len(self.uav_starts) != self.n_uav:
+            self._fail("uav_starts", self.uav_starts, f"empty or {self.n_uav} rows (n_uav)")
+        if self.ugv_starts and len(self.ugv_starts) != self.n_ugv:
+            self._fail("ugv_starts", self.ugv_starts, f"empty or {self.n_ugv} rows (n_ugv)")
+        steps = self.duration_s / self.dt_s
+        if abs(steps - round(steps)) > 1e-9 or round(steps) < 1:
+            self._fail("duration_s", self.duration_s, f"a whole multiple of dt_s ({self.dt_s})")
+
+    @property
+    def max_steps(self) -> int:
+        """Steps before truncation: duration_s / dt_s."""
+        return round(self.duration_s / self.dt_s)
+
+    @property
+    def belief_substeps(self) -> int:
+        """Cell moves of the belief's motion model per env step (>= 1)."""
+        if self.belief.substeps:
+            return self.belief.substeps
+        moves = self.belief.target_speed_mps * self.dt_s / self.grid.cell_size_m
+        return max(1, round(moves))
+
+    @property
+    def agent_names(self) -> tuple[str, ...]:
+        """``uav_0 … uav_{n-1}, ugv_0 … ugv_{m-1}``."""
+        return tuple(f"uav_{i}" for i in range(self.n_uav)) + tuple(f"ugv_{i}" for i in range(self.n_ugv))
+
+    def with_path(self, path: str, value: Any) -> Config:
+        """A copy with one dotted field changed, e.g. ``with_path("city.density", 0.5)``."""
+        head, _, rest = path.partition(".")
+        if not rest:
+            return self.replace(**{head: value})
+        return self.replace(**{head: _nested(rest, value)})
+
+
+def _nested(path: str, value: Any) -> dict[str, Any]:
+    head, _, rest = path.partition(".")
+    return {head: _nested(rest, value) if rest else value}
+
+
+@dataclass(frozen=True)
+class Scenario:
+    """A named experiment of the paper: its overrides, and the parameter a sweep varies."""
+
+    name: str
+    description: str
+    overrides: Mapping[str, Any]
+    sweep_path: str | None = None
+    sweep_values: tuple[float, ...] = ()
+    episodes: int = 100
+
+
+_PAPER_START = {"uav_starts": ((0.0, 0.0, 0.0),), "ugv_starts": ((0.0, 0.0),)}
+_ORIGIN_PRIOR = {"prior": "point", "prior_point": ((0.0, 0.0),)}
+
+SCENARIOS: dict[str, Scenario] = {
+    s.name: s
+    for s in (
+        Scenario(
+            "fig6",
+            "Figs. 6-8: 1 UAV + 1 UGV from the origin, waypoint target, 36 buildings 40 m, "
+            "belief prior at the origin, 300 s",
+            {"duration_s": 300.0, "belief": _ORIGIN_PRIOR, **_PAPER_START},
+            episodes=1,
+        ),
+        Scenario(
+            "fig9",
+            "Fig. 9: as fig6 with random uniform vehicle starts, 1000 s",
+            {"duration_s": 1000.0, "belief": _ORIGIN_PRIOR},
+        ),
+        Scenario(
+            "fig10",
+            "Figs. 10-11: street-network target from a random start, 500 s",
+            {
+                "duration_s": 500.0,
+                "target": {"motion": "streets"},
+                "target_start_random": True,
+                **_PAPER_START,
+            },
+            episodes=1,
+        ),
+        Scenario(
+            "fig12",
+            "Fig. 12: street-network target, random vehicle and target starts, 1000 s",
+            {"duration_s": 1000.0, "target": {"motion": "streets"}, "target_start_random": True},
+        ),
+        Scenario(
+            "fig13",
+            "Fig. 13: waypoint target, 36 buildings of a swept height, 300 s",
+            {"duration_s": 300.0, "belief": _ORIGIN_PRIOR},
+            sweep_path="city.height_max_m",
+            sweep_values=(0.0, 20.0, 40.0, 60.0, 80.0, 100.0),
+        ),
+        Scenario(
+            "fig14",
+            "Fig. 14: waypoint target, buildings 100 m, swept density (fraction of 36), 300 s",
+            {
+                "duration_s": 300.0,
+                "belief": _ORIGIN_PRIOR,
+                "city": {"height_min_m": 100.0, "height_max_m": 100.0},
+            },
+            sweep_path="city.density",
+            sweep_values=(1 / 6, 2 / 6, 3 / 6, 4 / 6, 5 / 6, 1.0),
+        ),
+    )
+}
+
+
+def sweep_point(config: Config, path: str, value: float) -> Config:
+    """Config at one sweep value; a building height sets min and max together."""
+    if path == "city.height_max_m":
+        return config.replace(city={"height_min_m": value, "height_max_m": value})
+    return config.with_path(path, value)
+
+
+def make_config(scenario: str | None = "fig6", **overrides: Any) -> Config:
+    """The config of a named scenario (``None``: the plain defaults) with overrides.
+
+    Overrides are root fields (``n_uav=2``) or section dicts (``uav={"speed_mps": 12}``),
+    applied on top of the scenario's own overrides. Changing the team size of a scenario
+    with fixed starts (fig6, fig10) makes the starts random unless new ones are given.
+    """
+    base = Config()
+    if scenario is not None:
+        if scenario not in SCENARIOS:
+            raise ConfigError(f"scenario={scenario!r} is not known: expected one of {sorted(SCENARIOS)}")
+        base = base.replace(**SCENARIOS[scenario].overrides)
+    if overrides:
+        counts_change = {"n_uav", "n_ugv"} & set(overrides)
+        if counts_change and scenario is not None:
+            for key in ("uav_starts", "ugv_starts"):
+                if key not in overrides and getattr(base, key):
+                    overrides[key] = ()
+        base = base.replace(**overrides)
+    return base
