@@ -145,6 +145,10 @@ class City:
         return (np.abs(pts[:, 0]) <= hn) & (np.abs(pts[:, 1]) <= he)
 
 
+EXAMPLE_GEOJSON: Path = Path(__file__).parent / "maps" / "example_district.geojson"
+"""A small shipped district: five buildings (one L-shaped, one with a courtyard) and its streets."""
+
+
 def build_city(config: Config) -> City:
     """The city a config describes (its grid and city sections)."""
     grid = Grid.from_config(config.grid)
@@ -216,8 +220,6 @@ def geojson_city(grid: Grid, cfg: CityConfig) -> City:
         height = (feature.get("properties") or {}).get(cfg.height_property)
         if isinstance(height, bool) or not isinstance(height, (int, float)) or not height >= 0:
             raise MapError(f"{where}: property {cfg.height_property!r}={height!r} must be a number >= 0")
-        if height == 0:
-            continue
         parts = geometry.geoms if isinstance(geometry, MultiPolygon) else [geometry]
         buildings.extend(Building(part, float(height)) for part in parts)
     streets = _streets_from_lines(street_lines) if street_lines else None
@@ -271,10 +273,13 @@ def _free_cell_streets(grid: Grid, free: np.ndarray) -> StreetNetwork:
 def make_city(grid: Grid, buildings: list[Building], streets: StreetNetwork | None) -> City:
     """Validate buildings and streets on a grid and rasterize them into a :class:`City`.
 
+    Footprints of height 0 are open ground and dropped.
+
     Raises:
         MapError: a building outside the grid area, no free cell, a street outside the area
             or through a building, or a disconnected street network.
     """
+    buildings = [b for b in buildings if b.height_m > 0]
     hn, he = grid.half_extent_m
     area = box(-hn, -he, hn, he)
     for k, b in enumerate(buildings):
