@@ -410,7 +410,9 @@ class Scenario:
     episodes: int = 100
 
 
-_PAPER_START = {"uav_starts": ((0.0, 0.0, 0.0),), "ugv_starts": ((0.0, 0.0),)}
+# Fixed starts of the single-run figures: near the origin, where the prior puts the target,
+# but not on it (a camera over the prior point would rule it out at t = 0).
+_PAPER_START = {"uav_starts": ((-75.0, 0.0, 0.0),), "ugv_starts": ((-37.5, 0.0),)}
 _ORIGIN_PRIOR = {"prior": "point", "prior_point": ((0.0, 0.0),)}
 
 SCENARIOS: dict[str, Scenario] = {
@@ -418,7 +420,7 @@ SCENARIOS: dict[str, Scenario] = {
     for s in (
         Scenario(
             "fig6",
-            "Figs. 6-8: 1 UAV + 1 UGV from the origin, waypoint target, 36 buildings 40 m, "
+            "Figs. 6-8: 1 UAV + 1 UGV starting south of the origin, waypoint target, 36 buildings 40 m, "
             "belief prior at the origin, 300 s",
             {"duration_s": 300.0, "belief": _ORIGIN_PRIOR, **_PAPER_START},
             episodes=1,

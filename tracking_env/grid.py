@@ -76,3 +76,39 @@ class Grid:
         n = (np.asarray(row) - (self.rows - 1) / 2.0) * self.cell_size_m
         e = (np.asarray(col) - (self.cols - 1) / 2.0) * self.cell_size_m
         return np.stack([n, e], axis=-1)
+
+
+def window_slices(
+    shape: tuple[int, int], r0: int, c0: int, window_shape: tuple[int, int]
+) -> tuple[tuple[slice, slice], tuple[slice, slice]] | None:
+    """Slices pairing a window placed at (r0, c0) with a (rows, cols) array, clipped to it.
+
+    Returns ``(array_slices, window_slices)``, or None when the window misses the array.
+    """
+    rows, cols = shape
+    h, w = window_shape
+    ra, ca = max(r0, 0), max(c0, 0)
+    rb, cb = min(r0 + h, rows), min(c0 + w, cols)
+    if ra >= rb or ca >= cb:
+        return None
+    return (slice(ra, rb), slice(ca, cb)), (slice(ra - r0, rb - r0), slice(ca - c0, cb - c0))
+
+
+def multiply_window(full: np.ndarray, r0: int, c0: int, window: np.ndarray) -> None:
+    """``full[r0:r0+h, c0:c0+w] *= window`` in place, clipped to ``full``."""
+    pair = window_slices(full.shape, r0, c0, window.shape)
+    if pair is not None:
+        full[pair[0]] *= window[pair[1]]
+
+
+def add_window(full: np.ndarray, r0: int, c0: int, window: np.ndarray) -> None:
+    """``full[r0:r0+h, c0:c0+w] += window`` in place, clipped to ``full``."""
+    pair = window_slices(full.shape, r0, c0, window.shape)
+    if pair is not None:
+        full[pair[0]] += window[pair[1]]
+
+
+def window_dot(full: np.ndarray, r0: int, c0: int, window: np.ndarray) -> float:
+    """Σ window * full over the part of a window placed at (r0, c0) that lies inside ``full``."""
+    pair = window_slices(full.shape, r0, c0, window.shape)
+    return 0.0 if pair is None else float(np.sum(full[pair[0]] * window[pair[1]]))

@@ -89,7 +89,11 @@ def _write(tmp_path: Path, data: object) -> str:
 
 def _rect(e0: float, n0: float, e1: float, n1: float, height: object) -> dict:
     ring = [[e0, n0], [e1, n0], [e1, n1], [e0, n1], [e0, n0]]
-    return {"type": "Feature", "properties": {"height": height}, "geometry": {"type": "Polygon", "coordinates": [ring]}}
+    return {
+        "type": "Feature",
+        "properties": {"height": height},
+        "geometry": {"type": "Polygon", "coordinates": [ring]},
+    }
 
 
 @pytest.mark.parametrize(
@@ -98,10 +102,19 @@ def _rect(e0: float, n0: float, e1: float, n1: float, height: object) -> dict:
         ("{not json", "not readable JSON"),
         ({"type": "Feature"}, "must be a FeatureCollection"),
         ({"type": "FeatureCollection", "features": []}, "has no features"),
-        ({"type": "FeatureCollection", "features": [_rect(0, 0, 10, 10, "tall")]}, "'height'='tall' must be a number"),
+        (
+            {"type": "FeatureCollection", "features": [_rect(0, 0, 10, 10, "tall")]},
+            "'height'='tall' must be a number",
+        ),
         ({"type": "FeatureCollection", "features": [_rect(0, 0, 10, 10, -5)]}, "must be a number >= 0"),
-        ({"type": "FeatureCollection", "features": [_rect(100, 0, 150, 50, 10)]}, "lies outside the grid area"),
-        ({"type": "FeatureCollection", "features": [_rect(-130, -130, 130, 130, 10)]}, "outside the grid area"),
+        (
+            {"type": "FeatureCollection", "features": [_rect(100, 0, 150, 50, 10)]},
+            "lies outside the grid area",
+        ),
+        (
+            {"type": "FeatureCollection", "features": [_rect(-130, -130, 130, 130, 10)]},
+            "outside the grid area",
+        ),
         (
             {"type": "FeatureCollection", "features": [{"type": "Feature", "geometry": {"type": "Polygon"}}]},
             "malformed geometry",
@@ -147,5 +160,7 @@ def test_moves_admissible_is_the_free_cell_graph() -> None:
         for r in range(rows):
             for c in range(cols):
                 rr, cc = r + dr, c + dc
-                expected[d, r, c] = city.free[r, c] and 0 <= rr < rows and 0 <= cc < cols and city.free[rr, cc]
+                expected[d, r, c] = (
+                    city.free[r, c] and 0 <= rr < rows and 0 <= cc < cols and city.free[rr, cc]
+                )
     assert np.array_equal(moves, expected)

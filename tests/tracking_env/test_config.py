@@ -42,7 +42,10 @@ def test_scenarios_differ_where_the_paper_says() -> None:
 @pytest.mark.parametrize(
     ("overrides", "message"),
     [
-        ({"uav": {"speed_mps": -1.0}}, "uav.speed_mps=-1.0 is not allowed: expected a number in (0.0, 200.0]"),
+        (
+            {"uav": {"speed_mps": -1.0}},
+            "uav.speed_mps=-1.0 is not allowed: expected a number in (0.0, 200.0]",
+        ),
         ({"n_uav": 9}, "n_uav=9 is not allowed: expected an integer in [0, 8]"),
         ({"n_uav": 1.5}, "n_uav=1.5 is not allowed: expected an integer in [0, 8]"),
         ({"belief": {"p_continue": 1.2}}, "belief.p_continue=1.2 is not allowed"),
@@ -73,7 +76,7 @@ def test_unknown_keys_fail_listing_the_allowed_ones() -> None:
 def test_team_size_override_drops_fixed_starts_of_the_scenario() -> None:
     cfg = make_config("fig6", n_uav=2)
     assert cfg.n_uav == 2 and cfg.uav_starts == ()
-    assert make_config("fig6").uav_starts == ((0.0, 0.0, 0.0),)
+    assert make_config("fig6").uav_starts == ((-75.0, 0.0, 0.0),)
 
 
 def test_integers_given_for_floats_are_stored_as_floats() -> None:

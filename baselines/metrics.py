@@ -1,0 +1,134 @@
+"""The paper's metrics (Section V) from one episode's per-step record, and their summaries.
+
+- T_s: time of the first drawn detection (s); an episode without one is *censored*.
+- ρ: percentage of time the target is not observed by any vehicle (out of every footprint or
+  occluded), over the whole run and over the time from the first detection on.
+- observed % per window: the percentage of samples in each ``window_s`` (20 s) window in which
+  the target is observed (Figs. 9, 12).
+- returns: the joint and per-vehicle probability of detection under the belief, per step (Fig. 8).
+
+Samples are taken after every env step, at t = dt, 2 dt, …, T; sample k (1-based) belongs to the
+window ``(k - 1) * dt // window_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """What one episode produced, per step.
+
+    Attributes:
+        dt_s: step length (s).
+        observed: (T,) bool, the target observed by some vehicle after each step.
+        detected: (T,) bool, some vehicle drew a detection at that step.
+        joint_pd: (T,) the team's probability of detection under the belief.
+        vehicle_pd: (T, N) each vehicle's own probability of detection under the belief.
+        first_detection_s: time of the first detection (reset included), None if none.
+        agents: the N agent names.
+    """
+
+    dt_s: float
+    observed: np.ndarray
+    detected: np.ndarray
+    joint_pd: np.ndarray
+    vehicle_pd: np.ndarray
+    first_detection_s: float | None
+    agents: tuple[str, ...]
+
+    @property
+    def duration_s(self) -> float:
+        return len(self.observed) * self.dt_s
+
+    @property
+    def times_s(self) -> np.ndarray:
+        """(T,) sample times dt, 2 dt, …, T (s)."""
+        return self.dt_s * np.arange(1, len(self.observed) + 1)
+
+
+def not_observed_percent(record: EpisodeRecord) -> float:
+    """ρ over the whole run (%)."""
+    return 100.0 * float(np.mean(~record.observed))
+
+
+def not_observed_after_detection_percent(record: EpisodeRecord) -> float:
+    """ρ over the samples at or after the first detection (%); NaN when censored or none left."""
+    if record.first_detection_s is None:
+        return math.nan
+    after = record.times_s >= record.first_detection_s
+    return 100.0 * float(np.mean(~record.observed[after])) if after.any() else math.nan
+
+
+def observed_percent_per_window(record: EpisodeRecord, window_s: float = 20.0) -> np.ndarray:
+    """(W,) percentage of observed samples in each window of ``window_s`` seconds."""
+    per_window = max(1, round(window_s / record.dt_s))
+    n = len(record.observed) // per_window * per_window
+    if n == 0:
+        return np.zeros(0)
+    return 100.0 * record.observed[:n].reshape(-1, per_window).mean(axis=1)
+
+
+def episode_metrics(record: EpisodeRecord, window_s: float = 20.0) -> dict[str, object]:
+    """The scalar metrics of one episode and its per-window observed %."""
+    return {
+        "first_detection_s": record.first_detection_s,
+        "censored": record.first_detection_s is None,
+        "rho_percent": not_observed_percent(record),
+        "rho_after_detection_percent": not_observed_after_detection_percent(record),
+        "mean_joint_pd": float(np.mean(record.joint_pd)),
+        "observed_percent_per_window": observed_percent_per_window(record, window_s).tolist(),
+    }
+
+
+def confidence_interval(values: Sequence[float], level: float = 0.95, seed: int = 0) -> tuple[float, float]:
+    """Percentile bootstrap interval of the mean (2,000 resamples, seeded); NaN when empty."""
+    data = np.asarray([v for v in values if v is not None and not math.isnan(v)], dtype=float)
+    if data.size == 0:
+        return (math.nan, math.nan)
+    if data.size == 1:
+        return (float(data[0]), float(data[0]))
+    rng = np.random.default_rng(seed)
+    means = data[rng.integers(0, data.size, size=(2000, data.size))].mean(axis=1)
+    lo, hi = np.quantile(means, [(1 - level) / 2, (1 + level) / 2])
+    return (float(lo), float(hi))
+
+
+def describe(values: Sequence[float | None]) -> dict[str, float | int]:
+    """Mean, median, 95 % bootstrap interval and count of the finite values."""
+    data = [float(v) for v in values if v is not None and not math.isnan(float(v))]
+    lo, hi = confidence_interval(data)
+    return {
+        "n": len(data),
+        "mean": float(np.mean(data)) if data else math.nan,
+        "median": float(np.median(data)) if data else math.nan,
+        "ci95_low": lo,
+        "ci95_high": hi,
+    }
+
+
+def summarize(rows: Sequence[dict[str, object]]) -> dict[str, object]:
+    """Summary of a group of episodes' metrics (see :func:`episode_metrics`)."""
+    detections = [r["first_detection_s"] for r in rows]
+    windows = [np.asarray(r["observed_percent_per_window"], dtype=float) for r in rows]
+    width = min((len(w) for w in windows), default=0)
+    stacked = np.stack([w[:width] for w in windows]) if windows and width else np.zeros((0, 0))
+    per_window = [describe(stacked[:, k].tolist()) for k in range(width)]
+    return {
+        "episodes": len(rows),
+        "detected_fraction": float(np.mean([d is not None for d in detections])) if rows else math.nan,
+        "first_detection_s": describe(detections),  # over detected episodes; see detected_fraction
+        "rho_percent": describe([r["rho_percent"] for r in rows]),
+        "rho_after_detection_percent": describe([r["rho_after_detection_percent"] for r in rows]),
+        "mean_joint_pd": describe([r["mean_joint_pd"] for r in rows]),
+        "observed_percent_per_window": {
+            "mean": [w["mean"] for w in per_window],
+            "ci95_low": [w["ci95_low"] for w in per_window],
+            "ci95_high": [w["ci95_high"] for w in per_window],
+        },
+    }

@@ -1,0 +1,330 @@
+"""The paper's planners and simple reference policies, all with one interface.
+
+Every policy is built from an env, ``Policy(env, **options)``, and has ``reset(seed)`` and
+``act(observations) -> actions``. Planners read only what the vehicles know, through
+``env.team_knowledge()`` (their own states and the shared belief), plus the known map and
+the sensor and motion models; never the true target. Every planner also exposes
+``plan(observations) -> {agent: action sequence}`` and ``joint_return(observations,
+sequences) -> float`` (Eq. 12 of any given plans from the current state).
+
+| policy | what it maximizes |
+| --- | --- |
+| :class:`AuctionPlanner` | Algorithm 1: N rounds, each assigns the best bidder's path given the assigned ones |
+| :class:`CentralizedPlanner` | the exhaustive joint optimum of J over every vehicle's tree at once |
+| :class:`IndependentPlanner` | every vehicle its own J_i, ignoring the others (the ablation) |
+| :class:`LookaheadPlanner` | a single vehicle's n-step tree (Eqs. 8-9); on a team, each vehicle alone |
+| :class:`GreedyPolicy` | the one-step look-ahead of every vehicle alone |
+| :class:`RandomPolicy` | uniform over each vehicle's legal actions |
+"""
+
+from __future__ import annotations
+
+import itertools
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from baselines.planning import ReturnModel, Tree
+from tracking_env.env import UrbanTrackingEnv
+from tracking_env.grid import add_window, window_slices
+from tracking_env.world import TeamKnowledge
+
+Observations = Mapping[str, Any]
+Actions = dict[str, int]
+
+
+class Policy:
+    """A team policy over an env: one action per active agent."""
+
+    name = "policy"
+
+    def __init__(self, env: UrbanTrackingEnv) -> None:
+        self.env = env
+
+    def reset(self, seed: int | None = None) -> None:
+        """Start a new episode (seeds any randomness of the policy)."""
+
+    def act(self, observations: Observations) -> Actions:
+        raise NotImplementedError
+
+
+class RandomPolicy(Policy):
+    """Uniform over each agent's legal actions (its observation's action mask)."""
+
+    name = "random"
+
+    def __init__(self, env: UrbanTrackingEnv, seed: int | None = None) -> None:
+        super().__init__(env)
+        self.rng = np.random.default_rng(seed)
+
+    def reset(self, seed: int | None = None) -> None:
+        if seed is not None:
+            self.rng = np.random.default_rng(seed)
+
+    def act(self, observations: Observations) -> Actions:
+        actions = {}
+        for agent, obs in observations.items():
+            n = self.env.action_space(agent).n
+            legal = np.flatnonzero(obs["action_mask"][:n])
+            actions[agent] = int(self.rng.choice(legal))
+        return actions
+
+
+@dataclass(frozen=True)
+class AuctionRound:
+    """One round of Algorithm 1: every unassigned vehicle's bid J(Θ_i | Θ_K) and the winner."""
+
+    bids: dict[str, float]
+    winner: str
+    sequence: tuple[int, ...]
+
+
+class Planner(Policy):
+    """Shared machinery of the tree planners: receding horizon over :class:`ReturnModel`.
+
+    Args:
+        env: the environment to plan for.
+        horizon: look-ahead steps n (default 3, the paper's).
+    """
+
+    name = "planner"
+
+    def __init__(self, env: UrbanTrackingEnv, horizon: int = 3) -> None:
+        super().__init__(env)
+        self.model = ReturnModel(env.world, horizon)
+        self.horizon = horizon
+        #: Single-vehicle tree optimizations run by the last ``plan`` call, per agent.
+        self.optimizations: dict[str, int] = {}
+
+    def act(self, observations: Observations) -> Actions:
+        plans = self.plan(observations)
+        return {agent: plans[agent][0] for agent in observations}
+
+    def plan(self, observations: Observations) -> dict[str, tuple[int, ...]]:
+        """Each vehicle's planned action sequence (length n) from the current state."""
+        knowledge = self.env.team_knowledge()
+        weights = self.model.predicted_beliefs(knowledge)
+        trees = self.model.trees(knowledge)
+        self.optimizations = dict.fromkeys(knowledge.agents, 0)
+        return self._plan(knowledge, trees, weights)
+
+    def joint_return(self, observations: Observations, sequences: Mapping[str, tuple[int, ...]]) -> float:
+        """J (Eq. 12) of the given per-vehicle action sequences from the current state."""
+        knowledge = self.env.team_knowledge()
+        unknown = sorted(set(sequences) - set(knowledge.agents))
+        if unknown:
+            raise ValueError(
+                f"sequences name unknown agents {unknown}: the agents are {list(knowledge.agents)}"
+            )
+        return self.model.joint_return(knowledge, {a: tuple(s) for a, s in sequences.items()})
+
+    def _kind(self, knowledge: TeamKnowledge, agent: str) -> str:
+        return knowledge.kinds[knowledge.agents.index(agent)]
+
+    def _plan(
+        self, knowledge: TeamKnowledge, trees: dict[str, Tree], weights: np.ndarray
+    ) -> dict[str, tuple[int, ...]]:
+        raise NotImplementedError
+
+
+class LookaheadPlanner(Planner):
+    """The single-vehicle n-step look-ahead tree of Section III (Eqs. 8-9), receding horizon.
+
+    Each vehicle maximizes J_i = Σ_{j=0..n} P(D_i | x_i(jΔσ)) against the belief predicted j
+    steps ahead. UAV children are the roll angles; UGV children its legal moves. On a team every
+    vehicle plans alone, as if it were the only one.
+    """
+
+    name = "lookahead"
+
+    def _plan(
+        self, knowledge: TeamKnowledge, trees: dict[str, Tree], weights: np.ndarray
+    ) -> dict[str, tuple[int, ...]]:
+        plans = {}
+        for agent, tree in trees.items():
+            self.optimizations[agent] += 1
+            plans[agent] = self.model.best_path(self._kind(knowledge, agent), tree, weights).sequence
+        return plans
+
+
+class IndependentPlanner(LookaheadPlanner):
+    """Every vehicle maximizes its own return ignoring the others: the ablation that shows what
+    coordination buys (two vehicles may well search the same place)."""
+
+    name = "independent"
+
+
+class GreedyPolicy(LookaheadPlanner):
+    """One-step look-ahead: every vehicle takes the move with the best P(D) at the next step."""
+
+    name = "greedy"
+
+    def __init__(self, env: UrbanTrackingEnv) -> None:
+        super().__init__(env, horizon=1)
+
+
+class AuctionPlanner(Planner):
+    """Algorithm 1: the decentralized auction over the team (Eqs. 10-12).
+
+    In round j every unassigned vehicle maximizes J(Θ_i | Θ_K) with the assigned paths Θ_K
+    fixed and bids its value; the best bidder (ties: the first agent) is assigned its path. N
+    rounds of at most N single-vehicle optimizations each, instead of one optimization over
+    |Θ_i|^N joint paths; Theorem 1: J is at least half the joint optimum. ``rounds`` keeps the
+    last decision's bids and winners.
+    """
+
+    name = "auction"
+
+    def __init__(self, env: UrbanTrackingEnv, horizon: int = 3) -> None:
+        super().__init__(env, horizon)
+        self.rounds: list[AuctionRound] = []
+
+    def _plan(
+        self, knowledge: TeamKnowledge, trees: dict[str, Tree], weights: np.ndarray
+    ) -> dict[str, tuple[int, ...]]:
+        weights = weights.copy()
+        assigned_value = 0.0
+        unassigned = list(knowledge.agents)
+        plans: dict[str, tuple[int, ...]] = {}
+        self.rounds = []
+        while unassigned:
+            best = {}
+            for agent in unassigned:
+                self.optimizations[agent] += 1
+                best[agent] = self.model.best_path(self._kind(knowledge, agent), trees[agent], weights)
+            winner = max(unassigned, key=lambda a: best[a].value)
+            path = best[winner]
+            self.rounds.append(
+                AuctionRound({a: assigned_value + best[a].value for a in unassigned}, winner, path.sequence)
+            )
+            assigned_value += self.model.discount(
+                self._kind(knowledge, winner), trees[winner], path.leaf, weights
+            )
+            plans[winner] = path.sequence
+            unassigned.remove(winner)
+        return plans
+
+
+class CentralizedPlanner(Planner):
+    """The exhaustive joint optimum of J over all vehicles' trees at once (for small teams).
+
+    It scores every combination of the vehicles' leaves: Π_i A_i^n joint paths. A team whose
+    joint tree has more than ``max_joint_paths`` (default 200,000) is refused at construction.
+    """
+
+    name = "centralized"
+
+    def __init__(self, env: UrbanTrackingEnv, horizon: int = 3, max_joint_paths: int = 200_000) -> None:
+        super().__init__(env, horizon)
+        sizes = [env.action_space(agent).n ** horizon for agent in env.possible_agents]
+        self.joint_paths = int(np.prod(sizes, dtype=object))
+        if self.joint_paths > max_joint_paths:
+            raise ValueError(
+                f"the centralized planner would score {self.joint_paths:,} joint paths "
+                f"({' x '.join(str(s) for s in sizes)} for {len(sizes)} vehicles, horizon {horizon}), "
+                f"more than max_joint_paths={max_joint_paths:,}: use the auction planner or a smaller team"
+            )
+        #: Joint paths scored by the last ``plan`` call.
+        self.evaluations = 0
+
+    def _plan(
+        self, knowledge: TeamKnowledge, trees: dict[str, Tree], weights: np.ndarray
+    ) -> dict[str, tuple[int, ...]]:
+        agents = list(knowledge.agents)
+        n_depths = self.horizon + 1
+        # P_D of every node of every tree, restricted to the cells some window touches.
+        node_maps: list[list[np.ndarray]] = []
+        support = np.zeros(self.model.grid.shape, dtype=bool)
+        windows_per_agent = []
+        for agent in agents:
+            kind = self._kind(knowledge, agent)
+            per_depth = [
+                [self.model.node_window(kind, s) for s in trees[agent].states[d]] for d in range(n_depths)
+            ]
+            windows_per_agent.append(per_depth)
+            for depth_windows in per_depth:
+                for r0, c0, window in depth_windows:
+                    _mark(support, r0, c0, window)
+        cells = np.flatnonzero(support.ravel())
+        index = -np.ones(support.size, dtype=np.int64)
+        index[cells] = np.arange(len(cells))
+        for per_depth in windows_per_agent:
+            node_maps.append(
+                [_dense(per_depth[d], index, self.model.grid.shape, len(cells)) for d in range(n_depths)]
+            )
+        beliefs = weights.reshape(n_depths, -1)[:, cells]
+        leaves = [np.flatnonzero(trees[a].legal[-1]) for a in agents]
+        best_value, best_combo = -np.inf, None
+        self.evaluations = 0
+        for chunk in _chunks(itertools.product(*leaves), 4096):
+            combos = np.array(chunk, dtype=np.int64)
+            values = np.zeros(len(combos))
+            for d in range(n_depths):
+                miss = np.ones((len(combos), len(cells)))
+                for i, agent in enumerate(agents):
+                    nodes = combos[:, i] // trees[agent].n_actions ** (self.horizon - d)
+                    miss *= 1.0 - node_maps[i][d][nodes]
+                values += (1.0 - miss) @ beliefs[d]
+            self.evaluations += len(combos)
+            k = int(np.argmax(values))
+            if values[k] > best_value:
+                best_value, best_combo = values[k], combos[k]
+        for agent in agents:
+            self.optimizations[agent] = self.evaluations
+        assert best_combo is not None
+        self.best_value = float(best_value)
+        return {
+            agent: trees[agent].sequence(int(leaf)) for agent, leaf in zip(agents, best_combo, strict=True)
+        }
+
+
+def _mark(support: np.ndarray, r0: int, c0: int, window: np.ndarray) -> None:
+    """Set ``support`` True where a window placed at (r0, c0) is positive."""
+    pair = window_slices(support.shape, r0, c0, window.shape)
+    if pair is not None:
+        support[pair[0]] |= window[pair[1]] > 0
+
+
+def _dense(
+    windows: list[tuple[int, int, np.ndarray]], index: np.ndarray, shape: tuple[int, int], n: int
+) -> np.ndarray:
+    """(len(windows), n) P_D of each window on the support cells (``index`` maps flat cells to columns)."""
+    out = np.zeros((len(windows), n))
+    full = np.zeros(shape)
+    for k, (r0, c0, window) in enumerate(windows):
+        full[:] = 0.0
+        add_window(full, r0, c0, window)
+        nz = np.flatnonzero(full.ravel())
+        out[k, index[nz]] = full.ravel()[nz]
+    return out
+
+
+def _chunks(iterable: Any, size: int) -> Any:
+    iterator = iter(iterable)
+    while chunk := list(itertools.islice(iterator, size)):
+        yield chunk
+
+
+POLICIES: dict[str, type[Policy]] = {
+    cls.name: cls
+    for cls in (
+        AuctionPlanner,
+        CentralizedPlanner,
+        IndependentPlanner,
+        LookaheadPlanner,
+        GreedyPolicy,
+        RandomPolicy,
+    )
+}
+
+
+def make_policy(name: str, env: UrbanTrackingEnv, **options: Any) -> Policy:
+    """A policy by name (see :data:`POLICIES`), built from ``env`` with ``options``."""
+    if name not in POLICIES:
+        raise ValueError(f"policy={name!r} is not known: expected one of {sorted(POLICIES)}")
+    try:
+        return POLICIES[name](env, **options)
+    except TypeError as err:
+        raise ValueError(f"bad options {options} for policy {name!r}: {err}") from err

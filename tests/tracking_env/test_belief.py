@@ -1,0 +1,432 @@
+"""The belief filter: hand-worked motion and update cases, a transition-by-transition reference,
+recovery, the floor, batching, and invariants over random predict/update sequences."""
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from tracking_env.belief import BeliefFilter
+from tracking_env.city import build_city
+from tracking_env.config import make_config
+from tracking_env.grid import DIRECTIONS
+
+# The compass moves as (d_row, d_col), rows north and columns east, written out independently.
+N, NE, E, SE, S, SW, W, NW = range(8)
+MOVES = [(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)]
+PC = 0.9
+Q = (1.0 - PC) / 7.0
+
+
+def admissible_of(free: np.ndarray) -> np.ndarray:
+    """(8, R, C): move d from a free cell lands on a free cell of the grid (plain loops)."""
+    rows, cols = free.shape
+    adm = np.zeros((8, rows, cols), dtype=bool)
+    for d, (dr, dc) in enumerate(MOVES):
+        for r in range(rows):
+            for c in range(cols):
+                rr, cc = r + dr, c + dc
+                adm[d, r, c] = free[r, c] and 0 <= rr < rows and 0 <= cc < cols and free[rr, cc]
+    return adm
+
+
+def make_filter(
+    free: np.ndarray, p_continue: float = PC, substeps: int = 1, floor: float = 1e-12
+) -> BeliefFilter:
+    return BeliefFilter(admissible_of(free), p_continue, substeps, floor, free=free)
+
+
+def reference_substep(free: np.ndarray, belief: np.ndarray, p_continue: float) -> np.ndarray:
+    """One cell move applied state by state from the model's definition, then normalized."""
+    rows, cols = free.shape
+    q = (1.0 - p_continue) / 7.0
+    out = np.zeros_like(belief)
+    for d in range(8):
+        for r in range(rows):
+            for c in range(cols):
+                mass = belief[d, r, c]
+                if mass == 0.0 or not free[r, c]:
+                    continue
+                moves = []
+                for d2, (dr, dc) in enumerate(MOVES):
+                    rr, cc = r + dr, c + dc
+                    weight = p_continue if d2 == d else q
+                    if 0 <= rr < rows and 0 <= cc < cols and free[rr, cc] and weight > 0.0:
+                        moves.append((d2, rr, cc, weight))
+                if not moves:
+                    out[d, r, c] += mass
+                    continue
+                total = sum(m[3] for m in moves)
+                for d2, rr, cc, weight in moves:
+                    out[d2, rr, cc] += mass * weight / total
+    return out / out.sum()
+
+
+def heading(shape: tuple[int, int], d: int, row: int, col: int) -> np.ndarray:
+    """All mass at (row, col) having last moved in direction d."""
+    belief = np.zeros((8, *shape))
+    belief[d, row, col] = 1.0
+    return belief
+
+
+def random_belief(rng: np.random.Generator, free: np.ndarray, batch: tuple[int, ...] = ()) -> np.ndarray:
+    belief = rng.random((*batch, 8, *free.shape)) * free
+    belief *= rng.random(belief.shape) < 0.5
+    belief[..., 0, :, :] += free * 1e-3
+    return belief / belief.sum(axis=(-3, -2, -1), keepdims=True)
+
+
+@pytest.fixture(scope="module")
+def paper_map() -> tuple[BeliefFilter, np.ndarray]:
+    config = make_config("fig6")
+    city = build_city(config)
+    return BeliefFilter.from_config(config, city), city.free
+
+
+def test_direction_order_matches_the_grid() -> None:
+    assert DIRECTIONS.tolist() == [list(m) for m in MOVES]
+
+
+def test_open_space_one_substep_heading_east() -> None:
+    free = np.ones((7, 7), dtype=bool)
+    predicted = make_filter(free).predict(heading((7, 7), E, 3, 3))
+    expected = np.zeros_like(predicted)
+    for d, (dr, dc) in enumerate(MOVES):
+        expected[d, 3 + dr, 3 + dc] = PC if d == E else Q
+    np.testing.assert_allclose(predicted, expected, rtol=1e-13, atol=1e-16)
+    assert predicted[E, 3, 4] == pytest.approx(0.9, rel=1e-13)
+    assert predicted[N, 4, 3] == pytest.approx(0.1 / 7, rel=1e-13)
+
+
+def test_open_space_two_substeps_heading_east() -> None:
+    free = np.ones((7, 7), dtype=bool)
+    predicted = make_filter(free, substeps=2).predict(heading((7, 7), E, 3, 3))
+    marginal = predicted.sum(axis=0)
+    # Two cells east: E, E is the only path ending in direction E; NE, SE and SE, NE also arrive.
+    assert predicted[E, 3, 5] == pytest.approx(PC**2, rel=1e-13)
+    assert predicted[SE, 3, 5] == pytest.approx(Q * Q, rel=1e-13)
+    assert predicted[NE, 3, 5] == pytest.approx(Q * Q, rel=1e-13)
+    assert marginal[3, 5] == pytest.approx(PC**2 + 2 * Q * Q, rel=1e-13)
+    # One north, two east: E then NE (stored under NE), or NE then E (stored under E).
+    assert predicted[NE, 4, 5] == pytest.approx(PC * Q, rel=1e-13)
+    assert predicted[E, 4, 5] == pytest.approx(Q * Q, rel=1e-13)
+    assert marginal[4, 5] == pytest.approx(PC * Q + Q * Q, rel=1e-13)
+    # Back home: any first move d (weight P_c for E, q otherwise), then its reverse (q).
+    assert predicted[W, 3, 3] == pytest.approx(PC * Q, rel=1e-13)
+    assert predicted[S, 3, 3] == pytest.approx(Q * Q, rel=1e-13)
+    assert marginal[3, 3] == pytest.approx(Q * (PC + 7 * Q), rel=1e-13)
+    assert predicted.sum() == pytest.approx(1.0, abs=1e-14)
+
+
+def test_forward_move_into_a_building_is_dropped() -> None:
+    free = np.ones((7, 7), dtype=bool)
+    free[3, 4] = False
+    predicted = make_filter(free).predict(heading((7, 7), E, 3, 3))
+    expected = np.zeros_like(predicted)
+    for d, (dr, dc) in enumerate(MOVES):
+        if d != E:
+            expected[d, 3 + dr, 3 + dc] = 1.0 / 7.0
+    np.testing.assert_allclose(predicted, expected, rtol=1e-13, atol=1e-16)
+
+
+def test_facing_a_wall_the_remaining_moves_share_equally() -> None:
+    free = np.ones((7, 7), dtype=bool)
+    free[2:5, 4] = False
+    predicted = make_filter(free).predict(heading((7, 7), E, 3, 3))
+    expected = np.zeros_like(predicted)
+    for d in (N, S, SW, W, NW):
+        dr, dc = MOVES[d]
+        expected[d, 3 + dr, 3 + dc] = 1.0 / 5.0
+    np.testing.assert_allclose(predicted, expected, rtol=1e-13, atol=1e-16)
+
+
+def test_along_the_grid_edge_the_forward_move_is_renormalized() -> None:
+    free = np.ones((7, 7), dtype=bool)
+    predicted = make_filter(free).predict(heading((7, 7), E, 0, 3))
+    z = PC + 4 * Q
+    expected = np.zeros_like(predicted)
+    expected[E, 0, 4] = PC / z
+    for d, (r, c) in ((N, (1, 3)), (NE, (1, 4)), (W, (0, 2)), (NW, (1, 2))):
+        expected[d, r, c] = Q / z
+    np.testing.assert_allclose(predicted, expected, rtol=1e-13, atol=1e-16)
+    assert predicted[E, 0, 4] == pytest.approx(0.9 / (0.9 + 0.4 / 7), rel=1e-13)
+
+
+def test_walled_in_cell_and_certain_forward_move_keep_their_mass() -> None:
+    free = np.zeros((7, 7), dtype=bool)
+    free[3, 3] = True
+    free[0, :] = True
+    filt = make_filter(free)
+    belief = filt.uniform()
+    predicted = filt.predict(belief)
+    np.testing.assert_allclose(predicted[:, 3, 3], belief[:, 3, 3], rtol=1e-13)
+    assert predicted.sum() == pytest.approx(1.0, abs=1e-14)
+
+    open_free = np.ones((7, 7), dtype=bool)
+    open_free[3, 4] = False
+    stuck = make_filter(open_free, p_continue=1.0).predict(heading((7, 7), E, 3, 3))
+    assert stuck[E, 3, 3] == 1.0
+    assert stuck.sum() == 1.0
+
+
+def test_predict_matches_the_reference_on_the_paper_map(paper_map) -> None:
+    filt, free = paper_map
+    belief = random_belief(np.random.default_rng(1), free)
+    one_move = BeliefFilter(filt._admissible, filt.p_continue, 1, filt.floor, free=free)
+    expected = reference_substep(free, belief, filt.p_continue)
+    np.testing.assert_allclose(one_move.predict(belief), expected, rtol=1e-12, atol=1e-17)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    rows=st.integers(3, 9),
+    cols=st.integers(3, 9),
+    p_continue=st.sampled_from([0.0, 0.9, 1.0]) | st.floats(0.0, 1.0),
+)
+def test_predict_matches_the_reference_on_random_maps(
+    seed: int, rows: int, cols: int, p_continue: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    free = rng.random((rows, cols)) < 0.7
+    free[rng.integers(rows), rng.integers(cols)] = True
+    belief = random_belief(rng, free)
+    predicted = make_filter(free, p_continue=p_continue).predict(belief)
+    np.testing.assert_allclose(predicted, reference_substep(free, belief, p_continue), rtol=1e-12, atol=1e-15)
+
+
+def test_miss_scales_the_seen_cells_by_one_minus_pd() -> None:
+    free = np.ones((7, 7), dtype=bool)
+    filt = make_filter(free)
+    likelihood = np.ones((7, 7))
+    likelihood[:3, :3] = 1.0 - 0.8
+    posterior, recovered = filt.update(filt.uniform(), likelihood)
+    assert recovered is False
+    norm = 8 * (9 * 0.2 + 40 * 1.0)
+    np.testing.assert_allclose(posterior[:, :3, :3], 0.2 / norm, rtol=1e-13)
+    np.testing.assert_allclose(posterior[:, 3:, :], 1.0 / norm, rtol=1e-13)
+    np.testing.assert_allclose(posterior[:, :3, 3:], 1.0 / norm, rtol=1e-13)
+
+
+def test_miss_on_the_paper_map_matches_the_hand_normalization(paper_map) -> None:
+    filt, _ = paper_map
+    predicted = filt.predict(filt.prior(), steps=3)
+    rows, cols = np.mgrid[0:49, 0:49]
+    pd = np.exp(-((rows - 25) ** 2 + (cols - 24) ** 2) / (2 * 20.0))
+    seen = pd > 0.05
+    likelihood = np.where(seen, 1.0 - pd, 1.0)
+    expected = predicted.copy()
+    expected[:, seen] *= 1.0 - pd[seen]
+    expected /= expected.sum()
+    posterior, recovered = filt.update(predicted, likelihood)
+    assert not recovered
+    np.testing.assert_allclose(posterior, expected, rtol=1e-12, atol=1e-18)
+
+
+def test_all_zero_likelihood_recovers_to_the_predicted_belief(paper_map) -> None:
+    filt, free = paper_map
+    predicted = filt.predict(filt.prior(), steps=2)
+    posterior, recovered = filt.update(predicted, np.zeros(free.shape))
+    assert recovered is True
+    np.testing.assert_allclose(posterior, predicted / predicted.sum(), rtol=1e-14)
+    # Ruled out exactly where the mass is, allowed elsewhere: the same model mismatch.
+    away = (filt.marginal(predicted) == 0).astype(float)
+    posterior, recovered = filt.update(predicted, away)
+    assert recovered is True
+    np.testing.assert_allclose(posterior, predicted, rtol=1e-14)
+    nan = np.full(free.shape, np.nan)
+    posterior, recovered = filt.update(predicted, nan)
+    assert recovered is True
+    np.testing.assert_allclose(posterior, predicted, rtol=1e-14)
+
+
+def test_recovery_from_an_empty_belief_is_uniform_over_free_cells(paper_map) -> None:
+    filt, free = paper_map
+    posterior, recovered = filt.update(np.zeros(filt.shape), np.zeros(free.shape))
+    assert recovered is True
+    n_free = 2401 - 36 * 25
+    np.testing.assert_allclose(posterior[:, free], 1.0 / (8 * n_free), rtol=1e-14)
+    assert (posterior[:, ~free] == 0).all()
+
+
+def test_bad_likelihoods_and_beliefs_are_rejected(paper_map) -> None:
+    filt, free = paper_map
+    belief = filt.uniform()
+    with pytest.raises(ValueError, match="negative"):
+        filt.update(belief, -np.ones(free.shape))
+    with pytest.raises(ValueError, match="likelihood has shape"):
+        filt.update(belief, np.ones((3, 3)))
+    with pytest.raises(ValueError, match="no positive finite mass"):
+        filt.predict(np.zeros(filt.shape))
+    with pytest.raises(ValueError, match="float64 C-contiguous"):
+        filt.predict(belief.astype(np.float32))
+    with pytest.raises(ValueError, match="overlap"):
+        filt.predict(belief, out=belief)
+
+
+def test_priors(paper_map) -> None:
+    filt, free = paper_map
+    prior = filt.prior()
+    # fig6: a point prior at the origin, the centre cell of the 49 x 49 grid.
+    np.testing.assert_array_equal(prior[:, 24, 24], np.full(8, 1 / 8))
+    assert prior.sum() == 1.0
+    uniform = filt.uniform()
+    assert uniform.sum() == pytest.approx(1.0, abs=1e-12)
+    assert np.unique(uniform[:, free]).size == 1 and (uniform[:, ~free] == 0).all()
+    with pytest.raises(ValueError, match="building cell"):
+        filt.point(27, 27)
+    with pytest.raises(ValueError, match="outside"):
+        filt.point(49, 0)
+    config = make_config("fig6", belief={"prior_point": ((20.0, 20.0),)})
+    with pytest.raises(ValueError, match="building cell"):
+        BeliefFilter.from_config(config, build_city(config))
+    assert BeliefFilter.from_config(make_config(None), build_city(make_config(None))).prior().sum() == (
+        pytest.approx(1.0, abs=1e-12)
+    )
+
+
+def test_from_config_takes_the_derived_substeps(paper_map) -> None:
+    filt, free = paper_map
+    assert filt.substeps == 2 and filt.p_continue == 0.9 and filt.floor == 1e-12
+    belief = random_belief(np.random.default_rng(2), free)
+    one_move = BeliefFilter(filt._admissible, 0.9, 1, 1e-12, free=free)
+    np.testing.assert_allclose(filt.predict(belief), one_move.predict(one_move.predict(belief)), rtol=1e-13)
+
+
+def test_floor_zeroes_tiny_mass_and_renormalizes() -> None:
+    free = np.ones((7, 7), dtype=bool)
+    filt = make_filter(free, floor=1e-12)
+    likelihood = np.ones((7, 7))
+    likelihood[:, :3] = 1e-3
+    belief = filt.uniform()
+    for _ in range(3):
+        belief, _ = filt.update(belief, likelihood)
+    # West cells hold 1e-9 relative weight: above the floor.
+    np.testing.assert_allclose(belief[:, :, :3], 1e-9 / (8 * (21e-9 + 28)), rtol=1e-12)
+    belief, _ = filt.update(belief, likelihood)
+    # Now 1e-12 / 224 < floor: exactly 0, and the east cells take all the mass.
+    assert (belief[:, :, :3] == 0).all()
+    np.testing.assert_allclose(belief[:, :, 3:], 1.0 / (8 * 28), rtol=1e-13)
+
+
+def test_no_entry_below_the_floor_after_many_tiny_updates(paper_map) -> None:
+    filt, free = paper_map
+    unfloored = BeliefFilter(filt._admissible, 0.9, 1, 0.0, free=free)
+
+    def floored(belief: np.ndarray) -> np.ndarray:
+        belief = np.where(belief < filt.floor, 0.0, belief)
+        return belief / belief.sum()
+
+    rng = np.random.default_rng(3)
+    belief = filt.prior()
+    raw = belief.copy()
+    emulated = belief.copy()
+    saw_tiny = False
+    for _ in range(15):
+        likelihood = np.where(rng.random(free.shape) < 0.5, 1e-6, 1.0)
+        belief, _ = filt.update(filt.predict(belief), likelihood)
+        raw, _ = unfloored.update(unfloored.predict(raw, steps=2), likelihood)
+        emulated = floored(unfloored.predict(floored(unfloored.predict(emulated))))
+        emulated = floored(unfloored.update(emulated, likelihood)[0])
+        saw_tiny |= bool(((raw > 0) & (raw < filt.floor)).any())
+        assert not ((belief > 0) & (belief < filt.floor)).any()
+        assert belief.sum() == pytest.approx(1.0, abs=1e-12)
+        np.testing.assert_allclose(belief, emulated, rtol=1e-9, atol=1e-15)
+    assert saw_tiny
+
+
+def test_batched_predict_and_update_equal_single_ones(paper_map) -> None:
+    filt, free = paper_map
+    rng = np.random.default_rng(4)
+    batch = random_belief(rng, free, (3,))
+    predicted = filt.predict(batch)
+    for b in range(3):
+        np.testing.assert_allclose(predicted[b], filt.predict(batch[b]), rtol=1e-15, atol=1e-18)
+    likelihoods = rng.random((3, *free.shape))
+    likelihoods[1] = 0.0
+    posterior, recovered = filt.update(predicted, likelihoods)
+    assert recovered.tolist() == [False, True, False]
+    for b in range(3):
+        single, flag = filt.update(predicted[b], likelihoods[b])
+        assert flag == recovered[b]
+        np.testing.assert_allclose(posterior[b], single, rtol=1e-15, atol=1e-18)
+    shared, _ = filt.update(predicted, likelihoods[0])
+    np.testing.assert_allclose(
+        shared[2], filt.update(predicted[2], likelihoods[0])[0], rtol=1e-15, atol=1e-18
+    )
+
+
+def test_predict_many_equals_repeated_predict(paper_map) -> None:
+    filt, free = paper_map
+    belief = filt.prior()
+    stack = filt.predict_many(belief, 5)
+    assert stack.shape == (6, *filt.shape)
+    np.testing.assert_array_equal(stack[0], belief)
+    current = belief
+    for k in range(1, 6):
+        current = filt.predict(current)
+        np.testing.assert_allclose(stack[k], current, rtol=1e-15, atol=1e-18)
+    np.testing.assert_allclose(filt.predict(belief, steps=5), current, rtol=1e-15, atol=1e-18)
+    batch = random_belief(np.random.default_rng(5), free, (2,))
+    many = filt.predict_many(batch, 2)
+    assert many.shape == (3, 2, *filt.shape)
+    np.testing.assert_allclose(many[2, 1], filt.predict(batch[1], steps=2), rtol=1e-15, atol=1e-18)
+
+
+def test_update_in_place_and_into_out(paper_map) -> None:
+    filt, free = paper_map
+    predicted = filt.predict(filt.prior())
+    likelihood = np.random.default_rng(6).random(free.shape)
+    expected, _ = filt.update(predicted, likelihood)
+    out = np.empty_like(predicted)
+    result, _ = filt.update(predicted, likelihood, out=out)
+    assert result is out
+    np.testing.assert_array_equal(out, expected)
+    inplace = predicted.copy()
+    filt.update(inplace, likelihood, out=inplace)
+    np.testing.assert_array_equal(inplace, expected)
+
+
+OPS = st.lists(st.tuples(st.sampled_from(["predict", "update", "zero", "sparse"]), st.integers(0, 2**32 - 1)))
+
+
+def check_invariants(filt: BeliefFilter, free: np.ndarray, belief: np.ndarray) -> None:
+    assert not np.isnan(belief).any()
+    assert belief.min() >= 0.0
+    assert abs(belief.sum() - 1.0) < 1e-9
+    assert (belief[:, ~free] == 0).all()
+    assert not ((belief > 0) & (belief < filt.floor)).any()
+
+
+def run_ops(filt: BeliefFilter, free: np.ndarray, belief: np.ndarray, ops: list[tuple[str, int]]) -> None:
+    for op, seed in ops:
+        rng = np.random.default_rng(seed)
+        if op == "predict":
+            belief = filt.predict(belief, steps=int(rng.integers(1, 3)))
+        else:
+            likelihood = rng.random(free.shape)
+            if op == "zero":
+                likelihood[:] = 0.0
+            elif op == "sparse":
+                likelihood *= rng.random(free.shape) < 0.02
+            ruled_out = not np.sum(likelihood * filt.marginal(belief)) > 0
+            belief, recovered = filt.update(belief, likelihood)
+            assert recovered == ruled_out
+        check_invariants(filt, free, belief)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), ops=OPS)
+def test_random_sequences_on_small_maps_keep_a_distribution(seed: int, ops: list[tuple[str, int]]) -> None:
+    rng = np.random.default_rng(seed)
+    free = rng.random((7, 7)) < 0.75
+    free[3, 3] = True
+    filt = make_filter(free, p_continue=float(rng.uniform(0.5, 1.0)), substeps=int(rng.integers(1, 3)))
+    run_ops(filt, free, filt.uniform() if seed % 2 else filt.point(3, 3), ops)
+
+
+@settings(max_examples=25, deadline=None)
+@given(ops=OPS)
+def test_random_sequences_on_the_paper_map_keep_a_distribution(paper_map, ops: list[tuple[str, int]]) -> None:
+    filt, free = paper_map
+    run_ops(filt, free, filt.prior(), ops)

@@ -1,0 +1,328 @@
+"""The PettingZoo environment: the shipped checkers, spaces, determinism, input checks."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+import pettingzoo
+import pytest
+from pettingzoo.test import (
+    api_test,
+    max_cycles_test,
+    parallel_api_test,
+    parallel_seed_test,
+    render_test,
+    seed_test,
+    state_test,
+)
+
+import tracking_env
+from tracking_env.city import EXAMPLE_GEOJSON
+
+CONFIGS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "team_2x2": {"n_uav": 2, "n_ugv": 2},
+    "uav_only": {"n_uav": 2, "n_ugv": 0},
+    "ugv_only": {"n_uav": 0, "n_ugv": 3},
+    "streets_target": {"scenario": "fig12"},
+    "evasive_target": {"scenario": "fig12", "target": {"motion": "evasive"}},
+    "geojson_map": {"scenario": None, "city": {"layout": "geojson", "geojson_path": str(EXAMPLE_GEOJSON)}},
+    "eight_connected": {"ugv": {"connectivity": 8}, "uav": {"roll_angles_deg": (-20.0, 0.0, 20.0)}},
+}
+
+
+def _factory(kwargs: dict[str, Any], max_cycles: int = 60) -> Callable[..., Any]:
+    def make(**extra: Any) -> tracking_env.UrbanTrackingEnv:
+        return tracking_env.parallel_env(max_cycles=max_cycles, **kwargs, **extra)
+
+    return make
+
+
+def _aec_factory(kwargs: dict[str, Any], max_cycles: int = 60) -> Callable[..., Any]:
+    def make(**extra: Any) -> Any:
+        return tracking_env.env(max_cycles=max_cycles, **kwargs, **extra)
+
+    return make
+
+
+@pytest.mark.parametrize("name", sorted(CONFIGS))
+def test_pettingzoo_parallel_checkers_pass(name: str) -> None:
+    make = _factory(CONFIGS[name])
+    parallel_api_test(make(), num_cycles=100)
+    parallel_seed_test(make, num_cycles=50)
+
+
+@pytest.mark.parametrize("name", sorted(CONFIGS))
+def test_pettingzoo_aec_checkers_pass(name: str) -> None:
+    make = _aec_factory(CONFIGS[name])
+    api_test(make(), num_cycles=40)
+    seed_test(make, num_cycles=40)
+    state_test(make(), _factory(CONFIGS[name])())
+
+
+@pytest.mark.parametrize("name", ["default", "team_2x2", "geojson_map"])
+def test_pettingzoo_render_checker_passes(name: str) -> None:
+    render_test(_aec_factory(CONFIGS[name]))
+
+
+def test_pettingzoo_max_cycles_checker_passes() -> None:
+    max_cycles_test(tracking_env)
+
+
+def test_registered_with_pettingzoo_make() -> None:
+    env = pettingzoo.make("parallel", "tracking_env/urban_tracking_v0")
+    assert env.metadata["name"] == "urban_tracking_v0"
+    assert env.possible_agents == ["uav_0", "ugv_0"]
+
+
+def test_defaults_are_the_fig6_scenario() -> None:
+    env = tracking_env.parallel_env()
+    assert env.config == tracking_env.make_config("fig6")
+    assert env.config.max_steps == 150
+    observations, infos = env.reset(seed=0)
+    assert set(observations) == {"uav_0", "ugv_0"}
+    np.testing.assert_allclose(infos["uav_0"]["target_position"], (75.0, 75.0))
+
+
+def _random_actions(env: Any, observations: dict, rng: np.random.Generator) -> dict[str, int]:
+    actions = {}
+    for agent in env.agents:
+        legal = np.flatnonzero(observations[agent]["action_mask"][: env.action_space(agent).n])
+        actions[agent] = int(rng.choice(legal))
+    return actions
+
+
+def test_observations_stay_in_their_space_and_the_belief_sums_to_one() -> None:
+    env = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2)
+    rng = np.random.default_rng(0)
+    space = env.observation_space("uav_0")
+    for episode in range(2):
+        observations, _ = env.reset(seed=episode)
+        steps = 0
+        while env.agents and steps < 200:
+            for agent, obs in observations.items():
+                assert env.observation_space(agent) is space
+                assert space.contains(obs), agent
+                assert abs(float(obs["map"][0].sum(dtype=np.float64)) - 1.0) < 1e-5
+                assert obs["map"][1].max() == pytest.approx(1.0)
+            assert env.state_space.contains(env.state())
+            observations, *_ = env.step(_random_actions(env, observations, rng))
+            steps += 1
+
+
+def _rollout(seed: int, steps: int, **kwargs: Any) -> list:
+    env = tracking_env.parallel_env(**kwargs)
+    observations, infos = env.reset(seed=seed)
+    rng = np.random.default_rng(seed)
+    trace = [(observations, infos)]
+    for _ in range(steps):
+        if not env.agents:
+            break
+        step = env.step(_random_actions(env, observations, rng))
+        observations = step[0]
+        trace.append(step)
+    return trace
+
+
+def _assert_same(a: Any, b: Any) -> None:
+    if isinstance(a, dict):
+        assert a.keys() == b.keys()
+        for key in a:
+            _assert_same(a[key], b[key])
+    elif isinstance(a, (tuple, list)):
+        assert len(a) == len(b)
+        for x, y in zip(a, b, strict=True):
+            _assert_same(x, y)
+    elif isinstance(a, np.ndarray):
+        assert a.dtype == b.dtype and np.array_equal(a, b)
+    else:
+        assert a == b
+
+
+def test_same_seed_gives_the_same_500_step_episode_bit_for_bit() -> None:
+    first = _rollout(7, 500, scenario="fig12")
+    second = _rollout(7, 500, scenario="fig12")
+    assert len(first) == 501
+    _assert_same(first, second)
+    third = _rollout(8, 50, scenario="fig12")
+    assert not np.array_equal(first[1][0]["uav_0"]["map"], third[1][0]["uav_0"]["map"])
+
+
+_DIGEST_SCRIPT = """
+import hashlib, json, sys
+import numpy as np
+import importlib.util
+spec = importlib.util.spec_from_file_location("env_tests", {path!r})
+module = importlib.util.module_from_spec(spec)
+spec.loader.exec_module(module)
+_rollout = module._rollout
+digest = hashlib.sha256()
+for step in _rollout(3, 500, scenario="fig12"):
+    observations = step[0]
+    for agent in sorted(observations):
+        for key in sorted(observations[agent]):
+            digest.update(observations[agent][key].tobytes())
+    if len(step) == 5:
+        digest.update(json.dumps(step[1], sort_keys=True).encode())
+        digest.update(json.dumps({{a: i["first_detection_s"] for a, i in step[4].items()}}).encode())
+        digest.update(np.asarray([i["target_position"] for i in step[4].values()]).tobytes())
+print(digest.hexdigest())
+"""
+
+
+def test_same_seed_gives_the_same_episode_across_processes() -> None:
+    script = _DIGEST_SCRIPT.format(path=__file__)
+    digests = [
+        subprocess.run(
+            [sys.executable, "-c", script], capture_output=True, text=True, check=True
+        ).stdout.strip()
+        for _ in range(2)
+    ]
+    assert digests[0] == digests[1] and len(digests[0]) == 64
+    assert json.loads(json.dumps(digests))  # two non-empty hex digests
+
+
+def test_step_events_are_consistent_with_infos() -> None:
+    env = tracking_env.parallel_env(scenario="fig9")
+    observations, _ = env.reset(seed=1)
+    rng = np.random.default_rng(1)
+    for _ in range(100):
+        observations, rewards, _, _, infos = env.step(_random_actions(env, observations, rng))
+        info = infos["uav_0"]
+        events = env.last_events
+        assert rewards["uav_0"] == rewards["ugv_0"] == pytest.approx(events.joint_pd)
+        # The joint probability of detection lies between the best single vehicle and their sum.
+        single = info["expected_pd"].values()
+        assert max(single) - 1e-12 <= info["joint_pd"] <= sum(single) + 1e-12
+        assert info["observed"] == any(info["observed_by"].values())
+        for agent in env.agents:
+            if info["detected"][agent]:
+                assert info["p_detect"][agent] > 0 and info["observed_by"][agent]
+
+
+def test_truncation_at_the_scenario_length() -> None:
+    env = tracking_env.parallel_env(scenario="fig6", duration_s=20.0)
+    env.reset(seed=0)
+    for step in range(10):
+        _, _, terminations, truncations, infos = env.step(dict.fromkeys(env.agents, 0))
+        assert all(truncations.values()) == (step == 9)
+        assert not any(terminations.values())
+    assert env.agents == []
+    assert infos["uav_0"]["time_s"] == 20.0
+    with pytest.raises(RuntimeError, match="call reset"):
+        env.step({})
+
+
+def test_capture_terminates_when_a_ugv_reaches_the_target() -> None:
+    env = tracking_env.parallel_env(scenario="fig6", capture_radius_m=10.0, n_uav=0)
+    env.reset(seed=0, options={"starts": {"ugv_0": (75.0, 72.0)}})
+    _, _, terminations, truncations, _ = env.step({"ugv_0": 0})
+    assert all(terminations.values()) and not any(truncations.values())
+    assert env.agents == []
+
+
+def test_given_starts_are_used_and_bad_starts_are_refused() -> None:
+    env = tracking_env.parallel_env(scenario="fig9", n_uav=1, n_ugv=1)
+    env.reset(seed=0, options={"starts": {"uav_0": (10.0, -20.0, 90.0), "ugv_0": (0.0, 37.5)}})
+    uav, ugv = env.world_state.vehicles
+    np.testing.assert_allclose(uav[:2], (10.0, -20.0))
+    assert uav[3] == pytest.approx(np.pi / 2)
+    np.testing.assert_allclose(ugv[:2], (0.0, 37.5))
+    with pytest.raises(ValueError, match="inside a building"):
+        env.reset(options={"starts": {"ugv_0": (18.75, 18.75)}})
+    with pytest.raises(ValueError, match="unknown agent 'ugv_7'"):
+        env.reset(options={"starts": {"ugv_7": (0.0, 0.0)}})
+    with pytest.raises(ValueError, match=r"must be \(north, east\)"):
+        env.reset(options={"starts": {"uav_0": (1.0,)}})
+
+
+@pytest.mark.parametrize(
+    ("actions", "message"),
+    [
+        ({"uav_0": 5, "ugv_0": 0}, r"action for 'uav_0' must be an integer in \[0, 4\], got 5"),
+        ({"uav_0": -1, "ugv_0": 0}, r"action for 'uav_0' must be an integer in \[0, 4\], got -1"),
+        ({"uav_0": 1.0, "ugv_0": 0}, r"action for 'uav_0' must be an integer .* of type float"),
+        ({"uav_0": True, "ugv_0": 0}, r"of type bool"),
+        ({"uav_0": "2", "ugv_0": 0}, r"of type str"),
+        ({"uav_0": np.array([1, 2]), "ugv_0": 0}, r"of type ndarray"),
+        ({"uav_0": 0}, r"no action for active agent\(s\) \['ugv_0'\]"),
+        ({"uav_0": 0, "ugv_0": 0, "uav_3": 1}, r"unknown agent 'uav_3'"),
+        ([0, 0], r"actions must be a dict"),
+    ],
+)
+def test_bad_actions_raise_and_change_nothing(actions: Any, message: str) -> None:
+    env = tracking_env.parallel_env()
+    reference = tracking_env.parallel_env()
+    env.reset(seed=4)
+    reference.reset(seed=4)
+    before = env.world_state
+    with pytest.raises(ValueError, match=message):
+        env.step(actions)
+    assert env.world_state is before
+    good = {"uav_0": np.int64(1), "ugv_0": np.array(2)}
+    _assert_same(env.step(good), reference.step({"uav_0": 1, "ugv_0": 2}))
+
+
+def test_action_for_a_finished_agent_is_refused() -> None:
+    env = tracking_env.parallel_env(duration_s=2.0)
+    env.reset(seed=0)
+    env.step({"uav_0": 0, "ugv_0": 0})
+    env.agents = ["uav_0"]  # as if ugv_0 had finished early
+    with pytest.raises(ValueError, match="'ugv_0', which is no longer active"):
+        env.step({"uav_0": 0, "ugv_0": 0})
+
+
+def test_unknown_agent_names_and_bad_arguments_are_refused() -> None:
+    env = tracking_env.parallel_env()
+    with pytest.raises(ValueError, match="unknown agent 'uav_9'"):
+        env.observation_space("uav_9")
+    with pytest.raises(ValueError, match="render_mode='ansi' is not allowed"):
+        tracking_env.parallel_env(render_mode="ansi")
+    with pytest.raises(ValueError, match="max_cycles=0 is not allowed"):
+        tracking_env.parallel_env(max_cycles=0)
+    with pytest.raises(tracking_env.ConfigError, match="n_ugv=9 is not allowed"):
+        tracking_env.parallel_env(n_ugv=9)
+
+
+def test_blocked_ugv_move_keeps_it_in_place_and_is_masked() -> None:
+    env = tracking_env.parallel_env(n_uav=0)
+    # On the east-west street at north 0, between blocks: north and south are walls.
+    observations, _ = env.reset(seed=0, options={"starts": {"ugv_0": (0.0, 18.75)}})
+    assert observations["ugv_0"]["action_mask"].tolist() == [1, 0, 1, 0, 1]
+    _, _, _, _, infos = env.step({"ugv_0": 1})
+    assert infos["ugv_0"]["blocked"]
+    np.testing.assert_allclose(env.world_state.vehicles[0][:2], (0.0, 18.75))
+    _, _, _, _, infos = env.step({"ugv_0": 2})
+    assert not infos["ugv_0"]["blocked"]
+    np.testing.assert_allclose(env.world_state.vehicles[0][:2], (0.0, 26.75))
+
+
+def test_other_roll_sets_change_the_uav_action_space_only() -> None:
+    env = tracking_env.parallel_env(uav={"roll_angles_deg": (-30.0, -10.0, 0.0, 10.0, 20.0, 30.0, 40.0)})
+    assert env.action_space("uav_0").n == 7 and env.action_space("ugv_0").n == 5
+    observations, _ = env.reset(seed=0)
+    assert observations["ugv_0"]["action_mask"].shape == (5,)
+    assert observations["uav_0"]["action_mask"].tolist() == [1] * 7
+    assert env.observation_space("uav_0")["map"] == env.observation_space("ugv_0")["map"]
+    env.step({"uav_0": 6, "ugv_0": 0})
+
+
+def test_a_config_object_and_its_dict_are_accepted() -> None:
+    config = tracking_env.make_config("fig12", n_uav=2)
+    assert tracking_env.parallel_env(config=config).config == config
+    assert tracking_env.parallel_env(config=config.to_dict()).config == config
+    assert tracking_env.parallel_env(config=config, n_ugv=3).config.n_ugv == 3
+
+
+def test_detection_reward_option_pays_one_per_detection() -> None:
+    env = tracking_env.parallel_env(scenario="fig9", reward="detection")
+    observations, _ = env.reset(seed=2)
+    rng = np.random.default_rng(2)
+    for _ in range(100):
+        observations, rewards, _, _, infos = env.step(_random_actions(env, observations, rng))
+        assert rewards["uav_0"] == float(any(infos["uav_0"]["detected"].values()))

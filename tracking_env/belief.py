@@ -1,0 +1,591 @@
+"""The target belief: a dynamic occupancy grid over (last move direction, cell), paper Section II.
+
+A belief is a float64 array of shape ``(8, rows, cols)``: ``b[d, r, c]`` is the probability
+that the target is in cell ``(r, c)`` having last moved in compass direction ``d`` (the order
+of :data:`~tracking_env.grid.DIRECTIONS`: N, NE, E, SE, S, SW, W, NW; rows grow north,
+columns east). Carrying the last direction makes the cell sequence a second-order Markov
+chain (paper Eq. 1). Every array function also takes a leading batch axis,
+``(B, 8, rows, cols)``.
+
+Prediction, one sub-step (one cell move): from ``(d, cell)`` the target moves in direction
+``d'`` with weight ``P_c`` when ``d' == d`` and ``(1 - P_c) / 7`` otherwise. Weights of
+inadmissible moves (into a building or off the grid) are dropped and the rest renormalized
+per ``(d, cell)``, so no mass enters a building or leaves the grid; the mass arriving at the
+neighbour is stored under ``d'``. A ``(d, cell)`` with no admissible move of positive weight
+(a free cell walled in on all sides, or ``P_c = 1`` facing a wall) keeps its mass in place,
+under ``d``. Mass found on a building cell is discarded. One env step is ``substeps``
+sub-steps (:attr:`Config.belief_substeps <tracking_env.config.Config.belief_substeps>`).
+
+Update (paper Eq. 2, read as the product of independent likelihoods): the posterior is
+``L(cell) * predicted`` normalized to sum 1, with ``L`` a ``(rows, cols)`` likelihood (the
+product over sensors) shared by the 8 directions.
+
+After every sub-step and every update, entries below ``floor`` are set to 0 and the belief
+renormalized, so no subnormal number (which makes arithmetic several times slower) ever
+appears; if every entry lies below ``floor``, the floor is skipped for that step.
+
+Recovery: when an update rules every cell out (the total posterior mass is 0 or not finite,
+a mismatch between the model and the world), the posterior falls back to the predicted
+belief with the measurement ignored (normalized), or, when that holds no mass either, to the
+uniform belief over free cells; :meth:`BeliefFilter.update` reports it.
+
+A :class:`BeliefFilter` owns scratch buffers, so one instance must not be used by several
+threads at once.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from tracking_env.city import City
+from tracking_env.config import Config
+from tracking_env.grid import DIRECTIONS, Grid
+
+#: Number of compass directions, the first axis of a belief.
+N_DIRECTIONS: int = 8
+
+_DR: tuple[int, ...] = tuple(int(v) for v in DIRECTIONS[:, 0])
+_DC: tuple[int, ...] = tuple(int(v) for v in DIRECTIONS[:, 1])
+# Reassociation lets the reductions vectorize; NaN and infinity semantics are kept.
+_FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+# The kernels work on flat views of (8, rows, cols) arrays, entry (d, r, c) at index
+# (d * rows + r) * cols + c, and index them with unsigned integers: signed indices make
+# numba test each one for wrap-around, which keeps the loops from vectorizing.
+
+
+@njit(cache=True, fastmath=_FAST)
+def _drop_below_floor(x: np.ndarray, kept: float, below: float, floor: float) -> None:
+    """Zero the entries of the flat ``x`` below ``floor`` and rescale the rest to sum 1.
+
+    ``kept`` and ``below`` are the sums of the entries at or above and below ``floor``. Nothing
+    changes when no mass lies below ``floor`` or when all of it does.
+    """
+    if not (below > 0.0 and kept > 0.0):
+        return
+    scale = 1.0 / kept
+    for k in range(x.size):
+        i = np.uint64(k)
+        v = x[i] * scale if x[i] >= floor else 0.0
+        x[i] = v if v >= floor else 0.0
+
+
+@njit(cache=True, fastmath=_FAST)
+def _normalize(x: np.ndarray, total: float, floor: float) -> None:
+    """Scale the flat ``x`` of positive finite sum ``total`` to sum 1, then apply the floor."""
+    scale = 1.0 / total
+    kept = 0.0
+    below = 0.0
+    for k in range(x.size):
+        i = np.uint64(k)
+        v = x[i] * scale
+        x[i] = v
+        kept += v
+        below += v if v < floor else 0.0
+    _drop_below_floor(x, kept - below, below, floor)
+
+
+@njit(cache=True, fastmath=_FAST)
+def _substep(
+    src: np.ndarray,
+    dst: np.ndarray,
+    scaled: np.ndarray,
+    admissible: np.ndarray,
+    coef: np.ndarray,
+    stay: np.ndarray,
+) -> float:
+    """One cell move of the (8, R, C) ``src`` into ``dst``; returns the total mass of ``dst``.
+
+    From ``(d, s)`` the move ``d'`` has weight ``w(d, d') = q + g [d == d']`` (``q = (1 - P_c)
+    / 7``, ``g = P_c - q``) over ``Z[d, s]``, the sum of the admissible weights:
+    ``Z = q (n(s) - 1) + P_c`` when ``d`` is admissible at ``s`` and ``q n(s)`` when not, with ``n(s)``
+    the number of admissible moves. Summed over ``d``, the mass leaving ``s`` in an admissible
+    direction ``d'`` is ``scaled[s] + coef[2, s] src[d', s]`` with
+    ``scaled[s] = sum_d src[d, s] q / Z[d, s]``, computed once per cell into the (R, C)
+    scratch: ``coef`` (3, R, C) holds ``q / Z`` for admissible and for inadmissible ``d`` and
+    ``g / Z`` (0 where ``Z = 0``). ``stay`` (K,) lists the flat indices of the (d, r, c) with
+    ``Z = 0`` on free cells, which keep their mass.
+    """
+    n_dir, rows, cols = src.shape
+    n_cells = rows * cols
+    s = src.ravel()
+    o = dst.ravel()
+    sc = scaled.ravel()
+    m = admissible.ravel()
+    turn_a = coef[0].ravel()
+    turn_b = coef[1].ravel()
+    keep = coef[2].ravel()
+    for k in range(n_cells):
+        cell = np.uint64(k)
+        a = turn_a[cell]
+        b = turn_b[cell]
+        acc = 0.0
+        for d in range(N_DIRECTIONS):
+            i = np.uint64(d * n_cells + k)
+            acc += s[i] * (a if m[i] else b)
+        sc[cell] = acc
+    total = 0.0
+    for d in range(n_dir):
+        # In flat cell indices a move is a constant offset. A destination whose source wraps
+        # around a row end reads a first- or last-column source moving further out: that move
+        # is inadmissible, so the destination receives 0 as it must.
+        offset = _DR[d] * cols + _DC[d]
+        lo = max(0, offset)
+        hi = min(n_cells, n_cells + offset)
+        plane = d * n_cells
+        for j in range(lo):
+            o[np.uint64(plane + j)] = 0.0
+        for j in range(hi, n_cells):
+            o[np.uint64(plane + j)] = 0.0
+        for j in range(lo, hi):
+            cell = np.uint64(j - offset)
+            i = np.uint64(plane + j - offset)
+            # g < 0 when P_c < q: clip the rounding error of the cancellation at 0.
+            v = max(sc[cell] + keep[cell] * s[i], 0.0) if m[i] else 0.0
+            o[np.uint64(plane + j)] = v
+            total += v
+    for k in range(stay.size):
+        i = np.uint64(stay[k])
+        o[i] += s[i]
+        total += s[i]
+    return total
+
+
+@njit(cache=True)
+def _predict_batch(
+    belief: np.ndarray,
+    out: np.ndarray,
+    n_sub: int,
+    tmp: np.ndarray,
+    scaled: np.ndarray,
+    admissible: np.ndarray,
+    coef: np.ndarray,
+    stay: np.ndarray,
+    floor: float,
+) -> int:
+    """``n_sub >= 1`` sub-steps of each (8, R, C) item of ``belief`` (B, 8, R, C) into ``out``.
+
+    Each sub-step is normalized and floored. Sub-steps alternate between ``out`` and the
+    (8, R, C) scratch ``tmp`` so that the last one lands in ``out``. Returns the number of
+    items that held no positive finite mass on free cells.
+    """
+    n_bad = 0
+    for b in range(belief.shape[0]):
+        src = belief[b]
+        for k in range(n_sub):
+            dst = out[b] if (n_sub - 1 - k) % 2 == 0 else tmp
+            total = _substep(src, dst, scaled, admissible, coef, stay)
+            if not (total > 0.0 and total < math.inf):
+                n_bad += 1
+                break
+            _normalize(dst.ravel(), total, floor)
+            src = dst
+    return n_bad
+
+
+@njit(cache=True)
+def _predict_stack(
+    out: np.ndarray,
+    n_sub: int,
+    tmp: np.ndarray,
+    scaled: np.ndarray,
+    admissible: np.ndarray,
+    coef: np.ndarray,
+    stay: np.ndarray,
+    floor: float,
+) -> int:
+    """Fill ``out[k + 1] = predict(out[k])`` for the (n+1, B, 8, R, C) ``out``; returns bad items."""
+    n_bad = 0
+    for k in range(out.shape[0] - 1):
+        n_bad += _predict_batch(out[k], out[k + 1], n_sub, tmp, scaled, admissible, coef, stay, floor)
+    return n_bad
+
+
+@njit(cache=True, fastmath=_FAST)
+def _update_batch(
+    belief: np.ndarray,
+    likelihood: np.ndarray,
+    out: np.ndarray,
+    uniform: np.ndarray,
+    floor: float,
+    recovered: np.ndarray,
+) -> int:
+    """Posterior of each item of ``belief`` (B, 8, R, C) under ``likelihood`` (1 or B, R, C).
+
+    Writes ``out`` (which may be ``belief``) and the (B,) flags ``recovered``. Returns -1 when
+    a likelihood entry is negative (nothing is written), else the number of recovered items.
+    """
+    n_cells = likelihood.shape[1] * likelihood.shape[2]
+    flat = likelihood.ravel()
+    n_negative = 0.0
+    for k in range(flat.size):
+        n_negative += 1.0 if flat[np.uint64(k)] < 0.0 else 0.0
+    if n_negative > 0.0:
+        return -1
+    n_recovered = 0
+    for b in range(belief.shape[0]):
+        lik = likelihood[b if likelihood.shape[0] > 1 else 0].ravel()
+        x = belief[b].ravel()
+        o = out[b].ravel()
+        total = 0.0
+        for d in range(N_DIRECTIONS):
+            for k in range(n_cells):
+                total += lik[np.uint64(k)] * x[np.uint64(d * n_cells + k)]
+        recovered[b] = not (total > 0.0 and total < math.inf)
+        if not recovered[b]:
+            scale = 1.0 / total
+            kept = 0.0
+            below = 0.0
+            for d in range(N_DIRECTIONS):
+                for k in range(n_cells):
+                    i = np.uint64(d * n_cells + k)
+                    v = lik[np.uint64(k)] * x[i] * scale
+                    o[i] = v
+                    kept += v
+                    below += v if v < floor else 0.0
+            _drop_below_floor(o, kept - below, below, floor)
+            continue
+        n_recovered += 1
+        total = 0.0
+        for k in range(x.size):
+            total += x[np.uint64(k)]
+        if total > 0.0 and total < math.inf:
+            o[:] = x
+            _normalize(o, total, floor)
+        else:
+            o[:] = uniform.ravel()
+    return n_recovered
+
+
+@njit(cache=True, fastmath=_FAST)
+def _marginal(belief: np.ndarray, out: np.ndarray) -> None:
+    """Sum the flat (B * 8 * n) ``belief`` over directions into the flat (B * n) ``out``."""
+    n_cells = out.size // (belief.size // out.size // N_DIRECTIONS)
+    for b in range(out.size // n_cells):
+        for k in range(n_cells):
+            acc = 0.0
+            for d in range(N_DIRECTIONS):
+                acc += belief[np.uint64((b * N_DIRECTIONS + d) * n_cells + k)]
+            out[np.uint64(b * n_cells + k)] = acc
+
+
+class BeliefFilter:
+    """The Bayes filter of the target belief on one map: motion model, update and priors.
+
+    Built once per map; the normalization of the motion model is precomputed. Beliefs are
+    float64 C-contiguous ``(8, rows, cols)`` arrays or ``(B, 8, rows, cols)`` batches; see
+    the module docstring for the model.
+
+    Args:
+        admissible: (8, rows, cols) bool, move ``d`` from cell ``(r, c)`` lands on a free cell
+            of the grid (:meth:`City.moves_admissible <tracking_env.city.City.moves_admissible>`).
+        p_continue: P_c, the probability of keeping the last direction, in [0, 1].
+        substeps: cell moves per env step, >= 1.
+        floor: entries below this are set to 0, >= 0.
+        free: (rows, cols) bool free cells; by default the cells that start or end an
+            admissible move (a free cell with no free neighbour then counts as a building).
+        prior_cell: (row, col) of the point prior :meth:`prior` returns; ``None``: uniform.
+
+    Raises:
+        ValueError: inconsistent shapes, an admissible move leaving the grid or touching a
+            cell ``free`` marks as a building, a parameter out of range, or a point prior
+            outside the grid or on a building cell.
+    """
+
+    def __init__(
+        self,
+        admissible: np.ndarray,
+        p_continue: float = 0.9,
+        substeps: int = 1,
+        floor: float = 1e-12,
+        free: np.ndarray | None = None,
+        prior_cell: tuple[int, int] | None = None,
+    ) -> None:
+        adm = np.asarray(admissible)
+        if adm.ndim != 3 or adm.shape[0] != N_DIRECTIONS or adm.dtype != bool:
+            raise ValueError(f"admissible must be a (8, rows, cols) bool array, got {adm.dtype} {adm.shape}")
+        if not 0.0 <= p_continue <= 1.0:
+            raise ValueError(f"p_continue={p_continue!r} must lie in [0, 1]")
+        if int(substeps) != substeps or substeps < 1:
+            raise ValueError(f"substeps={substeps!r} must be an integer >= 1")
+        if not 0.0 <= floor < math.inf:
+            raise ValueError(f"floor={floor!r} must be a finite number >= 0")
+        rows, cols = adm.shape[1:]
+        dest = np.zeros_like(adm)
+        for d, (dr, dc) in enumerate(DIRECTIONS):
+            src_r = slice(max(0, -dr), rows - max(0, dr))
+            src_c = slice(max(0, -dc), cols - max(0, dc))
+            if adm[d].sum() != adm[d, src_r, src_c].sum():
+                raise ValueError(f"an admissible move in direction {d} leaves the grid")
+            dest[d, max(0, dr) : rows - max(0, -dr), max(0, dc) : cols - max(0, -dc)] = adm[d, src_r, src_c]
+        if free is None:
+            free_mask = adm.any(axis=0) | dest.any(axis=0)
+        else:
+            free_mask = np.asarray(free, dtype=bool)
+            if free_mask.shape != (rows, cols):
+                raise ValueError(f"free has shape {free_mask.shape}, expected {(rows, cols)}")
+            if (adm & ~free_mask).any() or (dest & ~free_mask).any():
+                raise ValueError("an admissible move starts or ends on a cell that free marks as a building")
+        if not free_mask.any():
+            raise ValueError("the map has no free cell")
+
+        self._admissible = np.ascontiguousarray(adm)
+        self._free = free_mask.copy()
+        self._p_continue = float(p_continue)
+        self._substeps = int(substeps)
+        self._floor = float(floor)
+        q = (1.0 - self._p_continue) / (N_DIRECTIONS - 1)
+        g = self._p_continue - q
+        n_moves = adm.sum(axis=0).astype(np.float64)
+        z_adm = np.where(n_moves > 0, q * (n_moves - 1) + self._p_continue, 0.0)
+        z_not = q * n_moves
+        coef = np.zeros((3, rows, cols))
+        np.divide(q, z_adm, out=coef[0], where=z_adm > 0.0)
+        np.divide(q, z_not, out=coef[1], where=z_not > 0.0)
+        np.divide(g, z_adm, out=coef[2], where=z_adm > 0.0)
+        # A cell with one admissible move sends it everything: writing the forward weight
+        # P_c / Z = 1 whole avoids the cancellation of q / Z against g / Z when P_c << q.
+        single = (n_moves == 1) & (z_adm > 0.0)
+        coef[0][single] = 0.0
+        coef[2][single] = 1.0
+        self._coef = coef
+        moving = np.where(adm, z_adm[None] > 0.0, z_not[None] > 0.0)
+        self._stay = np.flatnonzero(~moving & free_mask[None]).astype(np.int64)
+
+        uniform = np.where(free_mask, 1.0 / (N_DIRECTIONS * free_mask.sum()), 0.0)
+        self._uniform = np.ascontiguousarray(np.broadcast_to(uniform, (N_DIRECTIONS, rows, cols)))
+        self._tmp = np.zeros((N_DIRECTIONS, rows, cols))
+        self._scaled = np.zeros((rows, cols))
+        self._flag = np.zeros(1, dtype=bool)
+        self._prior_cell: tuple[int, int] | None = None
+        if prior_cell is not None:
+            self.point(*prior_cell)
+            self._prior_cell = (int(prior_cell[0]), int(prior_cell[1]))
+
+    @classmethod
+    def from_config(cls, config: Config, city: City) -> BeliefFilter:
+        """The filter of ``config.belief`` on ``city``, with the configured prior.
+
+        Raises:
+            ValueError: the point prior ``config.belief.prior_point`` (north, east m) lies
+                outside the grid or on a building cell.
+        """
+        prior_cell = None
+        if config.belief.prior == "point":
+            north, east = config.belief.prior_point[0]
+            prior_cell = _cell_of(city.grid, north, east)
+        return cls(
+            city.moves_admissible(),
+            p_continue=config.belief.p_continue,
+            substeps=config.belief_substeps,
+            floor=config.belief.floor,
+            free=city.free,
+            prior_cell=prior_cell,
+        )
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        """(8, rows, cols): the shape of one belief."""
+        return self._tmp.shape  # type: ignore[return-value]
+
+    @property
+    def free(self) -> np.ndarray:
+        """(rows, cols) bool free cells (a copy)."""
+        return self._free.copy()
+
+    @property
+    def p_continue(self) -> float:
+        """P_c: probability that the target keeps its last direction."""
+        return self._p_continue
+
+    @property
+    def substeps(self) -> int:
+        """Cell moves per env step."""
+        return self._substeps
+
+    @property
+    def floor(self) -> float:
+        """Entries below this are set to 0 after every sub-step and update."""
+        return self._floor
+
+    def uniform(self) -> np.ndarray:
+        """(8, rows, cols) belief uniform over free cells, split evenly over the 8 directions."""
+        return self._uniform.copy()
+
+    def point(self, row: int, col: int) -> np.ndarray:
+        """(8, rows, cols) belief certain of cell ``(row, col)`` (row north, col east), 1/8 per direction.
+
+        Raises:
+            ValueError: the cell is outside the grid or a building cell.
+        """
+        rows, cols = self._free.shape
+        if not (0 <= row < rows and 0 <= col < cols):
+            raise ValueError(f"point prior cell (row {row}, col {col}) is outside the {rows} x {cols} grid")
+        if not self._free[row, col]:
+            raise ValueError(
+                f"point prior cell (row {row}, col {col}) is a building cell: the target can only be on a free cell"
+            )
+        belief = np.zeros(self.shape)
+        belief[:, row, col] = 1.0 / N_DIRECTIONS
+        return belief
+
+    def prior(self) -> np.ndarray:
+        """(8, rows, cols) initial belief: the point prior if one was given, else uniform."""
+        if self._prior_cell is None:
+            return self.uniform()
+        return self.point(*self._prior_cell)
+
+    def marginal(self, belief: np.ndarray) -> np.ndarray:
+        """(rows, cols) cell probabilities of an (8, rows, cols) belief; (B, rows, cols) for a batch."""
+        x = np.ascontiguousarray(belief, dtype=np.float64)
+        if x.shape[-3:] != self.shape or x.ndim > 4:
+            raise ValueError(f"belief has shape {x.shape}, expected {self.shape} or (B, *{self.shape})")
+        out = np.empty(x.shape[:-3] + x.shape[-2:])
+        _marginal(x.reshape(-1), out.reshape(-1))
+        return out
+
+    def predict(self, belief: np.ndarray, steps: int = 1, out: np.ndarray | None = None) -> np.ndarray:
+        """The belief ``steps`` env steps (``steps * substeps`` cell moves) later, without measurement.
+
+        Args:
+            belief: (8, rows, cols) or (B, 8, rows, cols) float64, C-contiguous.
+            steps: env steps, >= 0 (0 returns a copy).
+            out: optional float64 C-contiguous array of the belief's shape to write into; it
+                must not overlap ``belief``.
+
+        Returns:
+            ``out`` (a new array when not given), each item summing to 1.
+
+        Raises:
+            ValueError: bad shapes or ``out``, or an item with no positive finite mass on free cells.
+        """
+        b4 = self._as_batch(belief)
+        out = self._check_out(out, belief.shape, belief)
+        if steps < 0:
+            raise ValueError(f"steps={steps!r} must be >= 0")
+        if steps == 0:
+            out[...] = belief
+            return out
+        n_bad = _predict_batch(
+            b4,
+            out.reshape(b4.shape),
+            steps * self._substeps,
+            self._tmp,
+            self._scaled,
+            self._admissible,
+            self._coef,
+            self._stay,
+            self._floor,
+        )
+        if n_bad:
+            raise ValueError("cannot predict a belief with no positive finite mass on free cells")
+        return out
+
+    def predict_many(self, belief: np.ndarray, n: int, out: np.ndarray | None = None) -> np.ndarray:
+        """The stack ``[b, predict(b), ..., predict^n(b)]`` (env steps), shape (n+1, *belief.shape).
+
+        Args:
+            belief: (8, rows, cols) or (B, 8, rows, cols) float64, C-contiguous.
+            n: env steps ahead, >= 0.
+            out: optional float64 C-contiguous (n+1, *belief.shape) array not overlapping ``belief``.
+
+        Raises:
+            ValueError: as :meth:`predict`.
+        """
+        b4 = self._as_batch(belief)
+        if n < 0:
+            raise ValueError(f"n={n!r} must be >= 0")
+        out = self._check_out(out, (n + 1, *belief.shape), belief)
+        out5 = out.reshape((n + 1, *b4.shape))
+        out5[0] = b4
+        n_bad = _predict_stack(
+            out5,
+            self._substeps,
+            self._tmp,
+            self._scaled,
+            self._admissible,
+            self._coef,
+            self._stay,
+            self._floor,
+        )
+        if n_bad:
+            raise ValueError("cannot predict a belief with no positive finite mass on free cells")
+        return out
+
+    def update(
+        self, belief: np.ndarray, likelihood: np.ndarray, out: np.ndarray | None = None
+    ) -> tuple[np.ndarray, bool | np.ndarray]:
+        """The posterior ``likelihood * belief`` normalized, with recovery (see the module docstring).
+
+        Args:
+            belief: (8, rows, cols) or (B, 8, rows, cols) float64 C-contiguous predicted belief.
+            likelihood: (rows, cols) likelihood of the measurements per cell, >= 0 (any
+                scale); for a batch, (rows, cols) shared by all items or (B, rows, cols).
+            out: optional float64 C-contiguous array of the belief's shape; may be ``belief``
+                itself (in place) but must not overlap it otherwise.
+
+        Returns:
+            (posterior, recovered): ``recovered`` is True when the likelihood ruled every
+            cell out and the fallback was used; a (B,) bool array for a batch.
+
+        Raises:
+            ValueError: bad shapes, or a negative likelihood entry.
+        """
+        b4 = self._as_batch(belief)
+        if out is not belief:
+            out = self._check_out(out, belief.shape, belief)
+        lik = np.ascontiguousarray(likelihood, dtype=np.float64)
+        grid_shape = self.shape[1:]
+        if lik.shape == grid_shape:
+            lik = lik.reshape(1, *grid_shape)
+        elif belief.ndim != 4 or lik.shape != (b4.shape[0], *grid_shape):
+            raise ValueError(f"likelihood has shape {lik.shape}, expected {grid_shape}")
+        flags = self._flag if belief.ndim == 3 else np.zeros(b4.shape[0], dtype=bool)
+        status = _update_batch(b4, lik, out.reshape(b4.shape), self._uniform, self._floor, flags)
+        if status < 0:
+            raise ValueError("the likelihood has a negative entry: likelihoods must be >= 0")
+        if belief.ndim == 3:
+            return out, bool(status)
+        return out, flags
+
+    def _as_batch(self, belief: np.ndarray) -> np.ndarray:
+        """(B, 8, rows, cols) view of a belief of one or B items."""
+        if not isinstance(belief, np.ndarray) or belief.dtype != np.float64 or not belief.flags.c_contiguous:
+            raise ValueError("a belief must be a float64 C-contiguous numpy array")
+        if belief.shape == self.shape:
+            return belief.reshape(1, *self.shape)
+        if belief.ndim == 4 and belief.shape[1:] == self.shape:
+            return belief
+        raise ValueError(f"belief has shape {belief.shape}, expected {self.shape} or (B, *{self.shape})")
+
+    @staticmethod
+    def _check_out(out: np.ndarray | None, shape: tuple[int, ...], belief: np.ndarray) -> np.ndarray:
+        """``out`` checked against ``shape`` and for overlap with ``belief``, or a new array."""
+        if out is None:
+            return np.empty(shape)
+        if (
+            not isinstance(out, np.ndarray)
+            or out.shape != shape
+            or out.dtype != np.float64
+            or not out.flags.c_contiguous
+        ):
+            raise ValueError(f"out must be a float64 C-contiguous array of shape {shape}")
+        if np.may_share_memory(out, belief):
+            raise ValueError("out must not overlap the belief")
+        return out
+
+
+def _cell_of(grid: Grid, north: float, east: float) -> tuple[int, int]:
+    """(row, col) of the cell holding (north, east) metres.
+
+    Raises:
+        ValueError: the point lies outside the grid.
+    """
+    r, c = grid.cell_of(north, east)
+    row, col = int(r), int(c)
+    if not grid.inside(row, col):
+        raise ValueError(f"point prior (north {north} m, east {east} m) lies outside the grid")
+    return row, col

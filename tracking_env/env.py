@@ -1,0 +1,498 @@
+"""Urban tracking: UAVs and UGVs search for and follow a ground target among buildings.
+
+This module's :class:`UrbanTrackingEnv` docstring is the environment's documentation page.
+"""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Mapping
+from typing import Any, ClassVar
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+
+from tracking_env.config import Config, make_config
+from tracking_env.grid import add_window, multiply_window
+from tracking_env.world import StepEvents, Streams, TeamKnowledge, World, WorldState
+
+#: Names of the ``map`` observation channels, in order.
+MAP_CHANNELS: tuple[str, ...] = (
+    "belief",
+    "belief_peak",
+    "heights",
+    "own_position",
+    "uav_teammates",
+    "ugv_teammates",
+    "own_pd",
+    "team_pd",
+)
+#: Names of the ``vector`` observation entries, in order.
+VECTOR_FIELDS: tuple[str, ...] = (
+    "north",
+    "east",
+    "cos_heading",
+    "sin_heading",
+    "speed",
+    "roll",
+    "is_uav",
+    "is_ugv",
+    "time",
+    "team_detected",
+    "own_detected",
+)
+#: Normalized positions are clipped to ±this many grid half-extents.
+POSITION_CLIP = 4.0
+
+
+class UrbanTrackingEnv(ParallelEnv):
+    """Cooperative search and tracking of a moving ground target by UAVs and UGVs in a city.
+
+    ## Description
+
+    A team of fixed-wing UAVs (constant speed and altitude, roll-angle commands) and ground
+    vehicles (UGVs, on the streets) searches a 245 m x 245 m city block grid for a moving ground
+    target, then keeps it in view. Buildings are prisms that occlude the cameras' line of sight.
+    The team shares a Bayesian belief of the target's cell: a second-order occupancy grid that
+    is predicted with a motion model and updated with every camera's detection or miss. This is
+    the setting of "Probabilistic Path Planning for Cooperative Target Tracking Using Aerial and
+    Ground Vehicles"; with no arguments the environment is the paper's Figs. 6-8 scenario.
+
+    ## Agents
+
+    ``uav_0 … uav_{n-1}, ugv_0 … ugv_{m-1}``: ``n_uav`` and ``n_ugv`` from 0 to 8 each, at least
+    one vehicle. All agents act at once (parallel API) every ``dt_s`` = 2 s.
+
+    ## Action space
+
+    | agent | space | meaning |
+    | --- | --- | --- |
+    | UAV | Discrete(len(roll_angles_deg)) = Discrete(5) | roll angle index into (-30, -15, 0, 15, 30) deg, held for the step |
+    | UGV | Discrete(5) (Discrete(9) with ``ugv.connectivity=8``) | 0 stay, 1 N, 2 E, 3 S, 4 W (5 NE, 6 SE, 7 SW, 8 NW) |
+
+    A UGV move that would enter a building (or leave the area) is masked in ``action_mask``; if
+    sent anyway the UGV stays in place and ``info["blocked"]`` is True. Actions outside the
+    space, of a wrong type, for unknown or finished agents, or missing for a live agent raise a
+    ``ValueError`` naming the agent; a rejected step changes nothing.
+
+    ## Observation space
+
+    Every agent has the same space (parameter sharing works out of the box; the space object is
+    shared), a ``Dict``:
+
+    ``map``: Box(0, 1, (8, 49, 49), float32), rows north, columns east:
+
+    | channel | meaning |
+    | --- | --- |
+    | 0 belief | posterior probability of the target's cell (sums to 1) |
+    | 1 belief_peak | belief divided by its maximum |
+    | 2 heights | building height / UAV altitude, clipped to 1 |
+    | 3 own_position | 1 at the agent's own cell |
+    | 4 uav_teammates | 1 at cells holding another UAV |
+    | 5 ugv_teammates | 1 at cells holding another UGV |
+    | 6 own_pd | the agent's probability of detection of a target in each cell (occlusion included) |
+    | 7 team_pd | the other vehicles' joint probability of detection, 1 - Π(1 - P_D) |
+
+    ``vector``: Box(-4, 4, (11,), float32): north and east / grid half-extent (clipped to ±4),
+    cos and sin of the heading, speed / top speed, roll / largest roll (0 for UGVs), is_uav,
+    is_ugv, elapsed fraction of the episode, team detected the target last step, own detection.
+
+    ``action_mask``: Box(0, 1, (A,), int8), 1 for the agent's legal actions, A its action count.
+    With the default action sets every agent has A = 5 and so one shared observation space; if
+    the roll-angle set or the UGV connectivity makes the counts differ, the spaces differ only
+    in the mask's length.
+
+    ``state()``: Box(-4, 4, (2 + 6 N + 49·49,), float32): the true target's normalized position,
+    every vehicle's (north, east, cos, sin, speed, roll) normalized, and the belief.
+
+    ## Rewards
+
+    Shared by the team. ``reward="joint_pd"`` (default): the joint probability of detection of the
+    team at its new poses under the predicted belief, Σ_x (1 - Π_i (1 - P_D,i(x))) b(x) (paper
+    Eqs. 10-11), in [0, 1]. ``reward="detection"``: 1 when at least one camera drew a detection.
+
+    ## Starting state
+
+    Vehicles start where the scenario fixes them (fig6, fig10: at the origin) or at random uniform
+    legal poses; ``reset(options={"starts": {"ugv_0": (north, east), "uav_0": (north, east,
+    heading_deg)}})`` places them (other option keys are ignored, as PettingZoo's API expects). The target starts per its motion model; the belief starts from
+    the scenario's prior and takes a first measurement at t = 0.
+
+    ## Episode end
+
+    Truncation after ``duration_s / dt_s`` steps (1000 s = 500 steps by default; 300 s for fig6),
+    or after ``max_cycles`` steps when given. Termination when a UGV comes within
+    ``capture_radius_m`` of the target (off by default, 0).
+
+    ## Infos
+
+    Per agent, each step: ``time_s``, ``target_position`` (north, east m; the truth, for metrics
+    only), ``observed`` (some camera has the target in its footprint with a clear line of sight),
+    ``observed_by``, ``detected``, ``p_detect`` (P_D at the true target) and ``expected_pd`` (own
+    P_D under the belief, Eq. 5) as dicts over agents, ``joint_pd``,
+    ``first_detection_s`` (None before it), ``blocked`` (own masked move), ``belief_recovered``.
+
+    ## Arguments
+
+    ``parallel_env(scenario="fig6", config=None, render_mode=None, max_cycles=None, **overrides)``:
+    ``scenario`` names a preset of :data:`tracking_env.config.SCENARIOS` (fig6, fig9, fig10, fig12,
+    fig13, fig14) or None for the plain defaults; ``config`` a :class:`~tracking_env.config.Config`
+    (or its dict) used instead; ``overrides`` any config field, root (``n_uav=2``) or section
+    (``target={"motion": "evasive"}``); ``render_mode`` None, "rgb_array" or "human".
+
+    ## Usage
+
+    >>> import tracking_env
+    >>> env = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2)
+    >>> observations, infos = env.reset(seed=0)
+    >>> actions = {a: env.action_space(a).sample(observations[a]["action_mask"]) for a in env.agents}
+    >>> observations, rewards, terminations, truncations, infos = env.step(actions)
+
+    ## Version history
+
+    * v0: first release.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "name": "urban_tracking_v0",
+        "render_modes": ["human", "rgb_array"],
+        "render_fps": 10,
+        "is_parallelizable": True,
+    }
+
+    def __init__(
+        self,
+        scenario: str | None = "fig6",
+        config: Config | Mapping[str, Any] | None = None,
+        render_mode: str | None = None,
+        max_cycles: int | None = None,
+        **overrides: Any,
+    ) -> None:
+        if config is None:
+            config = make_config(scenario, **overrides)
+        else:
+            config = config if isinstance(config, Config) else Config.from_dict(config)
+            config = config.replace(**overrides) if overrides else config
+        if max_cycles is not None:
+            if isinstance(max_cycles, bool) or not isinstance(max_cycles, int) or max_cycles < 1:
+                raise ValueError(f"max_cycles={max_cycles!r} is not allowed: expected an integer >= 1")
+            config = config.replace(duration_s=max_cycles * config.dt_s)
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(
+                f"render_mode={render_mode!r} is not allowed: expected one of {[None, 'human', 'rgb_array']}"
+            )
+        self.config = config
+        self.render_mode = render_mode
+        self.world = World.from_config(config)
+        self.metadata = {**type(self).metadata, "render_fps": config.render.fps}
+        self.possible_agents = list(config.agent_names)
+        self.agents: list[str] = []
+        self._index = {agent: i for i, agent in enumerate(self.possible_agents)}
+        self._n_actions = {
+            agent: self.world.dynamics[kind].n_actions
+            for agent, kind in zip(self.possible_agents, self.world.kinds, strict=True)
+        }
+        self._action_spaces = {agent: spaces.Discrete(n) for agent, n in self._n_actions.items()}
+        grid = self.world.city.grid
+        map_space = spaces.Box(0.0, 1.0, (len(MAP_CHANNELS), *grid.shape), np.float32)
+        vector_space = spaces.Box(-POSITION_CLIP, POSITION_CLIP, (len(VECTOR_FIELDS),), np.float32)
+        by_size = {
+            n: spaces.Dict(
+                {"map": map_space, "vector": vector_space, "action_mask": spaces.Box(0, 1, (n,), np.int8)}
+            )
+            for n in sorted(set(self._n_actions.values()))
+        }
+        self._observation_spaces = {agent: by_size[n] for agent, n in self._n_actions.items()}
+        n_state = 2 + 6 * len(self.possible_agents) + grid.n_cells
+        self.state_space = spaces.Box(-POSITION_CLIP, POSITION_CLIP, (n_state,), np.float32)
+        self._heights = np.clip(self.world.city.heights_m / config.uav.altitude_m, 0.0, 1.0).astype(
+            np.float32
+        )
+        self._seed_root = np.random.SeedSequence()
+        self._streams: Streams | None = None
+        self._state: WorldState | None = None
+        self._events: StepEvents | None = None
+        self._renderer: Any = None
+
+    # ------------------------------------------------------------------ spaces
+    def observation_space(self, agent: str) -> gymnasium.Space:
+        self._check_agent_name(agent)
+        return self._observation_spaces[agent]
+
+    def action_space(self, agent: str) -> gymnasium.Space:
+        self._check_agent_name(agent)
+        return self._action_spaces[agent]
+
+    def _check_agent_name(self, agent: str) -> None:
+        if agent not in self._index:
+            raise ValueError(f"unknown agent {agent!r}: the agents are {self.possible_agents}")
+
+    # ------------------------------------------------------------------ episode
+    def reset(
+        self, seed: int | None = None, options: Mapping[str, Any] | None = None
+    ) -> tuple[dict[str, dict[str, np.ndarray]], dict[str, dict[str, Any]]]:
+        if seed is not None:
+            self._seed_root = np.random.SeedSequence(seed)
+        starts = _parse_starts(options, self.possible_agents)
+        streams = Streams.from_seed(self._seed_root.spawn(1)[0])
+        state, events = self.world.reset(streams, starts)
+        self._streams, self._state, self._events = streams, state, events
+        self.agents = list(self.possible_agents)
+        if self._renderer is not None:
+            self._renderer.reset(state, events)
+        if self.render_mode == "human":
+            self.render()
+        return self._observations(), self._infos()
+
+    def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
+        if self._state is None or self._streams is None:
+            raise RuntimeError("call reset() before step()")
+        if not self.agents:
+            raise RuntimeError("the episode has ended: call reset() before step()")
+        action_list = self._checked_actions(actions)
+        state, events = self.world.step(self._state, action_list, self._streams)
+        self._state, self._events = state, events
+        reward = events.joint_pd if self.config.reward == "joint_pd" else float(events.detected.any())
+        captured = self._captured()
+        truncated = state.step >= self.config.max_steps and not captured
+        observations = self._observations()
+        infos = self._infos()
+        agents = self.agents
+        rewards = dict.fromkeys(agents, reward)
+        terminations = dict.fromkeys(agents, captured)
+        truncations = dict.fromkeys(agents, truncated)
+        if captured or truncated:
+            self.agents = []
+        if self._renderer is not None:
+            self._renderer.record(state, events)
+        if self.render_mode == "human":
+            self.render()
+        return observations, rewards, terminations, truncations, infos
+
+    def _checked_actions(self, actions: Mapping[str, Any]) -> list[int]:
+        if not isinstance(actions, Mapping):
+            raise ValueError(
+                f"actions must be a dict from agent name to action, got {type(actions).__name__}"
+            )
+        for agent in actions:
+            if agent not in self._index:
+                raise ValueError(f"action for unknown agent {agent!r}: the agents are {self.possible_agents}")
+            if agent not in self.agents:
+                raise ValueError(f"action for agent {agent!r}, which is no longer active")
+        missing = [agent for agent in self.agents if agent not in actions]
+        if missing:
+            raise ValueError(f"no action for active agent(s) {missing}: every active agent must act")
+        checked = []
+        for agent in self.possible_agents:
+            action = actions[agent]
+            if isinstance(action, np.ndarray) and action.shape == ():
+                action = action.item()
+            n = self._n_actions[agent]
+            if isinstance(action, bool) or not isinstance(action, numbers.Integral):
+                raise ValueError(
+                    f"action for {agent!r} must be an integer in [0, {n - 1}], got {action!r} of type {type(action).__name__}"
+                )
+            if not 0 <= action < n:
+                raise ValueError(f"action for {agent!r} must be an integer in [0, {n - 1}], got {action}")
+            checked.append(int(action))
+        return checked
+
+    def _captured(self) -> bool:
+        radius = self.config.capture_radius_m
+        if radius <= 0 or self._state is None:
+            return False
+        target = np.asarray(self._state.target.position)
+        for kind, vehicle in zip(self.world.kinds, self._state.vehicles, strict=True):
+            if (
+                kind == "ugv"
+                and np.hypot(*(np.asarray(self.world.dynamics[kind].position(vehicle)) - target)) <= radius
+            ):
+                return True
+        return False
+
+    # ------------------------------------------------------------------ views
+    def _observations(self) -> dict[str, dict[str, np.ndarray]]:
+        state, events = self._state, self._events
+        assert state is not None and events is not None
+        world = self.world
+        grid = world.city.grid
+        marginal = world.belief.marginal(state.belief)
+        shared = np.zeros((len(MAP_CHANNELS), *grid.shape), dtype=np.float32)
+        shared[0] = marginal
+        peak = float(marginal.max())
+        shared[1] = marginal / peak if peak > 0 else 0.0
+        shared[2] = self._heights
+        cells = []
+        for kind, vehicle in zip(world.kinds, state.vehicles, strict=True):
+            north, east = world.dynamics[kind].position(vehicle)
+            r, c = grid.cell_of(north, east)
+            cells.append((int(r), int(c)) if grid.inside(r, c) else None)
+        for cell, kind in zip(cells, world.kinds, strict=True):
+            if cell is not None:
+                shared[4 if kind == "uav" else 5][cell] = 1.0
+        team_detected = float(events.detected.any())
+        time_fraction = state.step / self.config.max_steps
+        observations = {}
+        for i, agent in enumerate(self.possible_agents):
+            if agent not in self.agents:
+                continue
+            kind = world.kinds[i]
+            obs_map = shared.copy()
+            if cells[i] is not None:
+                obs_map[3][cells[i]] = 1.0
+                if not any(
+                    cells[j] == cells[i] and world.kinds[j] == kind for j in range(len(cells)) if j != i
+                ):
+                    obs_map[4 if kind == "uav" else 5][cells[i]] = 0.0
+            own_pd = np.zeros(grid.shape)
+            add_window(own_pd, *events.windows[i])
+            obs_map[6] = own_pd
+            miss = np.ones(grid.shape)
+            for j, (r0, c0, pd) in enumerate(events.windows):
+                if j != i:
+                    multiply_window(miss, r0, c0, 1.0 - pd)
+            obs_map[7] = 1.0 - miss
+            mask = world.dynamics[kind].action_mask(state.vehicles[i]).astype(np.int8)
+            observations[agent] = {
+                "map": obs_map,
+                "vector": self._vector(
+                    kind, state.vehicles[i], time_fraction, team_detected, events.detected[i]
+                ),
+                "action_mask": mask,
+            }
+        return observations
+
+    def _vector(
+        self, kind: str, vehicle: np.ndarray, time_fraction: float, team_detected: float, own_detected: bool
+    ) -> np.ndarray:
+        north, east, heading, speed, roll = self._kinematics(kind, vehicle)
+        return np.array(
+            [
+                north,
+                east,
+                np.cos(heading),
+                np.sin(heading),
+                speed,
+                roll,
+                float(kind == "uav"),
+                float(kind == "ugv"),
+                time_fraction,
+                team_detected,
+                float(own_detected),
+            ],
+            dtype=np.float32,
+        )
+
+    def _kinematics(self, kind: str, vehicle: np.ndarray) -> tuple[float, float, float, float, float]:
+        """Normalized (north, east, heading rad, speed fraction, roll fraction) of a vehicle."""
+        hn, he = self.world.city.grid.half_extent_m
+        north, east = self.world.dynamics[kind].position(vehicle)
+        north = float(np.clip(north / hn, -POSITION_CLIP, POSITION_CLIP))
+        east = float(np.clip(east / he, -POSITION_CLIP, POSITION_CLIP))
+        if kind == "uav":
+            max_roll = max(abs(a) for a in self.config.uav.roll_angles_deg) or 1.0
+            return (
+                north,
+                east,
+                float(vehicle[3]),
+                float(vehicle[4] / self.config.uav.speed_mps),
+                float(np.degrees(vehicle[5]) / max_roll),
+            )
+        return north, east, float(vehicle[2]), float(vehicle[3] / self.config.ugv.speed_mps), 0.0
+
+    def _infos(self) -> dict[str, dict[str, Any]]:
+        state, events = self._state, self._events
+        assert state is not None and events is not None
+        agents = self.possible_agents
+        first = state.first_detection_step
+        shared = {
+            "time_s": state.step * self.config.dt_s,
+            "target_position": np.array(state.target.position, dtype=np.float64),
+            "observed": bool(events.observed.any()),
+            "observed_by": {a: bool(v) for a, v in zip(agents, events.observed, strict=True)},
+            "detected": {a: bool(v) for a, v in zip(agents, events.detected, strict=True)},
+            "p_detect": {a: float(v) for a, v in zip(agents, events.p_detect, strict=True)},
+            "expected_pd": {a: float(v) for a, v in zip(agents, events.expected_pd, strict=True)},
+            "joint_pd": events.joint_pd,
+            "first_detection_s": None if first < 0 else first * self.config.dt_s,
+            "belief_recovered": events.recovered,
+        }
+        return {
+            agent: {**shared, "blocked": bool(events.blocked[i])}
+            for i, agent in enumerate(agents)
+            if agent in self.agents
+        }
+
+    def state(self) -> np.ndarray:
+        if self._state is None:
+            raise RuntimeError("call reset() before state()")
+        hn, he = self.world.city.grid.half_extent_m
+        parts = [np.clip(np.asarray(self._state.target.position) / (hn, he), -POSITION_CLIP, POSITION_CLIP)]
+        for kind, vehicle in zip(self.world.kinds, self._state.vehicles, strict=True):
+            north, east, heading, speed, roll = self._kinematics(kind, vehicle)
+            parts.append(np.array([north, east, np.cos(heading), np.sin(heading), speed, roll]))
+        parts.append(self.world.belief.marginal(self._state.belief).ravel())
+        return np.concatenate(parts).astype(np.float32)
+
+    @property
+    def world_state(self) -> WorldState:
+        """The current :class:`~tracking_env.world.WorldState` (read-only view for planners and tools)."""
+        if self._state is None:
+            raise RuntimeError("call reset() first")
+        return self._state
+
+    def team_knowledge(self) -> TeamKnowledge:
+        """What the vehicles know now (their states and the shared belief, not the target): the
+        only view of the world that planners read."""
+        return self.world.knowledge(self.world_state)
+
+    @property
+    def last_events(self) -> StepEvents:
+        """The :class:`~tracking_env.world.StepEvents` of the last reset or step."""
+        if self._events is None:
+            raise RuntimeError("call reset() first")
+        return self._events
+
+    # ------------------------------------------------------------------ rendering
+    def render(self) -> np.ndarray | None:
+        if self.render_mode is None:
+            gymnasium.logger.warn(
+                "render() called without a render_mode; pass render_mode='rgb_array' or 'human'"
+            )
+            return None
+        if self._state is None or self._events is None:
+            raise RuntimeError("call reset() before render()")
+        if self._renderer is None:
+            from tracking_env.render import Renderer
+
+            self._renderer = Renderer(self.world, self.render_mode)
+            self._renderer.reset(self._state, self._events)
+        return self._renderer.render(self._state, self._events)
+
+    def close(self) -> None:
+        if self._renderer is not None:
+            self._renderer.close()
+            self._renderer = None
+
+
+def _parse_starts(options: Mapping[str, Any] | None, agents: list[str]) -> dict[str, tuple[float, ...]]:
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise ValueError(f"options must be a dict, got {type(options).__name__}")
+    starts = options.get("starts") or {}
+    if not isinstance(starts, Mapping):
+        raise ValueError("options['starts'] must map agent names to (north, east[, heading_deg])")
+    parsed = {}
+    for agent, pose in starts.items():
+        if agent not in agents:
+            raise ValueError(f"options['starts'] names unknown agent {agent!r}: the agents are {agents}")
+        values = tuple(np.asarray(pose, dtype=float).ravel())
+        if len(values) not in (2, 3) or not all(np.isfinite(values)):
+            raise ValueError(
+                f"start of {agent!r} must be (north, east) or (north, east, heading_deg), got {pose!r}"
+            )
+        parsed[agent] = values
+    return parsed

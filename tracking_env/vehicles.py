@@ -1,0 +1,341 @@
+"""Vehicle dynamics: the fixed-wing UAV and the street-bound UGV behind one protocol.
+
+Both vehicle types expose :class:`Dynamics`, so a planner can roll either one
+forward through a look-ahead tree without knowing which it holds. A state is a float64
+array whose columns :attr:`~Dynamics.STATE_FIELDS` names; every method takes one
+state ``(S,)`` or a batch ``(B, S)`` and works on the batch with numpy in one call.
+
+Frame and units: north and east in metres with the origin at the grid centre, altitude in
+metres, speeds in m/s, angles in radians. A heading is measured from north, clockwise
+positive (east is ``pi/2``), and is kept in ``(-pi, pi]``.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import ClassVar, Literal, Protocol, runtime_checkable
+
+import numpy as np
+import shapely
+
+from tracking_env.city import City
+from tracking_env.config import Config
+
+
+def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
+    """Angles (rad) wrapped into ``(-pi, pi]``, same shape as ``angle``."""
+    return math.pi - np.mod(math.pi - np.asarray(angle, dtype=np.float64), 2.0 * math.pi)
+
+
+@runtime_checkable
+class Dynamics(Protocol):
+    """What a planner or the environment needs to roll a vehicle forward.
+
+    ``STATE_FIELDS`` names the state columns (north and east always come first).
+    ``make_state`` builds the state of a vehicle at rest (for the UAV: in level flight) at a
+    pose. ``step`` advances one state ``(S,)`` by an integer action, or a batch ``(B, S)`` by
+    ``(B,)`` actions (a scalar action applies to every row), over ``dt`` seconds.
+    ``action_mask`` is ``(n_actions,)`` bool for one state and ``(B, n_actions)`` for a
+    batch, for a step of ``dt`` seconds (default: the config's ``dt_s``). ``sample_start``
+    draws a random legal start state from ``rng``. ``position`` is the horizontal position:
+    ``(2,)`` (north, east) metres, or ``(B, 2)``.
+    """
+
+    STATE_FIELDS: ClassVar[tuple[str, ...]]
+
+    @property
+    def n_actions(self) -> int: ...
+
+    def make_state(self, north: float, east: float, heading: float = 0.0) -> np.ndarray: ...
+
+    def step(self, state: np.ndarray, action: int | np.ndarray, dt: float) -> np.ndarray: ...
+
+    def action_mask(self, state: np.ndarray, dt: float | None = None) -> np.ndarray: ...
+
+    def sample_start(self, rng: np.random.Generator, city: City | None = None) -> np.ndarray: ...
+
+    def position(self, state: np.ndarray) -> np.ndarray: ...
+
+
+def _as_batch(state: np.ndarray, width: int) -> tuple[np.ndarray, bool]:
+    """``(B, width)`` float64 rows of ``state`` and whether it was a single ``(width,)`` state."""
+    arr = np.asarray(state, dtype=np.float64)
+    if arr.shape == (width,):
+        return arr.reshape(1, width), True
+    if arr.ndim == 2 and arr.shape[1] == width:
+        return arr, False
+    raise ValueError(f"state must have shape ({width},) or (B, {width}), got {arr.shape}")
+
+
+def _as_actions(action: int | np.ndarray, batch: int, n_actions: int) -> np.ndarray:
+    """``(batch,)`` int64 action indices, checked to lie in ``[0, n_actions)``."""
+    arr = np.asarray(action)
+    if not np.issubdtype(arr.dtype, np.integer):
+        raise TypeError(f"actions must be integers, got dtype {arr.dtype}")
+    if arr.ndim == 0:
+        arr = np.full(batch, int(arr), dtype=np.int64)
+    elif arr.shape != (batch,):
+        raise ValueError(f"actions must be a scalar or have shape ({batch},), got {arr.shape}")
+    if arr.size and (arr.min() < 0 or arr.max() >= n_actions):
+        raise ValueError(f"actions must lie in [0, {n_actions}), got {arr}")
+    return arr.astype(np.int64, copy=False)
+
+
+class UAVDynamics:
+    """Fixed-wing UAV in coordinated turns at constant airspeed and altitude.
+
+    State ``(6,)``: north (m), east (m), altitude (m), heading (rad, from north,
+    clockwise), airspeed (m/s), roll (rad). Action ``k`` selects ``roll_angles_rad[k]``,
+    held for the whole step; the state's roll becomes that angle. The equations are
+
+        dnorth/dt = V cos(psi),  deast/dt = V sin(psi),  dpsi/dt = g tan(phi) / V,
+
+    with V and altitude constant: the UAV cannot stop. With the roll held, the heading rate
+    omega is constant and the path is a circular arc of radius V / omega (a straight line
+    when phi = 0). :meth:`step` evaluates that arc in closed form,
+
+        dnorth = V dt cos(psi + omega dt / 2) sinc(omega dt / 2),
+        deast  = V dt sin(psi + omega dt / 2) sinc(omega dt / 2),
+
+    with sinc(x) = sin(x) / x, which is exact for any ``dt`` (where sub-stepped integration
+    would only approximate it) and has no division by a vanishing turn rate. Every action is
+    always legal, and the UAV may fly outside the grid area.
+    """
+
+    STATE_FIELDS: ClassVar[tuple[str, ...]] = ("north", "east", "altitude", "heading", "airspeed", "roll")
+
+    def __init__(self, config: Config, city: City) -> None:
+        self.config = config
+        self.city = city
+        self.gravity_mps2 = config.uav.gravity_mps2
+        #: ``(n_actions,)`` roll angle (rad) each action selects.
+        self.roll_angles_rad = np.radians(np.asarray(config.uav.roll_angles_deg, dtype=np.float64))
+        self._tan_roll = np.tan(self.roll_angles_rad)
+
+    @property
+    def n_actions(self) -> int:
+        """Number of roll angles to choose from."""
+        return len(self.roll_angles_rad)
+
+    def make_state(self, north: float, east: float, heading: float = 0.0) -> np.ndarray:
+        """``(6,)`` level flight at (north, east) m, ``heading`` rad, configured altitude and airspeed."""
+        uav = self.config.uav
+        return np.array(
+            [north, east, uav.altitude_m, float(wrap_angle(heading)), uav.speed_mps, 0.0], dtype=np.float64
+        )
+
+    def step(self, state: np.ndarray, action: int | np.ndarray, dt: float) -> np.ndarray:
+        """The state(s) after flying ``dt`` seconds at the selected roll angle(s).
+
+        Args:
+            state: ``(6,)`` or ``(B, 6)``; airspeed must be positive.
+            action: roll index, a scalar or ``(B,)`` integers in ``[0, n_actions)``.
+            dt: duration (s).
+
+        Returns:
+            A new array of the shape of ``state``.
+        """
+        rows, single = _as_batch(state, 6)
+        actions = _as_actions(action, len(rows), self.n_actions)
+        heading, speed = rows[:, 3], rows[:, 4]
+        turn = self.gravity_mps2 * self._tan_roll[actions] / speed * dt
+        mid = heading + 0.5 * turn
+        chord = speed * dt * np.sinc(turn / (2.0 * math.pi))
+        out = rows.copy()
+        out[:, 0] += chord * np.cos(mid)
+        out[:, 1] += chord * np.sin(mid)
+        out[:, 3] = wrap_angle(heading + turn)
+        out[:, 5] = self.roll_angles_rad[actions]
+        return out[0] if single else out
+
+    def action_mask(self, state: np.ndarray, dt: float | None = None) -> np.ndarray:
+        """All True: ``(n_actions,)`` for a state ``(6,)``, ``(B, n_actions)`` for a batch (any ``dt``)."""
+        rows, single = _as_batch(state, 6)
+        mask = np.ones((len(rows), self.n_actions), dtype=bool)
+        return mask[0] if single else mask
+
+    def sample_start(self, rng: np.random.Generator, city: City | None = None) -> np.ndarray:
+        """A ``(6,)`` start: position uniform over the grid area of ``city`` (default: this
+        dynamics' city), heading uniform in ``(-pi, pi]``, configured altitude and airspeed,
+        roll 0."""
+        half_n, half_e = (city or self.city).grid.half_extent_m
+        north = rng.uniform(-half_n, half_n)
+        east = rng.uniform(-half_e, half_e)
+        return self.make_state(north, east, rng.uniform(-math.pi, math.pi))
+
+    def position(self, state: np.ndarray) -> np.ndarray:
+        """(north, east) metres: ``(2,)`` for a state, ``(B, 2)`` for a batch."""
+        rows, single = _as_batch(state, 6)
+        return rows[0, :2].copy() if single else rows[:, :2].copy()
+
+
+#: UGV move directions as unit (north, east) vectors, indexed by action: stay, N, E, S, W,
+#: NE, SE, SW, NW.
+UGV_DIRECTIONS: np.ndarray = np.array(
+    [(0.0, 0.0), (1.0, 0.0), (0.0, 1.0), (-1.0, 0.0), (0.0, -1.0)]
+    + [(s * math.sqrt(0.5), t * math.sqrt(0.5)) for s, t in ((1, 1), (-1, 1), (-1, -1), (1, -1))],
+    dtype=np.float64,
+)
+UGV_ACTION_NAMES: tuple[str, ...] = ("stay", "N", "E", "S", "W", "NE", "SE", "SW", "NW")
+
+
+class UGVDynamics:
+    """Ground vehicle moving in straight steps through free space.
+
+    State ``(4,)``: north (m), east (m), heading (rad, from north, clockwise), speed (m/s,
+    that of the last step: the configured speed after a move, 0 after staying). Actions are
+    ``UGV_ACTION_NAMES[:n_actions]``: 0 stay, 1 N, 2 E, 3 S, 4 W, and with connectivity 8
+    also 5 NE, 6 SE, 7 SW, 8 NW. A move covers ``speed_mps * dt`` metres along its unit
+    direction (diagonals too). It is legal when the whole segment keeps ``clearance_m`` from
+    every building footprint (the same clearance region as :meth:`City.segment_free`) and
+    ends inside the grid area; staying is always legal. A blocked move sent anyway leaves the
+    vehicle where it is, with speed 0 and the heading unchanged.
+
+    A move's legality depends only on the position (and the step length), and the vehicle
+    lives on a lattice (its start plus multiples of the move vectors), so masks are cached
+    per instance, keyed by the position rounded to a micrometre and by ``dt``. Two positions
+    closer than that share a mask. The cache keeps at most ``max_cached_masks`` entries,
+    dropping the oldest first; cached masks are read-only arrays.
+    """
+
+    STATE_FIELDS: ClassVar[tuple[str, ...]] = ("north", "east", "heading", "speed")
+
+    def __init__(self, config: Config, city: City, max_cached_masks: int = 1 << 16) -> None:
+        self.config = config
+        self.city = city
+        self.speed_mps = config.ugv.speed_mps
+        self.clearance_m = config.ugv.clearance_m
+        if max_cached_masks < 1:
+            raise ValueError(f"max_cached_masks={max_cached_masks} must be at least 1")
+        self.max_cached_masks = max_cached_masks
+        n = 1 + config.ugv.connectivity
+        #: ``(n_actions, 2)`` unit (north, east) direction of each action (zero for stay).
+        self.directions = UGV_DIRECTIONS[:n]
+        #: ``(n_actions,)`` heading (rad) after each move (unused for stay).
+        self.move_headings = wrap_angle(np.arctan2(self.directions[:, 1], self.directions[:, 0]))
+        self._obstacle = self._clearance_region(city, self.clearance_m)
+        self._masks: dict[tuple[int, int, float], np.ndarray] = {}
+
+    @staticmethod
+    def _clearance_region(city: City, clearance_m: float) -> shapely.Geometry | None:
+        """The footprints grown by the clearance, prepared for fast tests; None without buildings."""
+        if not city.buildings:
+            return None
+        union = shapely.union_all([b.footprint for b in city.buildings])
+        grown = union.buffer(clearance_m) if clearance_m > 0 else union
+        shapely.prepare(grown)
+        return grown
+
+    @property
+    def n_actions(self) -> int:
+        """5 with connectivity 4, 9 with connectivity 8."""
+        return len(self.directions)
+
+    @property
+    def n_cached_masks(self) -> int:
+        """Number of masks held in the cache (at most ``max_cached_masks``)."""
+        return len(self._masks)
+
+    def make_state(self, north: float, east: float, heading: float = 0.0) -> np.ndarray:
+        """``(4,)`` at rest (speed 0) at (north, east) m facing ``heading`` rad; not checked for
+        free space (see :meth:`sample_start` for a legal random start)."""
+        return np.array([north, east, float(wrap_angle(heading)), 0.0], dtype=np.float64)
+
+    def step(self, state: np.ndarray, action: int | np.ndarray, dt: float) -> np.ndarray:
+        """The state(s) after one move (or a stay) lasting ``dt`` seconds.
+
+        Args:
+            state: ``(4,)`` or ``(B, 4)``.
+            action: a scalar or ``(B,)`` integers in ``[0, n_actions)``.
+            dt: duration (s); a move covers ``speed_mps * dt`` metres.
+
+        Returns:
+            A new array of the shape of ``state``; rows whose move is blocked keep their
+            position and heading and get speed 0.
+        """
+        rows, single = _as_batch(state, 4)
+        actions = _as_actions(action, len(rows), self.n_actions)
+        if single:
+            legal = self.action_mask(rows[0], dt)[actions]
+        else:
+            legal = np.stack(self._lookup(rows[:, :2], dt))[np.arange(len(rows)), actions]
+        moving = legal & (actions != 0)
+        out = rows.copy()
+        go = actions[moving]
+        out[moving, :2] += self.speed_mps * dt * self.directions[go]
+        out[moving, 2] = self.move_headings[go]
+        out[:, 3] = np.where(moving, self.speed_mps, 0.0)
+        return out[0] if single else out
+
+    def action_mask(self, state: np.ndarray, dt: float | None = None) -> np.ndarray:
+        """Legal actions: ``(n_actions,)`` bool for a state ``(4,)``, ``(B, n_actions)`` for a batch.
+
+        ``dt`` (s) sets the move length ``speed_mps * dt``; default: the config's ``dt_s``. The
+        single-state result is the cached read-only array.
+        """
+        step_s = self.config.dt_s if dt is None else dt
+        arr = np.asarray(state, dtype=np.float64)
+        if arr.shape == (4,):
+            key = (round(arr[0] * 1e6), round(arr[1] * 1e6), step_s)
+            mask = self._masks.get(key)
+            return mask if mask is not None else self._lookup(arr[None, :2], step_s)[0]
+        rows, _ = _as_batch(arr, 4)
+        return np.stack(self._lookup(rows[:, :2], step_s))
+
+    def _lookup(self, positions: np.ndarray, dt: float) -> list[np.ndarray]:
+        """The ``(n_actions,)`` masks at ``(M, 2)`` positions, from the cache or computed and stored."""
+        keys = [(n, e, dt) for n, e in np.round(positions * 1e6).astype(np.int64).tolist()]
+        found = [self._masks.get(key) for key in keys]
+        missing = [i for i, mask in enumerate(found) if mask is None]
+        if missing:
+            computed = self._compute_masks(positions[missing], dt)
+            for i, mask in zip(missing, computed, strict=True):
+                mask.flags.writeable = False
+                found[i] = mask
+                if len(self._masks) >= self.max_cached_masks:
+                    del self._masks[next(iter(self._masks))]
+                self._masks[keys[i]] = mask
+        return [mask for mask in found if mask is not None]
+
+    def _compute_masks(self, positions: np.ndarray, dt: float) -> np.ndarray:
+        """``(M, n_actions)`` legality of every move from ``(M, 2)`` positions, from the geometry."""
+        m = len(positions)
+        starts = np.broadcast_to(positions[:, None, :], (m, self.n_actions - 1, 2))
+        ends = starts + self.speed_mps * dt * self.directions[None, 1:]
+        legal = self.city.in_area(ends.reshape(-1, 2))
+        if self._obstacle is not None:
+            segments = shapely.linestrings(np.stack([starts, ends], axis=2).reshape(-1, 2, 2))
+            legal &= ~shapely.intersects(self._obstacle, segments)
+        return np.concatenate([np.ones((m, 1), dtype=bool), legal.reshape(m, -1)], axis=1)
+
+    def sample_start(self, rng: np.random.Generator, city: City | None = None) -> np.ndarray:
+        """A ``(4,)`` start: position uniform over the free space of ``city`` (default: this
+        dynamics' city) keeping ``clearance_m`` from buildings, by rejection sampling of
+        uniform points of the grid area; heading 0, speed 0.
+
+        Raises:
+            RuntimeError: no free point found in 100 batches of 64 draws.
+        """
+        city = city or self.city
+        half_n, half_e = city.grid.half_extent_m
+        for _ in range(100):
+            points = rng.uniform((-half_n, -half_e), (half_n, half_e), size=(64, 2))
+            free = np.flatnonzero(city.points_free(points, self.clearance_m))
+            if free.size:
+                north, east = points[free[0]]
+                return self.make_state(north, east)
+        raise RuntimeError(f"no point of the map keeps {self.clearance_m} m from every building")
+
+    def position(self, state: np.ndarray) -> np.ndarray:
+        """(north, east) metres: ``(2,)`` for a state, ``(B, 2)`` for a batch."""
+        rows, single = _as_batch(state, 4)
+        return rows[0, :2].copy() if single else rows[:, :2].copy()
+
+
+def make_dynamics(kind: Literal["uav", "ugv"], config: Config, city: City) -> Dynamics:
+    """The dynamics of a vehicle type (``"uav"`` or ``"ugv"``) for a config and its city."""
+    if kind == "uav":
+        return UAVDynamics(config, city)
+    if kind == "ugv":
+        return UGVDynamics(config, city)
+    raise ValueError(f"kind={kind!r} is not a vehicle type: expected 'uav' or 'ugv'")
