@@ -36,6 +36,7 @@ threads at once.
 from __future__ import annotations
 
 import math
+import operator
 
 import numpy as np
 from numba import njit
@@ -261,9 +262,8 @@ def _update_batch(
 
 
 @njit(cache=True, fastmath=_FAST)
-def _marginal(belief: np.ndarray, out: np.ndarray) -> None:
-    """Sum the flat (B * 8 * n) ``belief`` over directions into the flat (B * n) ``out``."""
-    n_cells = out.size // (belief.size // out.size // N_DIRECTIONS)
+def _marginal(belief: np.ndarray, out: np.ndarray, n_cells: int) -> None:
+    """Sum the flat (B * 8 * n_cells) ``belief`` over directions into the flat (B * n_cells) ``out``."""
     for b in range(out.size // n_cells):
         for k in range(n_cells):
             acc = 0.0
@@ -444,7 +444,7 @@ class BeliefFilter:
         if x.shape[-3:] != self.shape or x.ndim > 4:
             raise ValueError(f"belief has shape {x.shape}, expected {self.shape} or (B, *{self.shape})")
         out = np.empty(x.shape[:-3] + x.shape[-2:])
-        _marginal(x.reshape(-1), out.reshape(-1))
+        _marginal(x.reshape(-1), out.reshape(-1), self._free.size)
         return out
 
     def predict(self, belief: np.ndarray, steps: int = 1, out: np.ndarray | None = None) -> np.ndarray:
@@ -464,6 +464,7 @@ class BeliefFilter:
         """
         b4 = self._as_batch(belief)
         out = self._check_out(out, belief.shape, belief)
+        steps = operator.index(steps)
         if steps < 0:
             raise ValueError(f"steps={steps!r} must be >= 0")
         if steps == 0:
@@ -496,6 +497,7 @@ class BeliefFilter:
             ValueError: as :meth:`predict`.
         """
         b4 = self._as_batch(belief)
+        n = operator.index(n)
         if n < 0:
             raise ValueError(f"n={n!r} must be >= 0")
         out = self._check_out(out, (n + 1, *belief.shape), belief)

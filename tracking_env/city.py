@@ -119,17 +119,19 @@ class City:
     def points_free(self, points: np.ndarray, clearance_m: float = 0.0) -> np.ndarray:
         """(M,) bool: each of (M, 2) (north, east) points is at least ``clearance_m`` from buildings."""
         pts = shapely.points(np.asarray(points, dtype=float).reshape(-1, 2))
-        if not self.buildings:
-            return np.ones(len(pts), dtype=bool)
-        return ~self._obstacle(clearance_m).intersects(pts)
+        region = self.clearance_region(clearance_m)
+        return np.ones(len(pts), dtype=bool) if region is None else ~region.intersects(pts)
 
     def segment_free(self, start: Sequence[float], end: Sequence[float], clearance_m: float = 0.0) -> bool:
         """True when the straight segment from ``start`` to ``end`` keeps ``clearance_m`` from buildings."""
-        if not self.buildings:
-            return True
-        return not self._obstacle(clearance_m).intersects(LineString([tuple(start), tuple(end)]))
+        region = self.clearance_region(clearance_m)
+        return region is None or not region.intersects(LineString([tuple(start), tuple(end)]))
 
-    def _obstacle(self, clearance_m: float) -> shapely.Geometry:
+    def clearance_region(self, clearance_m: float) -> shapely.Geometry | None:
+        """The union of the footprints grown by ``clearance_m`` (m), prepared for fast
+        intersection tests and kept per clearance; None when the map has no building."""
+        if not self.buildings:
+            return None
         cache: dict[float, shapely.Geometry] = self._obstacles  # type: ignore[assignment]
         if clearance_m not in cache:
             union = shapely.union_all([b.footprint for b in self.buildings])

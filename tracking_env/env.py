@@ -5,6 +5,7 @@ This module's :class:`UrbanTrackingEnv` docstring is the environment's documenta
 
 from __future__ import annotations
 
+import math
 import numbers
 from collections.abc import Mapping
 from typing import Any, ClassVar
@@ -15,7 +16,7 @@ from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
 from tracking_env.config import Config, make_config
-from tracking_env.grid import add_window, multiply_window
+from tracking_env.grid import Grid
 from tracking_env.world import StepEvents, Streams, TeamKnowledge, World, WorldState
 
 #: Names of the ``map`` observation channels, in order.
@@ -207,6 +208,8 @@ class UrbanTrackingEnv(ParallelEnv):
         self._observation_spaces = {agent: by_size[n] for agent, n in self._n_actions.items()}
         n_state = 2 + 6 * len(self.possible_agents) + grid.n_cells
         self.state_space = spaces.Box(-POSITION_CLIP, POSITION_CLIP, (n_state,), np.float32)
+        self._half_extent = grid.half_extent_m
+        self._max_roll_rad = math.radians(max(abs(a) for a in config.uav.roll_angles_deg)) or 1.0
         self._heights = np.clip(self.world.city.heights_m / config.uav.altitude_m, 0.0, 1.0).astype(
             np.float32
         )
@@ -318,20 +321,24 @@ class UrbanTrackingEnv(ParallelEnv):
         assert state is not None and events is not None
         world = self.world
         grid = world.city.grid
+        n = len(state.vehicles)
         marginal = world.belief.marginal(state.belief)
-        shared = np.zeros((len(MAP_CHANNELS), *grid.shape), dtype=np.float32)
-        shared[0] = marginal
-        peak = float(marginal.max())
-        shared[1] = marginal / peak if peak > 0 else 0.0
-        shared[2] = self._heights
-        cells = []
-        for kind, vehicle in zip(world.kinds, state.vehicles, strict=True):
-            north, east = world.dynamics[kind].position(vehicle)
-            r, c = grid.cell_of(north, east)
-            cells.append((int(r), int(c)) if grid.inside(r, c) else None)
-        for cell, kind in zip(cells, world.kinds, strict=True):
-            if cell is not None:
-                shared[4 if kind == "uav" else 5][cell] = 1.0
+        maps = np.empty((n, len(MAP_CHANNELS), *grid.shape), dtype=np.float32)
+        maps[:, 0] = marginal
+        maps[:, 1] = marginal * (1.0 / float(marginal.max()))
+        maps[:, 2] = self._heights
+        maps[:, 3:6] = 0.0
+        cells = [_cell(grid, vehicle[0], vehicle[1]) for vehicle in state.vehicles]
+        for i, cell in enumerate(cells):
+            if cell is None:
+                continue
+            maps[i, 3, cell[0], cell[1]] = 1.0
+            channel = 4 if world.kinds[i] == "uav" else 5
+            for j in range(n):
+                if j != i:
+                    maps[j, channel, cell[0], cell[1]] = 1.0
+        maps[:, 6] = events.pd_maps
+        maps[:, 7] = 1.0 - _product_of_others(1.0 - events.pd_maps)
         team_detected = float(events.detected.any())
         time_fraction = state.step / self.config.max_steps
         observations = {}
@@ -339,28 +346,10 @@ class UrbanTrackingEnv(ParallelEnv):
             if agent not in self.agents:
                 continue
             kind = world.kinds[i]
-            obs_map = shared.copy()
-            if cells[i] is not None:
-                obs_map[3][cells[i]] = 1.0
-                if not any(
-                    cells[j] == cells[i] and world.kinds[j] == kind for j in range(len(cells)) if j != i
-                ):
-                    obs_map[4 if kind == "uav" else 5][cells[i]] = 0.0
-            own_pd = np.zeros(grid.shape)
-            add_window(own_pd, *events.windows[i])
-            obs_map[6] = own_pd
-            miss = np.ones(grid.shape)
-            for j, (r0, c0, pd) in enumerate(events.windows):
-                if j != i:
-                    multiply_window(miss, r0, c0, 1.0 - pd)
-            obs_map[7] = 1.0 - miss
-            mask = world.dynamics[kind].action_mask(state.vehicles[i]).astype(np.int8)
             observations[agent] = {
-                "map": obs_map,
-                "vector": self._vector(
-                    kind, state.vehicles[i], time_fraction, team_detected, events.detected[i]
-                ),
-                "action_mask": mask,
+                "map": maps[i],
+                "vector": self._vector(kind, state.vehicles[i], time_fraction, team_detected, events.detected[i]),
+                "action_mask": world.dynamics[kind].action_mask(state.vehicles[i]).astype(np.int8),
             }
         return observations
 
@@ -368,16 +357,17 @@ class UrbanTrackingEnv(ParallelEnv):
         self, kind: str, vehicle: np.ndarray, time_fraction: float, team_detected: float, own_detected: bool
     ) -> np.ndarray:
         north, east, heading, speed, roll = self._kinematics(kind, vehicle)
+        is_uav = float(kind == "uav")
         return np.array(
             [
                 north,
                 east,
-                np.cos(heading),
-                np.sin(heading),
+                math.cos(heading),
+                math.sin(heading),
                 speed,
                 roll,
-                float(kind == "uav"),
-                float(kind == "ugv"),
+                is_uav,
+                1.0 - is_uav,
                 time_fraction,
                 team_detected,
                 float(own_detected),
@@ -387,20 +377,12 @@ class UrbanTrackingEnv(ParallelEnv):
 
     def _kinematics(self, kind: str, vehicle: np.ndarray) -> tuple[float, float, float, float, float]:
         """Normalized (north, east, heading rad, speed fraction, roll fraction) of a vehicle."""
-        hn, he = self.world.city.grid.half_extent_m
-        north, east = self.world.dynamics[kind].position(vehicle)
-        north = float(np.clip(north / hn, -POSITION_CLIP, POSITION_CLIP))
-        east = float(np.clip(east / he, -POSITION_CLIP, POSITION_CLIP))
+        north = min(max(float(vehicle[0]) / self._half_extent[0], -POSITION_CLIP), POSITION_CLIP)
+        east = min(max(float(vehicle[1]) / self._half_extent[1], -POSITION_CLIP), POSITION_CLIP)
         if kind == "uav":
-            max_roll = max(abs(a) for a in self.config.uav.roll_angles_deg) or 1.0
-            return (
-                north,
-                east,
-                float(vehicle[3]),
-                float(vehicle[4] / self.config.uav.speed_mps),
-                float(np.degrees(vehicle[5]) / max_roll),
-            )
-        return north, east, float(vehicle[2]), float(vehicle[3] / self.config.ugv.speed_mps), 0.0
+            speed = float(vehicle[4]) / self.config.uav.speed_mps
+            return north, east, float(vehicle[3]), speed, float(vehicle[5]) / self._max_roll_rad
+        return north, east, float(vehicle[2]), float(vehicle[3]) / self.config.ugv.speed_mps, 0.0
 
     def _infos(self) -> dict[str, dict[str, Any]]:
         state, events = self._state, self._events
@@ -496,3 +478,24 @@ def _parse_starts(options: Mapping[str, Any] | None, agents: list[str]) -> dict[
             )
         parsed[agent] = values
     return parsed
+
+
+def _cell(grid: Grid, north: float, east: float) -> tuple[int, int] | None:
+    """(row, col) of the cell holding a point, None off the grid."""
+    row = math.floor(north / grid.cell_size_m + grid.rows / 2.0)
+    col = math.floor(east / grid.cell_size_m + grid.cols / 2.0)
+    return (row, col) if 0 <= row < grid.rows and 0 <= col < grid.cols else None
+
+
+def _product_of_others(factors: np.ndarray) -> np.ndarray:
+    """(N, ...) products over the leading axis leaving each index out in turn (no division)."""
+    out = np.empty_like(factors)
+    running = np.ones(factors.shape[1:])
+    for i in range(len(factors)):
+        out[i] = running
+        running = running * factors[i]
+    running = np.ones(factors.shape[1:])
+    for i in reversed(range(len(factors))):
+        out[i] *= running
+        running = running * factors[i]
+    return out

@@ -135,6 +135,8 @@ class UAVDynamics:
         Returns:
             A new array of the shape of ``state``.
         """
+        if isinstance(action, (int, np.integer)) and np.shape(state) == (6,):
+            return self._step_one(state, int(action), dt)
         rows, single = _as_batch(state, 6)
         actions = _as_actions(action, len(rows), self.n_actions)
         heading, speed = rows[:, 3], rows[:, 4]
@@ -147,6 +149,31 @@ class UAVDynamics:
         out[:, 3] = wrap_angle(heading + turn)
         out[:, 5] = self.roll_angles_rad[actions]
         return out[0] if single else out
+
+    def _step_one(self, state: np.ndarray, action: int, dt: float) -> np.ndarray:
+        """:meth:`step` of one ``(6,)`` state, in scalar arithmetic (the environment's hot path)."""
+        if not 0 <= action < self.n_actions:
+            raise ValueError(f"actions must lie in [0, {self.n_actions}), got {action}")
+        north, east, altitude, heading, speed, _ = (float(v) for v in state)
+        turn = self.gravity_mps2 * float(self._tan_roll[action]) / speed * dt
+        half = 0.5 * turn
+        chord = speed * dt * (math.sin(half) / half if half != 0.0 else 1.0)
+        mid = heading + half
+        new_heading = math.pi - math.fmod(math.pi - (heading + turn), 2.0 * math.pi)
+        if new_heading > math.pi:
+            new_heading -= 2.0 * math.pi
+        elif new_heading <= -math.pi:
+            new_heading += 2.0 * math.pi
+        return np.array(
+            [
+                north + chord * math.cos(mid),
+                east + chord * math.sin(mid),
+                altitude,
+                new_heading,
+                speed,
+                float(self.roll_angles_rad[action]),
+            ]
+        )
 
     def action_mask(self, state: np.ndarray, dt: float | None = None) -> np.ndarray:
         """All True: ``(n_actions,)`` for a state ``(6,)``, ``(B, n_actions)`` for a batch (any ``dt``)."""
@@ -213,18 +240,8 @@ class UGVDynamics:
         self.directions = UGV_DIRECTIONS[:n]
         #: ``(n_actions,)`` heading (rad) after each move (unused for stay).
         self.move_headings = wrap_angle(np.arctan2(self.directions[:, 1], self.directions[:, 0]))
-        self._obstacle = self._clearance_region(city, self.clearance_m)
+        self._obstacle = city.clearance_region(self.clearance_m)
         self._masks: dict[tuple[int, int, float], np.ndarray] = {}
-
-    @staticmethod
-    def _clearance_region(city: City, clearance_m: float) -> shapely.Geometry | None:
-        """The footprints grown by the clearance, prepared for fast tests; None without buildings."""
-        if not city.buildings:
-            return None
-        union = shapely.union_all([b.footprint for b in city.buildings])
-        grown = union.buffer(clearance_m) if clearance_m > 0 else union
-        shapely.prepare(grown)
-        return grown
 
     @property
     def n_actions(self) -> int:
@@ -266,6 +283,19 @@ class UGVDynamics:
         out[moving, 2] = self.move_headings[go]
         out[:, 3] = np.where(moving, self.speed_mps, 0.0)
         return out[0] if single else out
+
+    def _step_one(self, state: np.ndarray, action: int, dt: float) -> np.ndarray:
+        """:meth:`step` of one ``(4,)`` state with a cached mask (the environment's hot path)."""
+        if not 0 <= action < self.n_actions:
+            raise ValueError(f"actions must lie in [0, {self.n_actions}), got {action}")
+        out = np.array(state, dtype=np.float64)
+        if action == 0 or not self.action_mask(out, dt)[action]:
+            out[3] = 0.0
+            return out
+        out[:2] += self.speed_mps * dt * self.directions[action]
+        out[2] = self.move_headings[action]
+        out[3] = self.speed_mps
+        return out
 
     def action_mask(self, state: np.ndarray, dt: float | None = None) -> np.ndarray:
         """Legal actions: ``(n_actions,)`` bool for a state ``(4,)``, ``(B, n_actions)`` for a batch.

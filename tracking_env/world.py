@@ -23,7 +23,7 @@ import numpy as np
 from tracking_env.belief import BeliefFilter
 from tracking_env.city import City, build_city
 from tracking_env.config import Config
-from tracking_env.grid import multiply_window, window_dot
+from tracking_env.grid import add_window
 from tracking_env.sensors import SensorModel
 from tracking_env.target import TargetMotion, TargetState, make_target
 from tracking_env.vehicles import Dynamics, make_dynamics
@@ -94,8 +94,7 @@ class StepEvents:
     """What happened in one step (or at reset), per vehicle in agent order.
 
     Attributes:
-        windows: per vehicle (r0, c0, window): P_D over the target cells rows r0.., cols c0..
-            of the window, for the vehicle's new pose.
+        pd_maps: (N, rows, cols) each vehicle's P_D of a target in each cell, at its new pose.
         p_detect: (N,) P_D of each vehicle at the true target cell.
         detected: (N,) drawn detection events.
         reports: per vehicle, the reported target cell (row, col) or None.
@@ -107,7 +106,7 @@ class StepEvents:
         recovered: the update ruled every cell out and the belief fell back.
     """
 
-    windows: tuple[tuple[int, int, np.ndarray], ...]
+    pd_maps: np.ndarray
     p_detect: np.ndarray
     detected: np.ndarray
     reports: tuple[tuple[int, int] | None, ...]
@@ -225,56 +224,49 @@ class World:
     def _sense(
         self, state: WorldState, predicted: np.ndarray, streams: Streams, blocked: np.ndarray
     ) -> tuple[WorldState, StepEvents]:
-        grid = self.city.grid
         tr, tc = self.target_cell(state.target)
         n = len(state.vehicles)
-        miss = np.ones(grid.shape)
-        windows = []
-        p_detect = np.zeros(n)
-        observed = np.zeros(n, dtype=bool)
-        for i, (kind, vehicle) in enumerate(zip(self.kinds, state.vehicles, strict=True)):
-            north, east = self.dynamics[kind].position(vehicle)
-            window = self.sensors.pd_window(kind, north, east)
-            windows.append(window)
-            r0, c0, pd = window
-            multiply_window(miss, r0, c0, 1.0 - pd)
-            dr, dc = tr - r0, tc - c0
-            if 0 <= dr < pd.shape[0] and 0 <= dc < pd.shape[1]:
-                p_detect[i] = pd[dr, dc]
-                observed[i] = self.sensors.observed(kind, north, east, tr, tc)
+        pd_maps = np.zeros((n, *self.city.grid.shape))
+        windows = [self.sensors.pd_window(k, v[0], v[1]) for k, v in zip(self.kinds, state.vehicles, strict=True)]
+        for pd_map, window in zip(pd_maps, windows, strict=True):
+            add_window(pd_map, *window)
+        miss = np.prod(1.0 - pd_maps, axis=0)
         marginal = self.belief.marginal(predicted)
-        joint_pd = float(1.0 - np.sum(marginal * miss))
-        expected_pd = np.array([window_dot(marginal, *window) for window in windows])
+        p_detect = pd_maps[:, tr, tc]
         reports = tuple(
-            self.sensors.draw_detection(streams.sensing, float(p), kind, tr, tc)
+            self.sensors.draw_detection(streams.sensing, float(p), kind, tr, tc) if p > 0 else None
             for p, kind in zip(p_detect, self.kinds, strict=True)
         )
         detected = np.array([r is not None for r in reports], dtype=bool)
-        likelihood = miss if not detected.any() else self._hit_likelihood(windows, reports)
+        likelihood = miss if not detected.any() else self._hit_likelihood(pd_maps, windows, reports)
         posterior, recovered = self.belief.update(predicted, likelihood)
         first = state.first_detection_step
         if first < 0 and detected.any():
             first = state.step
         events = StepEvents(
-            windows=tuple(windows),
+            pd_maps=pd_maps,
             p_detect=p_detect,
             detected=detected,
             reports=reports,
-            observed=observed,
-            expected_pd=expected_pd,
-            joint_pd=joint_pd,
+            observed=p_detect > 0,
+            expected_pd=np.einsum("nrc,rc->n", pd_maps, marginal),
+            joint_pd=float(1.0 - np.vdot(marginal, miss)),
             blocked=blocked,
             recovered=recovered,
         )
         return replace(state, belief=posterior, first_detection_step=first), events
 
     def _hit_likelihood(
-        self, windows: Sequence[tuple[int, int, np.ndarray]], reports: Sequence[tuple[int, int] | None]
+        self,
+        pd_maps: np.ndarray,
+        windows: Sequence[tuple[int, int, np.ndarray]],
+        reports: Sequence[tuple[int, int] | None],
     ) -> np.ndarray:
+        """Π_i of each vehicle's likelihood: 1 - P_D for a miss, P_D · P(ẑ | x) for a hit."""
         likelihood = np.ones(self.city.grid.shape)
-        for kind, (r0, c0, pd), report in zip(self.kinds, windows, reports, strict=True):
+        for kind, pd_map, window, report in zip(self.kinds, pd_maps, windows, reports, strict=True):
             if report is None:
-                multiply_window(likelihood, r0, c0, 1.0 - pd)
+                likelihood *= 1.0 - pd_map
             else:
-                likelihood *= self.sensors.hit_likelihood(kind, (r0, c0, pd), report)
+                likelihood *= self.sensors.hit_likelihood(kind, window, report)
         return likelihood

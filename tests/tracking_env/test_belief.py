@@ -350,6 +350,8 @@ def test_batched_predict_and_update_equal_single_ones(paper_map) -> None:
         single, flag = filt.update(predicted[b], likelihoods[b])
         assert flag == recovered[b]
         np.testing.assert_allclose(posterior[b], single, rtol=1e-15, atol=1e-18)
+    np.testing.assert_allclose(filt.marginal(predicted), predicted.sum(axis=1), rtol=1e-14, atol=1e-18)
+    np.testing.assert_allclose(filt.marginal(predicted[1]), predicted[1].sum(axis=0), rtol=1e-14, atol=1e-18)
     shared, _ = filt.update(predicted, likelihoods[0])
     np.testing.assert_allclose(
         shared[2], filt.update(predicted[2], likelihoods[0])[0], rtol=1e-15, atol=1e-18

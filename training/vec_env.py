@@ -1,0 +1,483 @@
+"""A stable-baselines3 ``VecEnv`` over copies of a PettingZoo ``ParallelEnv``, one slot per agent.
+
+:class:`MultiAgentVecEnv` runs K copies of a parallel env (e.g. :class:`tracking_env.UrbanTrackingEnv`)
+and exposes every agent of every copy as one SB3 environment slot: ``num_envs = K x n_agents``,
+slot ``k * n_agents + i`` is agent ``possible_agents[i]`` of copy ``k``. One network drives every
+slot (parameter sharing); the agents tell themselves apart by their observation (the tracking
+env puts the agent type in ``vector``).
+
+Semantics, as SB3's own ``DummyVecEnv`` / ``SubprocVecEnv``:
+
+- ``step`` returns stacked observations (a dict of ``(num_envs, ...)`` arrays for a ``Dict``
+  space), rewards ``(num_envs,)`` float32, dones ``(num_envs,)`` bool and one info dict per
+  slot: a copy of the env's info for that agent, plus ``TimeLimit.truncated`` (True on the last
+  step of a truncated episode, False otherwise, also on termination).
+- When a copy's episode ends (every agent terminated or truncated), each of its slots gets
+  ``terminal_observation`` (that agent's last observation) in its info, the copy is reset and
+  the returned observation is the new episode's first one. The team must end together: an env
+  that drops agents one by one is refused with an error.
+- ``seed(seed)`` gives copy k the seed ``seed + k`` for its next reset and returns the K seeds;
+  later automatic resets continue each copy's own seeded stream, so equal seeds give equal
+  rollouts. ``set_options`` takes one dict for every copy or a list of K dicts.
+- ``action_masks()`` is the ``(num_envs, n_actions)`` bool mask of the latest observations
+  (their ``action_mask`` entry), what sb3-contrib's ``MaskablePPO`` asks for through
+  ``env_method("action_masks")``.
+- ``get_attr``, ``env_method``, ``set_attr`` and ``env_is_wrapped`` take slot indices and act on
+  the copies that hold them: ``get_attr`` and ``env_is_wrapped`` answer per slot, ``env_method``
+  calls each distinct copy once and returns its result for each of its slots, ``set_attr``
+  sets the attribute once per distinct copy.
+- ``subprocess=True`` steps each copy in its own process (``multiprocessing`` pipes, like SB3's
+  ``SubprocVecEnv`` but one process per copy rather than per slot); the rollouts are identical
+  to in-process stepping.
+
+Why not SuperSuit's ``pettingzoo_env_to_vec_env_v1`` + ``concat_vec_envs_v1``: on the library
+versions this project uses (stable-baselines3 2.x, gymnasium 1.x, PettingZoo 1.24+), its SB3
+glue has no ``seed()`` method, so ``PPO(..., seed=s)`` crashes when it seeds the env; it never
+sets ``TimeLimit.truncated``, so SB3 treats every time-limit truncation as a true end and stops
+bootstrapping the value there; and it exposes no action masks, so ``MaskablePPO`` refuses it.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import traceback
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from copy import deepcopy
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+from pettingzoo import ParallelEnv
+from stable_baselines3.common.vec_env.base_vec_env import (
+    CloudpickleWrapper,
+    VecEnv,
+    VecEnvIndices,
+    VecEnvObs,
+    VecEnvStepReturn,
+)
+
+#: Observation key holding an agent's legal actions (1 legal, 0 not).
+MASK_KEY = "action_mask"
+#: Slot-level attributes that the vector env itself serves (``get_attr`` / ``env_method``).
+SLOT_METHODS = ("action_masks",)
+
+EnvFactory = Callable[[], ParallelEnv]
+#: One copy's observations: observation key -> ``(n_agents, *shape)`` array.
+StackedObs = dict[str, np.ndarray]
+
+
+class _Copy:
+    """One copy of the parallel env, stepped with automatic reset; answers per agent slot."""
+
+    def __init__(self, env: ParallelEnv) -> None:
+        self.env = env
+        self.agents = list(env.possible_agents)
+        self.keys = list(_shared_space(env).spaces)
+
+    def spec(self) -> tuple[list[str], spaces.Dict, spaces.Space]:
+        """Agents and the shared observation and action spaces."""
+        return self.agents, _shared_space(self.env), _shared_action_space(self.env)
+
+    def reset(self, seed: int | None, options: Mapping[str, Any] | None) -> tuple[StackedObs, list[dict[str, Any]]]:
+        """Reset the copy; the stacked observations and each agent's reset info."""
+        observations, infos = self.env.reset(seed=seed, options=dict(options) if options else None)
+        return self._stack(observations), [dict(infos.get(agent, {})) for agent in self.agents]
+
+    def step(
+        self, actions: np.ndarray
+    ) -> tuple[StackedObs, np.ndarray, np.ndarray, list[dict[str, Any]], list[dict[str, Any]] | None]:
+        """Step with one action per agent ``(n_agents,)``; reset when the episode ends.
+
+        Returns the stacked observations (of the new episode after a reset), rewards
+        ``(n_agents,)`` float32, dones ``(n_agents,)`` bool, one info per agent, and the reset
+        infos when the copy was reset (else None).
+        """
+        live = set(self.env.agents)
+        observations, rewards, terminations, truncations, infos = self.env.step(
+            {agent: int(a) for agent, a in zip(self.agents, actions, strict=True) if agent in live}
+        )
+        stacked = self._stack(observations)
+        slot_infos = []
+        dones = np.zeros(len(self.agents), dtype=bool)
+        for i, agent in enumerate(self.agents):
+            terminated, truncated = bool(terminations.get(agent, False)), bool(truncations.get(agent, False))
+            dones[i] = terminated or truncated
+            info = dict(infos.get(agent, {}))
+            info["TimeLimit.truncated"] = truncated and not terminated
+            slot_infos.append(info)
+        reward_row = np.array([rewards.get(agent, 0.0) for agent in self.agents], dtype=np.float32)
+        if not dones.any():
+            return stacked, reward_row, dones, slot_infos, None
+        if not dones.all() or self.env.agents:
+            ended = [a for a, d in zip(self.agents, dones, strict=True) if d]
+            raise RuntimeError(
+                f"agents {ended} ended while {self.env.agents} go on: MultiAgentVecEnv needs every agent "
+                "of a copy to terminate or truncate at the same step"
+            )
+        for i, info in enumerate(slot_infos):
+            info["terminal_observation"] = {key: stacked[key][i] for key in self.keys}
+        new_obs, reset_infos = self.reset(None, None)
+        return new_obs, reward_row, dones, slot_infos, reset_infos
+
+    def _stack(self, observations: Mapping[str, Mapping[str, np.ndarray]]) -> StackedObs:
+        missing = [agent for agent in self.agents if agent not in observations]
+        if missing:
+            raise RuntimeError(f"the env returned no observation for agent(s) {missing}")
+        return {key: np.stack([observations[agent][key] for agent in self.agents]) for key in self.keys}
+
+    def get_attr(self, name: str) -> Any:
+        return getattr(self.env, name)
+
+    def set_attr(self, name: str, value: Any) -> None:
+        setattr(self.env, name, value)
+
+    def env_method(self, name: str, args: tuple, kwargs: dict[str, Any]) -> Any:
+        return getattr(self.env, name)(*args, **kwargs)
+
+    def is_wrapped(self, wrapper_class: type) -> bool:
+        env: Any = self.env
+        while True:
+            if isinstance(env, wrapper_class):
+                return True
+            inner = getattr(env, "env", None)
+            if inner is None or inner is env:
+                return False
+            env = inner
+
+    def render(self) -> Any:
+        return self.env.render()
+
+    def close(self) -> None:
+        self.env.close()
+
+
+def _shared_space(env: ParallelEnv) -> spaces.Dict:
+    """The observation space every agent shares; an error naming the odd one out otherwise."""
+    agents = list(env.possible_agents)
+    if not agents:
+        raise ValueError("the env has no agents")
+    first = env.observation_space(agents[0])
+    for agent in agents[1:]:
+        if env.observation_space(agent) != first:
+            raise ValueError(
+                f"the agents' observation spaces differ ({agents[0]}: {first}, {agent}: "
+                f"{env.observation_space(agent)}): one network cannot serve them all; give every agent the "
+                "same space (for the tracking env: the same action count, e.g. 5 roll angles and "
+                "ugv.connectivity=4)"
+            )
+    if not isinstance(first, spaces.Dict):
+        raise ValueError(f"expected a Dict observation space, got {first}")
+    return first
+
+
+def _shared_action_space(env: ParallelEnv) -> spaces.Space:
+    agents = list(env.possible_agents)
+    first = env.action_space(agents[0])
+    for agent in agents[1:]:
+        if env.action_space(agent) != first:
+            raise ValueError(
+                f"the agents' action spaces differ ({agents[0]}: {first}, {agent}: {env.action_space(agent)})"
+            )
+    return first
+
+
+def _worker(remote: Any, parent_remote: Any, env_fn: CloudpickleWrapper) -> None:
+    """Serve one copy in a subprocess: ``(command, data)`` in, ``(ok, result)`` out."""
+    parent_remote.close()
+    copy = None
+    while True:
+        try:
+            command, data = remote.recv()
+        except (EOFError, KeyboardInterrupt):
+            break
+        try:
+            if copy is None:
+                copy = _Copy(env_fn.var())
+            if command == "close":
+                copy.close()
+                remote.send((True, None))
+                break
+            remote.send((True, getattr(copy, command)(*data)))
+        except Exception as err:
+            missing_attribute = isinstance(err, AttributeError)
+            message = str(err) if missing_attribute else repr(err)
+            remote.send((False, (missing_attribute, message, traceback.format_exc())))
+    remote.close()
+
+
+class _Remote:
+    """The parent's end of one copy's worker process."""
+
+    def __init__(self, ctx: Any, env_fn: EnvFactory) -> None:
+        self.pipe, work_end = ctx.Pipe()
+        self.process = ctx.Process(target=_worker, args=(work_end, self.pipe, CloudpickleWrapper(env_fn)), daemon=True)
+        self.process.start()
+        work_end.close()
+
+    def send(self, command: str, *data: Any) -> None:
+        self.pipe.send((command, data))
+
+    def recv(self) -> tuple[bool, Any]:
+        """The worker's raw answer ``(ok, payload)``; see :func:`_unwrap`."""
+        try:
+            return self.pipe.recv()
+        except (EOFError, ConnectionError):
+            return False, (
+                False,
+                f"the env copy's worker process (pid {self.process.pid}) exited without answering; with "
+                "the 'spawn' or 'forkserver' start method the script that builds the MultiAgentVecEnv must be "
+                "importable (guard it with `if __name__ == '__main__':`)",
+                "",
+            )
+
+    def call(self, command: str, *data: Any) -> Any:
+        self.send(command, *data)
+        return _unwrap([self.recv()])[0]
+
+
+def _unwrap(answers: Sequence[tuple[bool, Any]]) -> list[Any]:
+    """The payloads of the workers' answers, or the first failure raised once all were read.
+
+    A missing attribute is raised as ``AttributeError`` (SB3's ``has_attr`` relies on it),
+    anything else as ``RuntimeError`` with the worker's traceback.
+    """
+    for ok, payload in answers:
+        if not ok:
+            missing_attribute, message, trace = payload
+            if missing_attribute:
+                raise AttributeError(message)
+            raise RuntimeError(f"an env copy's worker process failed: {message}\n{trace}")
+    return [payload for _, payload in answers]
+
+
+class MultiAgentVecEnv(VecEnv):
+    """K copies of a PettingZoo parallel env as one SB3 ``VecEnv`` of ``K x n_agents`` slots.
+
+    Args:
+        env_fns: K zero-argument factories, one per copy (they may build different scenarios as
+            long as the agents, observation space and action space agree).
+        subprocess: step each copy in its own worker process.
+        start_method: ``multiprocessing`` start method of the workers (default: "forkserver"
+            where available, else "spawn", as SB3's ``SubprocVecEnv``).
+
+    Raises:
+        ValueError: no factory, agents whose observation or action spaces differ, or copies that
+            disagree on agents or spaces.
+    """
+
+    def __init__(
+        self, env_fns: Sequence[EnvFactory], subprocess: bool = False, start_method: str | None = None
+    ) -> None:
+        if not env_fns:
+            raise ValueError("env_fns is empty: give at least one env factory")
+        self.n_copies = len(env_fns)
+        self.subprocess = subprocess
+        self.closed = False
+        self._waiting = False
+        self._actions: np.ndarray | None = None
+        self._copies: list[_Copy] = []
+        self._remotes: list[_Remote] = []
+        if subprocess:
+            if start_method is None:
+                start_method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
+            ctx = mp.get_context(start_method)
+            self._remotes = [_Remote(ctx, fn) for fn in env_fns]
+            specs = [remote.call("spec") for remote in self._remotes]
+        else:
+            self._copies = [_Copy(fn()) for fn in env_fns]
+            specs = [copy.spec() for copy in self._copies]
+        agents, observation_space, action_space = specs[0]
+        for k, spec in enumerate(specs[1:], start=1):
+            if spec[0] != agents or spec[1] != observation_space or spec[2] != action_space:
+                self.close()
+                raise ValueError(
+                    f"env copy {k} has agents {spec[0]} and spaces {spec[1]}, {spec[2]}, unlike copy 0 "
+                    f"({agents}, {observation_space}, {action_space}): every copy must agree"
+                )
+        if not isinstance(action_space, spaces.Discrete):
+            self.close()
+            raise ValueError(f"expected a Discrete action space, got {action_space}")
+        #: Agent names of every copy, in slot order within a copy.
+        self.agents: list[str] = list(agents)
+        self.n_agents = len(agents)
+        self.num_envs = self.n_copies * self.n_agents
+        super().__init__(self.num_envs, observation_space, action_space)
+        self._seeds = [None] * self.n_copies
+        self._options = [{} for _ in range(self.n_copies)]
+        self.keys = list(observation_space.spaces)
+        self._masks = np.ones((self.num_envs, int(action_space.n)), dtype=bool)
+
+    # ------------------------------------------------------------------ slots and copies
+    def slot_agent(self, slot: int) -> tuple[int, str]:
+        """(copy index, agent name) of a slot."""
+        return slot // self.n_agents, self.agents[slot % self.n_agents]
+
+    def _slots(self, indices: VecEnvIndices) -> list[int]:
+        slots = [int(i) for i in self._get_indices(indices)]
+        bad = [i for i in slots if not 0 <= i < self.num_envs]
+        if bad:
+            raise IndexError(f"slot indices {bad} out of range: there are {self.num_envs} slots")
+        return slots
+
+    def _distinct_copies(self, slots: Iterable[int]) -> list[int]:
+        return list(dict.fromkeys(slot // self.n_agents for slot in slots))
+
+    def _call(self, copies: Sequence[int], command: str, *data: Any) -> list[Any]:
+        """Run ``command`` on the given copies (in parallel in subprocess mode); results in order."""
+        if self.subprocess:
+            for k in copies:
+                self._remotes[k].send(command, *data)
+            return _unwrap([self._remotes[k].recv() for k in copies])
+        return [getattr(self._copies[k], command)(*data) for k in copies]
+
+    # ------------------------------------------------------------------ VecEnv API
+    def reset(self) -> VecEnvObs:
+        """Reset every copy (with the seeds and options set since the last reset) and stack."""
+        copies = range(self.n_copies)
+        if self.subprocess:
+            for k in copies:
+                self._remotes[k].send("reset", self._seeds[k], self._options[k])
+            results = _unwrap([self._remotes[k].recv() for k in copies])
+        else:
+            results = [self._copies[k].reset(self._seeds[k], self._options[k]) for k in copies]
+        self._reset_seeds()
+        self._reset_options()
+        self.reset_infos = [info for _, infos in results for info in infos]
+        return self._gather([obs for obs, _ in results])
+
+    def step_async(self, actions: np.ndarray) -> None:
+        actions = np.asarray(actions)
+        if actions.shape != (self.num_envs,):
+            raise ValueError(f"expected actions of shape ({self.num_envs},), got {actions.shape}")
+        rows = actions.reshape(self.n_copies, self.n_agents)
+        if self.subprocess:
+            for remote, row in zip(self._remotes, rows, strict=True):
+                remote.send("step", row)
+        else:
+            self._actions = rows
+        self._waiting = True
+
+    def step_wait(self) -> VecEnvStepReturn:
+        if self.subprocess:
+            results = _unwrap([remote.recv() for remote in self._remotes])
+        else:
+            assert self._actions is not None
+            results = [copy.step(row) for copy, row in zip(self._copies, self._actions, strict=True)]
+            self._actions = None
+        self._waiting = False
+        infos: list[dict[str, Any]] = []
+        for k, (_, _, _, copy_infos, reset_infos) in enumerate(results):
+            infos.extend(copy_infos)
+            if reset_infos is not None:
+                start = k * self.n_agents
+                self.reset_infos[start : start + self.n_agents] = reset_infos
+        obs = self._gather([r[0] for r in results])
+        rewards = np.concatenate([r[1] for r in results])
+        dones = np.concatenate([r[2] for r in results])
+        return obs, rewards, dones, infos
+
+    def _gather(self, per_copy: Sequence[StackedObs]) -> dict[str, np.ndarray]:
+        obs = {key: np.concatenate([o[key] for o in per_copy]) for key in self.keys}
+        if MASK_KEY in obs:
+            self._masks = obs[MASK_KEY].reshape(self.num_envs, -1).astype(bool)
+        return obs
+
+    def action_masks(self) -> np.ndarray:
+        """``(num_envs, n_actions)`` bool: the legal actions of every slot's latest observation.
+
+        All True when the observations carry no ``action_mask``.
+        """
+        return self._masks.copy()
+
+    def seed(self, seed: int | None = None) -> list[int]:
+        """Seed the copies' next reset: copy k gets ``seed + k`` (a random base when None).
+
+        Returns:
+            The K per-copy seeds.
+        """
+        if seed is None:
+            seed = int(np.random.randint(0, np.iinfo(np.uint32).max, dtype=np.uint32))
+        self._seeds = [seed + k for k in range(self.n_copies)]
+        return list(self._seeds)
+
+    def _reset_seeds(self) -> None:
+        self._seeds = [None] * self.n_copies
+
+    def set_options(self, options: list[dict] | dict | None = None) -> None:
+        """Options of the copies' next reset: one dict for all, or a list of K dicts (per copy)."""
+        if options is None:
+            options = {}
+        if isinstance(options, dict):
+            self._options = [deepcopy(options) for _ in range(self.n_copies)]
+        else:
+            if len(options) != self.n_copies:
+                raise ValueError(f"expected {self.n_copies} option dicts (one per copy), got {len(options)}")
+            self._options = deepcopy(list(options))
+
+    def _reset_options(self) -> None:
+        self._options = [{} for _ in range(self.n_copies)]
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        if self.subprocess:
+            if self._waiting:
+                for remote in self._remotes:
+                    remote.recv()
+            for remote in self._remotes:
+                if remote.process.is_alive():
+                    remote.send("close")
+                    remote.recv()
+            for remote in self._remotes:
+                remote.process.join(timeout=10)
+                remote.pipe.close()
+        else:
+            for copy in self._copies:
+                copy.close()
+        self.closed = True
+
+    def get_images(self) -> Sequence[np.ndarray | None]:
+        """One rgb frame per copy (``render_mode="rgb_array"``)."""
+        return self._call(range(self.n_copies), "render")
+
+    # ------------------------------------------------------------------ attributes
+    def has_attr(self, attr_name: str) -> bool:
+        if attr_name in SLOT_METHODS:
+            return True
+        return super().has_attr(attr_name)
+
+    def get_attr(self, attr_name: str, indices: VecEnvIndices = None) -> list[Any]:
+        """The attribute of the copy holding each slot (one entry per slot)."""
+        slots = self._slots(indices)
+        if attr_name in SLOT_METHODS:
+            return [getattr(self, attr_name)] * len(slots)
+        copies = self._distinct_copies(slots)
+        values = dict(zip(copies, self._call(copies, "get_attr", attr_name), strict=True))
+        return [values[slot // self.n_agents] for slot in slots]
+
+    def set_attr(self, attr_name: str, value: Any, indices: VecEnvIndices = None) -> None:
+        """Set the attribute on every copy that holds one of the slots (once per copy)."""
+        self._call(self._distinct_copies(self._slots(indices)), "set_attr", attr_name, value)
+
+    def env_method(
+        self, method_name: str, *method_args: Any, indices: VecEnvIndices = None, **method_kwargs: Any
+    ) -> list[Any]:
+        """Call a method once per distinct copy of the slots; each slot gets its copy's result.
+
+        ``action_masks`` is answered per slot by :meth:`action_masks`.
+        """
+        slots = self._slots(indices)
+        if method_name == "action_masks":
+            masks = self.action_masks()
+            return [masks[slot] for slot in slots]
+        copies = self._distinct_copies(slots)
+        results = self._call(copies, "env_method", method_name, method_args, method_kwargs)
+        values = dict(zip(copies, results, strict=True))
+        return [values[slot // self.n_agents] for slot in slots]
+
+    def env_is_wrapped(self, wrapper_class: type, indices: VecEnvIndices = None) -> list[bool]:
+        """Per slot: whether its copy's env is, or wraps (through ``.env``), a ``wrapper_class``."""
+        slots = self._slots(indices)
+        copies = self._distinct_copies(slots)
+        values = dict(zip(copies, self._call(copies, "is_wrapped", wrapper_class), strict=True))
+        return [values[slot // self.n_agents] for slot in slots]
