@@ -51,7 +51,7 @@ N_DIRECTIONS: int = 8
 _DR: tuple[int, ...] = tuple(int(v) for v in DIRECTIONS[:, 0])
 _DC: tuple[int, ...] = tuple(int(v) for v in DIRECTIONS[:, 1])
 # Reassociation lets the reductions vectorize; NaN and infinity semantics are kept.
-_FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
+_FAST = {"nsz", "contract", "reassoc"}
 
 # The kernels work on flat views of (8, rows, cols) arrays, entry (d, r, c) at index
 # (d * rows + r) * cols + c, and index them with unsigned integers: signed indices make

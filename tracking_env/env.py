@@ -348,7 +348,9 @@ class UrbanTrackingEnv(ParallelEnv):
             kind = world.kinds[i]
             observations[agent] = {
                 "map": maps[i],
-                "vector": self._vector(kind, state.vehicles[i], time_fraction, team_detected, events.detected[i]),
+                "vector": self._vector(
+                    kind, state.vehicles[i], time_fraction, team_detected, events.detected[i]
+                ),
                 "action_mask": world.dynamics[kind].action_mask(state.vehicles[i]).astype(np.int8),
             }
         return observations

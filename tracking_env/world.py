@@ -227,7 +227,9 @@ class World:
         tr, tc = self.target_cell(state.target)
         n = len(state.vehicles)
         pd_maps = np.zeros((n, *self.city.grid.shape))
-        windows = [self.sensors.pd_window(k, v[0], v[1]) for k, v in zip(self.kinds, state.vehicles, strict=True)]
+        windows = [
+            self.sensors.pd_window(k, v[0], v[1]) for k, v in zip(self.kinds, state.vehicles, strict=True)
+        ]
         for pd_map, window in zip(pd_maps, windows, strict=True):
             add_window(pd_map, *window)
         miss = np.prod(1.0 - pd_maps, axis=0)
