@@ -51,7 +51,7 @@ N_DIRECTIONS: int = 8
 _DR: tuple[int, ...] = tuple(int(v) for v in DIRECTIONS[:, 0])
 _DC: tuple[int, ...] = tuple(int(v) for v in DIRECTIONS[:, 1])
 # Reassociation lets the reductions vectorize; NaN and infinity semantics are kept.
-_FAST = {"nsz", "contract", "reassoc"}
+_FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 # The kernels work on flat views of (8, rows, cols) arrays, entry (d, r, c) at index
 # (d * rows + r) * cols + c, and index them with unsigned integers: signed indices make
@@ -342,14 +342,14 @@ class BeliefFilter:
         n_moves = adm.sum(axis=0).astype(np.float64)
         z_adm = np.where(n_moves > 0, q * (n_moves - 1) + self._p_continue, 0.0)
         z_not = q * n_moves
-        coef = np.zeros((3, rows, cols))
-        np.divide(q, z_adm, out=coef[0], where=z_adm > 0.0)
-        np.divide(q, z_not, out=coef[1], where=z_not > 0.0)
-        np.divide(g, z_adm, out=coef[2], where=z_adm > 0.0)
-        # A cell with one admissible move sends it everything: writing the forward weight
-        # P_c / Z = 1 whole avoids the cancellation of q / Z against g / Z when P_c << q.
+        # A cell with one admissible move sends it everything: its forward weight P_c / Z = 1
+        # is written whole, as q / Z and g / Z would cancel (and overflow) when P_c << q.
         single = (n_moves == 1) & (z_adm > 0.0)
-        coef[0][single] = 0.0
+        many = n_moves > 1
+        coef = np.zeros((3, rows, cols))
+        np.divide(q, z_adm, out=coef[0], where=many)
+        np.divide(q, z_not, out=coef[1], where=z_not > 0.0)
+        np.divide(g, z_adm, out=coef[2], where=many)
         coef[2][single] = 1.0
         self._coef = coef
         moving = np.where(adm, z_adm[None] > 0.0, z_not[None] > 0.0)

@@ -240,6 +240,8 @@ class UGVDynamics:
         self.directions = UGV_DIRECTIONS[:n]
         #: ``(n_actions,)`` heading (rad) after each move (unused for stay).
         self.move_headings = wrap_angle(np.arctan2(self.directions[:, 1], self.directions[:, 0]))
+        self._direction_tuples = [tuple(d) for d in self.directions.tolist()]
+        self._heading_list = self.move_headings.tolist()
         self._obstacle = city.clearance_region(self.clearance_m)
         self._masks: dict[tuple[int, int, float], np.ndarray] = {}
 
@@ -288,14 +290,14 @@ class UGVDynamics:
         """:meth:`step` of one ``(4,)`` state with a cached mask (the environment's hot path)."""
         if not 0 <= action < self.n_actions:
             raise ValueError(f"actions must lie in [0, {self.n_actions}), got {action}")
-        out = np.array(state, dtype=np.float64)
-        if action == 0 or not self.action_mask(out, dt)[action]:
-            out[3] = 0.0
-            return out
-        out[:2] += self.speed_mps * dt * self.directions[action]
-        out[2] = self.move_headings[action]
-        out[3] = self.speed_mps
-        return out
+        north, east, heading = float(state[0]), float(state[1]), float(state[2])
+        if action == 0 or not self.action_mask(state, dt)[action]:
+            return np.array([north, east, heading, 0.0])
+        d_north, d_east = self._direction_tuples[action]
+        length = self.speed_mps * dt
+        return np.array(
+            [north + length * d_north, east + length * d_east, self._heading_list[action], self.speed_mps]
+        )
 
     def action_mask(self, state: np.ndarray, dt: float | None = None) -> np.ndarray:
         """Legal actions: ``(n_actions,)`` bool for a state ``(4,)``, ``(B, n_actions)`` for a batch.

@@ -36,9 +36,9 @@ from __future__ import annotations
 
 import gymnasium
 import torch
-import torch.nn.functional as F
 from stable_baselines3.common.torch_layers import BaseFeaturesExtractor
 from torch import nn
+from torch.nn import functional
 
 from tracking_env.env import VECTOR_FIELDS
 
@@ -92,8 +92,8 @@ def egocentric_view(
         ),
         dim=1,
     )
-    grid = F.affine_grid(theta, [maps.shape[0], maps.shape[1], size, size], align_corners=False)
-    return F.grid_sample(maps, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
+    grid = functional.affine_grid(theta, [maps.shape[0], maps.shape[1], size, size], align_corners=False)
+    return functional.grid_sample(maps, grid, mode="bilinear", padding_mode="zeros", align_corners=False)
 
 
 class TrackingExtractor(BaseFeaturesExtractor):
@@ -119,10 +119,12 @@ class TrackingExtractor(BaseFeaturesExtractor):
         global_radius: float = 2.0,
     ) -> None:
         super().__init__(observation_space, features_dim=cnn_dim + vector_dim)
-        channels, rows, cols = observation_space["map"].shape
+        channels, rows, _ = observation_space["map"].shape
         n_vector = observation_space["vector"].shape[0]
         if n_vector != len(VECTOR_FIELDS):
-            raise ValueError(f"expected a vector of {len(VECTOR_FIELDS)} entries {VECTOR_FIELDS}, got {n_vector}")
+            raise ValueError(
+                f"expected a vector of {len(VECTOR_FIELDS)} entries {VECTOR_FIELDS}, got {n_vector}"
+            )
         self.has_mask = "action_mask" in observation_space.spaces
         n_mask = observation_space["action_mask"].shape[0] if self.has_mask else 0
         self.view_px = view_px
@@ -143,7 +145,7 @@ class TrackingExtractor(BaseFeaturesExtractor):
         inside = torch.ones_like(maps[:, :1])
         full = torch.cat((maps, inside), dim=1)
         local = egocentric_view(full, vector, self.local_radius, self.view_px)
-        coarse = F.adaptive_avg_pool2d(full, self.coarse_cells)
+        coarse = functional.adaptive_avg_pool2d(full, self.coarse_cells)
         return local, egocentric_view(coarse, vector, self.global_radius, self.view_px)
 
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:

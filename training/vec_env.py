@@ -78,7 +78,9 @@ class _Copy:
         """Agents and the shared observation and action spaces."""
         return self.agents, _shared_space(self.env), _shared_action_space(self.env)
 
-    def reset(self, seed: int | None, options: Mapping[str, Any] | None) -> tuple[StackedObs, list[dict[str, Any]]]:
+    def reset(
+        self, seed: int | None, options: Mapping[str, Any] | None
+    ) -> tuple[StackedObs, list[dict[str, Any]]]:
         """Reset the copy; the stacked observations and each agent's reset info."""
         observations, infos = self.env.reset(seed=seed, options=dict(options) if options else None)
         return self._stack(observations), [dict(infos.get(agent, {})) for agent in self.agents]
@@ -210,7 +212,9 @@ class _Remote:
 
     def __init__(self, ctx: Any, env_fn: EnvFactory) -> None:
         self.pipe, work_end = ctx.Pipe()
-        self.process = ctx.Process(target=_worker, args=(work_end, self.pipe, CloudpickleWrapper(env_fn)), daemon=True)
+        self.process = ctx.Process(
+            target=_worker, args=(work_end, self.pipe, CloudpickleWrapper(env_fn)), daemon=True
+        )
         self.process.start()
         work_end.close()
 

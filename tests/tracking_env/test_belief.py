@@ -58,7 +58,7 @@ def reference_substep(free: np.ndarray, belief: np.ndarray, p_continue: float) -
                     continue
                 total = sum(m[3] for m in moves)
                 for d2, rr, cc, weight in moves:
-                    out[d2, rr, cc] += mass * weight / total
+                    out[d2, rr, cc] += mass * (weight / total)
     return out / out.sum()
 
 
@@ -280,9 +280,8 @@ def test_priors(paper_map) -> None:
     config = make_config("fig6", belief={"prior_point": ((20.0, 20.0),)})
     with pytest.raises(ValueError, match="building cell"):
         BeliefFilter.from_config(config, build_city(config))
-    assert BeliefFilter.from_config(make_config(None), build_city(make_config(None))).prior().sum() == (
-        pytest.approx(1.0, abs=1e-12)
-    )
+    default = BeliefFilter.from_config(make_config(None), build_city(make_config(None)))
+    np.testing.assert_array_equal(default.prior(), default.uniform())
 
 
 def test_from_config_takes_the_derived_substeps(paper_map) -> None:
