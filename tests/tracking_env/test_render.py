@@ -253,3 +253,13 @@ def test_record_episode_saves_every_frame(tmp_path) -> None:
     assert record_episode(short, first_valid_actions, tmp_path / "short.gif") == 4  # ends by truncation
     with pytest.raises(ValueError, match="rgb_array"):
         record_episode(tracking_env.parallel_env(), first_valid_actions, tmp_path / "none.gif")
+
+
+def test_a_map_without_buildings_renders() -> None:
+    env = tracking_env.parallel_env(
+        scenario="fig13", city={"height_min_m": 0.0, "height_max_m": 0.0}, render_mode="rgb_array"
+    )
+    env.reset(seed=0)
+    frame = env.render()
+    assert frame.shape == (640, 640, 3) and len(np.unique(frame.reshape(-1, 3), axis=0)) > 10
+    env.close()
