@@ -50,7 +50,8 @@ N_DIRECTIONS: int = 8
 
 _DR: tuple[int, ...] = tuple(int(v) for v in DIRECTIONS[:, 0])
 _DC: tuple[int, ...] = tuple(int(v) for v in DIRECTIONS[:, 1])
-# Reassociation lets the reductions vectorize; NaN and infinity semantics are kept.
+# Fast math without the no-NaN and no-infinity assumptions: sums may be reordered, so they
+# vectorize, while the NaN and infinity tests stay valid.
 _FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 # The kernels work on flat views of (8, rows, cols) arrays, entry (d, r, c) at index
@@ -118,7 +119,7 @@ def _substep(
     m = admissible.ravel()
     turn_a = coef[0].ravel()
     turn_b = coef[1].ravel()
-    keep = coef[2].ravel()
+    forward = coef[2].ravel()
     for k in range(n_cells):
         cell = np.uint64(k)
         a = turn_a[cell]
@@ -145,7 +146,7 @@ def _substep(
             cell = np.uint64(j - offset)
             i = np.uint64(plane + j - offset)
             # g < 0 when P_c < q: clip the rounding error of the cancellation at 0.
-            v = max(sc[cell] + keep[cell] * s[i], 0.0) if m[i] else 0.0
+            v = max(sc[cell] + forward[cell] * s[i], 0.0) if m[i] else 0.0
             o[np.uint64(plane + j)] = v
             total += v
     for k in range(stay.size):

@@ -172,7 +172,7 @@ def test_walled_in_cell_and_certain_forward_move_keep_their_mass() -> None:
 def test_predict_matches_the_reference_on_the_paper_map(paper_map) -> None:
     filt, free = paper_map
     belief = random_belief(np.random.default_rng(1), free)
-    one_move = BeliefFilter(filt._admissible, filt.p_continue, 1, filt.floor, free=free)
+    one_move = BeliefFilter(admissible_of(free), filt.p_continue, 1, filt.floor, free=free)
     expected = reference_substep(free, belief, filt.p_continue)
     np.testing.assert_allclose(one_move.predict(belief), expected, rtol=1e-12, atol=1e-17)
 
@@ -288,7 +288,7 @@ def test_from_config_takes_the_derived_substeps(paper_map) -> None:
     filt, free = paper_map
     assert filt.substeps == 2 and filt.p_continue == 0.9 and filt.floor == 1e-12
     belief = random_belief(np.random.default_rng(2), free)
-    one_move = BeliefFilter(filt._admissible, 0.9, 1, 1e-12, free=free)
+    one_move = BeliefFilter(admissible_of(free), 0.9, 1, 1e-12, free=free)
     np.testing.assert_allclose(filt.predict(belief), one_move.predict(one_move.predict(belief)), rtol=1e-13)
 
 
@@ -308,9 +308,25 @@ def test_floor_zeroes_tiny_mass_and_renormalizes() -> None:
     np.testing.assert_allclose(belief[:, :, 3:], 1.0 / (8 * 28), rtol=1e-13)
 
 
+def test_a_floor_above_every_entry_is_skipped() -> None:
+    free = np.ones((25, 25), dtype=bool)
+    high, none = make_filter(free, floor=1e-3), make_filter(free, floor=0.0)
+    belief = high.uniform()  # every entry 1/5000 < 1e-3
+    predicted = high.predict(belief)
+    assert predicted.max() < 1e-3
+    np.testing.assert_array_equal(predicted, none.predict(belief))
+    likelihood = np.linspace(0.5, 1.0, 625).reshape(25, 25)
+    posterior = high.update(belief, likelihood)[0]
+    assert posterior.max() < 1e-3
+    np.testing.assert_array_equal(posterior, none.update(belief, likelihood)[0])
+    # With some entries above it, the floor applies: those below become 0.
+    peaked = high.update(belief, likelihood**40)[0]
+    assert peaked.max() > 1e-3 and (peaked[:, 0, 0] == 0).all()
+
+
 def test_no_entry_below_the_floor_after_many_tiny_updates(paper_map) -> None:
     filt, free = paper_map
-    unfloored = BeliefFilter(filt._admissible, 0.9, 1, 0.0, free=free)
+    unfloored = BeliefFilter(admissible_of(free), 0.9, 1, 0.0, free=free)
 
     def floored(belief: np.ndarray) -> np.ndarray:
         belief = np.where(belief < filt.floor, 0.0, belief)
