@@ -88,12 +88,12 @@ def run_episode(env: UrbanTrackingEnv, policy: Policy, seed: int) -> EpisodeReco
     )
 
 
-_WORKER_CACHE: dict[tuple, tuple[UrbanTrackingEnv, Policy]] = {}
+_WORKER_CACHE: dict[tuple[Config, str, int | None], tuple[UrbanTrackingEnv, Policy]] = {}
 
 
 def _run_job(job: tuple[Group, int, int | None]) -> tuple[Group, int, EpisodeRecord, float]:
     group, seed, horizon = job
-    key = (group.scenario, group.sweep_value, group.policy, horizon)
+    key = (group.config, group.policy, horizon)
     if key not in _WORKER_CACHE:
         env = UrbanTrackingEnv(config=group.config)
         _WORKER_CACHE[key] = (env, build_policy(group.policy, env, horizon))
@@ -112,15 +112,29 @@ def make_groups(
     """Every (scenario, sweep value, policy) combination, with configs validated up front."""
     groups = []
     for name in scenarios:
-        base = make_config(name)
-        for path, value in overrides.items():
-            base = base.with_path(path, value)
+        base = make_config(name, **_nested(overrides))
         scenario = SCENARIOS[name]
+        if sweep and not scenario.sweep_path:
+            raise ValueError(f"--sweep was given but scenario {name!r} sweeps nothing (fig13 and fig14 do)")
         values: Sequence[float | None] = (sweep or scenario.sweep_values) if scenario.sweep_path else [None]
         for value in values:
             config = base if value is None else sweep_point(base, scenario.sweep_path or "", float(value))
             groups.extend(Group(name, value, policy, config) for policy in policies)
     return groups
+
+
+def _nested(overrides: dict[str, Any]) -> dict[str, Any]:
+    """Dotted ``{"uav.speed_mps": 12}`` overrides as the nested dicts :func:`make_config` takes."""
+    nested: dict[str, Any] = {}
+    for path, value in overrides.items():
+        *heads, last = path.split(".")
+        node = nested
+        for head in heads:
+            node = node.setdefault(head, {})
+            if not isinstance(node, dict):
+                raise ValueError(f"--set {path}: {head!r} is not a config section")
+        node[last] = value
+    return nested
 
 
 def evaluate(
@@ -153,10 +167,18 @@ def evaluate(
     return results
 
 
-def write_outputs(results: Sequence[tuple[Group, int, EpisodeRecord, float]], out: Path, gif: bool) -> dict:
+def write_outputs(
+    results: Sequence[tuple[Group, int, EpisodeRecord, float]],
+    out: Path,
+    gif: bool,
+    horizon: int | None = None,
+) -> dict:
     """Write episodes.csv, summary.json, plots and a GIF into ``out`` (atomically) and return the summary."""
     from baselines import plots
 
+    out = out.resolve()
+    if out == Path.cwd() or out in Path.cwd().parents:
+        raise ValueError(f"--out {out} is the current directory or holds it: name a results directory")
     out.parent.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
@@ -181,14 +203,14 @@ def write_outputs(results: Sequence[tuple[Group, int, EpisodeRecord, float]], ou
                 for (s, v, p), members in grouped.items()
             ]
         }
-        (staging / "summary.json").write_text(json.dumps(summary, indent=2, default=_json_default))
+        (staging / "summary.json").write_text(json.dumps(_finite(summary), indent=2, allow_nan=False))
         plots.returns_plot(results[0][2], staging / "returns.png", title=_label(results[0][0]))
         plots.observed_plot(summary["groups"], staging / "observed.png")
         if any(g["sweep_value"] is not None for g in summary["groups"]):
             plots.sweep_plot(summary["groups"], staging / "sweep.png")
         if gif:
             group, seed = results[0][0], results[0][1]
-            plots.episode_gif(group.config, group.policy, seed, staging / "episode.gif")
+            plots.episode_gif(group.config, group.policy, seed, staging / "episode.gif", horizon=horizon)
         if out.exists():
             shutil.rmtree(out)
         os.replace(staging, out)
@@ -207,10 +229,17 @@ def _label(group: Group) -> str:
     return f"{group.scenario}{sweep}, {group.policy}"
 
 
-def _json_default(value: Any) -> Any:
+def _finite(value: Any) -> Any:
+    """JSON-ready copy: numpy scalars as Python numbers, NaN and infinities as None (null)."""
+    if isinstance(value, dict):
+        return {k: _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
     if isinstance(value, np.generic):
-        return value.item()
-    raise TypeError(f"not JSON serializable: {value!r}")
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 def _write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
@@ -295,14 +324,19 @@ def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print)
             raise ValueError(f"--workers={args.workers} must be at least 1")
         if args.horizon is not None and args.horizon < 1:
             raise ValueError(f"--horizon={args.horizon} must be at least 1")
+        out = args.out.resolve()
+        if out == Path.cwd() or out in Path.cwd().parents:
+            raise ValueError(
+                f"--out {args.out} is the current directory or holds it: name a results directory"
+            )
         groups = make_groups(args.scenario, args.policy, _parse_overrides(args.overrides), args.sweep)
         for spec in {g.policy for g in groups}:
             build_policy(spec, UrbanTrackingEnv(config=groups[0].config), args.horizon)
-    except (ValueError, ConfigError) as err:
+    except (ValueError, ConfigError, OSError) as err:
         parser.error(str(err))
     start = time.perf_counter()
     results = evaluate(groups, args.episodes, args.seed, args.workers, args.horizon, progress=not args.quiet)
-    summary = write_outputs(results, args.out, args.gif)
+    summary = write_outputs(results, args.out, args.gif, args.horizon)
     echo(results_table(summary))
     echo(f"{len(results)} episodes in {time.perf_counter() - start:.1f} s; results in {args.out}/")
     return 0

@@ -66,12 +66,18 @@ def not_observed_after_detection_percent(record: EpisodeRecord) -> float:
 
 
 def observed_percent_per_window(record: EpisodeRecord, window_s: float = 20.0) -> np.ndarray:
-    """(W,) percentage of observed samples in each window of ``window_s`` seconds."""
-    per_window = max(1, round(window_s / record.dt_s))
-    n = len(record.observed) // per_window * per_window
-    if n == 0:
+    """(W,) percentage of observed samples in each complete window of ``window_s`` seconds.
+
+    W = floor(duration / window_s); sample k (1-based) falls in window floor((k - 1) dt / window_s).
+    """
+    n_windows = int(record.duration_s // window_s + 1e-9)
+    if n_windows == 0:
         return np.zeros(0)
-    return 100.0 * record.observed[:n].reshape(-1, per_window).mean(axis=1)
+    window = np.floor((record.times_s - record.dt_s) / window_s + 1e-9).astype(np.int64)
+    inside = window < n_windows
+    counts = np.bincount(window[inside], minlength=n_windows)
+    hits = np.bincount(window[inside], weights=record.observed[inside].astype(float), minlength=n_windows)
+    return 100.0 * hits / np.maximum(counts, 1)
 
 
 def episode_metrics(record: EpisodeRecord, window_s: float = 20.0) -> dict[str, object]:

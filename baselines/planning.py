@@ -168,7 +168,7 @@ class ReturnModel:
             r, c = rows[seen], cols[seen]
             tables = self._tables(kind, r, c)
             offset = self.pad - radius
-            windows = sliding_window_view(padded, (size, size))[r - radius + offset, c - radius + offset]
+            windows = sliding_window_view(padded, (size, size))[r + offset, c + offset]
             values[seen] = np.einsum("mij,mij->m", tables, windows, optimize=False)
         return values
 
@@ -255,6 +255,8 @@ class ReturnModel:
                 raise ValueError(
                     f"the sequence of {agent!r} has {len(sequence)} actions: expected {self.horizon}"
                 )
+            if any(isinstance(a, bool) or not isinstance(a, (int, np.integer)) for a in sequence):
+                raise ValueError(f"the sequence of {agent!r} must hold integer actions, got {sequence!r}")
             if any(not 0 <= a < tree.n_actions for a in sequence):
                 raise ValueError(f"the sequence of {agent!r} has an action outside [0, {tree.n_actions - 1}]")
             leaf = tree.leaf_of(tuple(sequence))

@@ -100,14 +100,17 @@ def sweep_plot(groups: Sequence[dict], path: Path) -> None:
     plt.close(fig)
 
 
-def episode_gif(config: Config, policy_spec: str, seed: int, path: Path, size_px: int = 360) -> int:
-    """Render one episode of a policy to a GIF; returns the number of frames."""
+def episode_gif(
+    config: Config, policy_spec: str, seed: int, path: Path, size_px: int = 360, horizon: int | None = None
+) -> int:
+    """Render one episode of a policy (planners with look-ahead ``horizon``) to a GIF; returns the
+    number of frames."""
     from baselines.evaluate import build_policy
     from tracking_env.env import UrbanTrackingEnv
     from tracking_env.render import record_episode
 
     env = UrbanTrackingEnv(config=config.replace(render={"size_px": size_px}), render_mode="rgb_array")
-    policy = build_policy(policy_spec, env)
+    policy = build_policy(policy_spec, env, horizon)
     policy.reset(seed)
     try:
         return record_episode(env, policy.act, path, seed=seed)

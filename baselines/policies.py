@@ -19,6 +19,7 @@ sequences) -> float`` (Eq. 12 of any given plans from the current state).
 
 from __future__ import annotations
 
+import inspect
 import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -226,8 +227,10 @@ class CentralizedPlanner(Planner):
                 f"({' x '.join(str(s) for s in sizes)} for {len(sizes)} vehicles, horizon {horizon}), "
                 f"more than max_joint_paths={max_joint_paths:,}: use the auction planner or a smaller team"
             )
-        #: Joint paths scored by the last ``plan`` call.
+        #: Joint paths scored by the last ``plan`` call (it runs no single-vehicle optimization).
         self.evaluations = 0
+        #: J of the last plan (NaN before the first).
+        self.best_value = float("nan")
 
     def _plan(
         self, knowledge: TeamKnowledge, trees: dict[str, Tree], weights: np.ndarray
@@ -271,8 +274,6 @@ class CentralizedPlanner(Planner):
             k = int(np.argmax(values))
             if values[k] > best_value:
                 best_value, best_combo = values[k], combos[k]
-        for agent in agents:
-            self.optimizations[agent] = self.evaluations
         assert best_combo is not None
         self.best_value = float(best_value)
         return {
@@ -324,7 +325,9 @@ def make_policy(name: str, env: UrbanTrackingEnv, **options: Any) -> Policy:
     """A policy by name (see :data:`POLICIES`), built from ``env`` with ``options``."""
     if name not in POLICIES:
         raise ValueError(f"policy={name!r} is not known: expected one of {sorted(POLICIES)}")
+    cls = POLICIES[name]
     try:
-        return POLICIES[name](env, **options)
+        inspect.signature(cls).bind(env, **options)
     except TypeError as err:
         raise ValueError(f"bad options {options} for policy {name!r}: {err}") from err
+    return cls(env, **options)

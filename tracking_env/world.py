@@ -133,6 +133,13 @@ class World:
     @classmethod
     def from_config(cls, config: Config) -> World:
         city = build_city(config)
+        if config.target.motion == "waypoints":
+            waypoints = np.array(config.target.waypoints)
+            if not (city.in_area(waypoints).all() and city.points_free(waypoints).all()):
+                raise ScenarioError(
+                    f"target.waypoints={config.target.waypoints} must lie inside the grid area and "
+                    "outside every building"
+                )
         kinds = ("uav",) * config.n_uav + ("ugv",) * config.n_ugv
         dynamics = {kind: make_dynamics(kind, config, city) for kind in sorted(set(kinds))}
         return cls(

@@ -190,18 +190,19 @@ class Timing:
     rollout_s: float = 0.0
     train_s: float = 0.0
     eval_s: float = 0.0
+    eval_in_rollout_s: float = 0.0
     total_s: float = 0.0
     env_s: float = 0.0
     timesteps: int = 0
 
     def summary(self) -> dict[str, float]:
         """Totals, the policy-forward share of the rollouts, and steps per second."""
-        policy_s = max(0.0, self.rollout_s - self.env_s - self.eval_s)
+        collection_s = self.rollout_s - self.eval_in_rollout_s
         return {
             "total_s": self.total_s,
-            "rollout_collection_s": self.rollout_s - self.eval_s,
+            "rollout_collection_s": collection_s,
             "env_step_s": self.env_s,
-            "policy_forward_and_buffer_s": policy_s,
+            "policy_forward_and_buffer_s": max(0.0, collection_s - self.env_s),
             "train_update_s": self.train_s,
             "eval_s": self.eval_s,
             "timesteps": self.timesteps,
@@ -263,6 +264,7 @@ class ProgressCallback(BaseCallback):
             unit_scale=True,
             disable=self.disable,
             file=sys.stderr,
+            mininterval=1.0 if sys.stderr.isatty() else 30.0,
         )
 
     def _on_step(self) -> bool:
@@ -329,7 +331,7 @@ class EvalMetricsCallback(BaseCallback):
 
     def _on_step(self) -> bool:
         if self.num_timesteps >= self._next:
-            self.evaluate()
+            self.evaluate(in_rollout=True)
             self._next += self.every * max(1, math.ceil((self.num_timesteps - self._next + 1) / self.every))
         return True
 
@@ -337,8 +339,12 @@ class EvalMetricsCallback(BaseCallback):
         if not self.rows or self.rows[-1]["timesteps"] != self.num_timesteps:
             self.evaluate()
 
-    def evaluate(self) -> dict[str, float]:
-        """Run the evaluation episodes now; log and return their mean metrics."""
+    def evaluate(self, in_rollout: bool = False) -> dict[str, float]:
+        """Run the evaluation episodes now; log and return their mean metrics.
+
+        ``in_rollout``: called from inside rollout collection (its time is then taken out of
+        the collection time).
+        """
         assert self._env is not None
         start = time.perf_counter()
         policy = LearnedPolicy(self._env, self.model, deterministic=True)
@@ -365,7 +371,10 @@ class EvalMetricsCallback(BaseCallback):
             self.logger.record(f"eval/{key}", row[key])
         self.logger.dump(self.num_timesteps)
         write_csv(self.csv_path, EVAL_FIELDS, [[r[k] for k in EVAL_FIELDS] for r in self.rows])
-        self.timing.eval_s += time.perf_counter() - start
+        seconds = time.perf_counter() - start
+        self.timing.eval_s += seconds
+        if in_rollout:
+            self.timing.eval_in_rollout_s += seconds
         return row
 
 

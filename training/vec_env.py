@@ -58,7 +58,8 @@ from stable_baselines3.common.vec_env.base_vec_env import (
 
 #: Observation key holding an agent's legal actions (1 legal, 0 not).
 MASK_KEY = "action_mask"
-#: Slot-level attributes that the vector env itself serves (``get_attr`` / ``env_method``).
+#: Per-slot methods the vector env itself serves: ``env_method(name)`` returns row ``slot`` of
+#: ``self.name()`` for each slot (what sb3-contrib's ``get_action_masks`` calls).
 SLOT_METHODS = ("action_masks",)
 
 EnvFactory = Callable[[], ParallelEnv]
@@ -94,9 +95,8 @@ class _Copy:
         ``(n_agents,)`` float32, dones ``(n_agents,)`` bool, one info per agent, and the reset
         infos when the copy was reset (else None).
         """
-        live = set(self.env.agents)
         observations, rewards, terminations, truncations, infos = self.env.step(
-            {agent: int(a) for agent, a in zip(self.agents, actions, strict=True) if agent in live}
+            {agent: int(a) for agent, a in zip(self.agents, actions, strict=True)}
         )
         stacked = self._stack(observations)
         slot_infos = []
@@ -471,9 +471,9 @@ class MultiAgentVecEnv(VecEnv):
         ``action_masks`` is answered per slot by :meth:`action_masks`.
         """
         slots = self._slots(indices)
-        if method_name == "action_masks":
-            masks = self.action_masks()
-            return [masks[slot] for slot in slots]
+        if method_name in SLOT_METHODS:
+            per_slot = getattr(self, method_name)(*method_args, **method_kwargs)
+            return [per_slot[slot] for slot in slots]
         copies = self._distinct_copies(slots)
         results = self._call(copies, "env_method", method_name, method_args, method_kwargs)
         values = dict(zip(copies, results, strict=True))

@@ -31,7 +31,11 @@ CONFIGS: dict[str, dict[str, Any]] = {
     "ugv_only": {"n_uav": 0, "n_ugv": 3},
     "streets_target": {"scenario": "fig12"},
     "evasive_target": {"scenario": "fig12", "target": {"motion": "evasive"}},
-    "geojson_map": {"scenario": None, "city": {"layout": "geojson", "geojson_path": str(EXAMPLE_GEOJSON)}},
+    "geojson_map": {
+        "scenario": None,
+        "city": {"layout": "geojson", "geojson_path": str(EXAMPLE_GEOJSON)},
+        "target": {"motion": "streets"},
+    },
     "eight_connected": {"ugv": {"connectivity": 8}, "uav": {"roll_angles_deg": (-20.0, 0.0, 20.0)}},
 }
 
@@ -326,3 +330,10 @@ def test_detection_reward_option_pays_one_per_detection() -> None:
     for _ in range(100):
         observations, rewards, _, _, infos = env.step(_random_actions(env, observations, rng))
         assert rewards["uav_0"] == float(any(infos["uav_0"]["detected"].values()))
+
+
+def test_waypoints_off_the_map_or_in_a_building_are_refused() -> None:
+    with pytest.raises(ValueError, match=r"target.waypoints=.* must lie inside the grid area"):
+        tracking_env.parallel_env(scenario=None, grid={"rows": 21, "cols": 21}, city={"blocks_per_side": 2})
+    with pytest.raises(ValueError, match="outside every building"):
+        tracking_env.parallel_env(target={"waypoints": ((18.75, 18.75), (75.0, 75.0))})

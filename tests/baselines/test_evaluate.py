@@ -1,0 +1,353 @@
+"""The Monte-Carlo evaluation CLI end to end, with tiny budgets in temporary directories."""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import tracking_env
+from baselines import evaluate, plots
+from baselines.evaluate import Group, main, make_groups, run_episode, write_outputs
+from baselines.metrics import EpisodeRecord, episode_metrics
+from baselines.policies import RandomPolicy
+from tracking_env.config import make_config
+
+COLUMNS = [
+    "scenario",
+    "sweep_value",
+    "policy",
+    "seed",
+    "first_detection_s",
+    "censored",
+    "rho_percent",
+    "rho_after_detection_percent",
+    "mean_joint_pd",
+    "wall_s",
+]
+
+
+@pytest.fixture(autouse=True)
+def fresh_worker_cache(monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every test starts with no env or policy kept from another test."""
+    monkeypatch.setattr(evaluate, "_WORKER_CACHE", {})
+
+
+def run(argv: list[str]) -> list[str]:
+    """``main(argv)`` with the printed lines collected."""
+    lines: list[str] = []
+    assert main([*argv, "--quiet"], echo=lines.append) == 0
+    return lines
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as handle:
+        return list(csv.DictReader(handle))
+
+
+def metric_columns(rows: list[dict[str, str]]) -> list[dict[str, str]]:
+    return [{k: v for k, v in row.items() if k != "wall_s"} for row in rows]
+
+
+def leftovers(parent: Path, name: str) -> list[str]:
+    """Entries of ``parent`` that belong to an output ``name`` or its staging directory."""
+    return sorted(p.name for p in parent.iterdir() if p.name == name or p.name.startswith(f".{name}."))
+
+
+# --------------------------------------------------------------------------- end to end
+
+
+def test_fig6_two_policies_write_every_output(tmp_path: Path) -> None:
+    out = tmp_path / "fig6"
+    argv = ["--scenario", "fig6", "--policy", "auction", "random", "--episodes", "2", "--workers", "1"]
+    lines = run([*argv, "--set", "duration_s=20", "--out", str(out)])
+    assert sorted(p.name for p in out.iterdir()) == [
+        "episode.gif",
+        "episodes.csv",
+        "observed.png",
+        "returns.png",
+        "summary.json",
+    ]
+    rows = read_csv(out / "episodes.csv")
+    # 2 policies x 2 seeds; 20 s are 10 samples, one 20 s window.
+    assert len(rows) == 4
+    assert list(rows[0]) == [*COLUMNS, "observed_pct_w0"]
+    assert [(r["policy"], r["seed"]) for r in rows] == [
+        ("auction", "0"),
+        ("auction", "1"),
+        ("random", "0"),
+        ("random", "1"),
+    ]
+    assert all(r["scenario"] == "fig6" and r["sweep_value"] == "" for r in rows)
+    for r in rows:
+        censored = r["censored"] == "True"
+        assert censored == (r["first_detection_s"] == "")
+        rho, observed = float(r["rho_percent"]), float(r["observed_pct_w0"])
+        assert rho == pytest.approx(100.0 - observed, abs=0.01)
+        assert 0.0 <= float(r["mean_joint_pd"]) <= 1.0
+
+    summary = json.loads((out / "summary.json").read_text())
+    groups = {(g["scenario"], g["sweep_value"], g["policy"]): g for g in summary["groups"]}
+    assert set(groups) == {("fig6", None, "auction"), ("fig6", None, "random")}
+    for (_, _, policy), group in groups.items():
+        members = [r for r in rows if r["policy"] == policy]
+        assert group["episodes"] == 2
+        rho = group["rho_percent"]
+        assert rho["mean"] == pytest.approx(np.mean([float(r["rho_percent"]) for r in members]))
+        assert rho["ci95_low"] <= rho["mean"] <= rho["ci95_high"]
+        detected = [r["first_detection_s"] != "" for r in members]
+        assert group["detected_fraction"] == pytest.approx(np.mean(detected))
+        assert len(group["observed_percent_per_window"]["mean"]) == 1
+
+    for name in ("observed.png", "returns.png"):
+        with Image.open(out / name) as image:
+            assert image.format == "PNG" and image.width > 100
+    with Image.open(out / "episode.gif") as gif:
+        assert gif.format == "GIF"
+        assert gif.n_frames == 11  # the reset and the 10 steps
+
+    header, *body, footer = lines[0].splitlines() + lines[1:]
+    assert header.split()[:3] == ["scenario", "sweep", "policy"]
+    assert [b.split()[:2] for b in body] == [["fig6", "auction"], ["fig6", "random"]]
+    assert footer.startswith("4 episodes in ") and str(out) in footer
+
+
+def test_sweep_writes_one_group_per_value_and_the_sweep_plot(tmp_path: Path) -> None:
+    out = tmp_path / "fig13"
+    argv = ["--scenario", "fig13", "--policy", "auction", "--episodes", "1", "--workers", "1"]
+    run([*argv, "--sweep", "0", "100", "--set", "duration_s=20", "--no-gif", "--out", str(out)])
+    assert sorted(p.name for p in out.iterdir()) == [
+        "episodes.csv",
+        "observed.png",
+        "returns.png",
+        "summary.json",
+        "sweep.png",
+    ]
+    rows = read_csv(out / "episodes.csv")
+    assert [(r["scenario"], r["sweep_value"], r["policy"]) for r in rows] == [
+        ("fig13", "0.0", "auction"),
+        ("fig13", "100.0", "auction"),
+    ]
+    summary = json.loads((out / "summary.json").read_text())
+    assert [(g["sweep_value"], g["episodes"]) for g in summary["groups"]] == [(0.0, 1), (100.0, 1)]
+    with Image.open(out / "sweep.png") as image:
+        assert image.format == "PNG"
+
+
+def test_sweep_values_set_every_building_height() -> None:
+    groups = make_groups(["fig13"], ["auction", "random"], {"duration_s": 20}, [0.0, 100.0])
+    assert [(g.sweep_value, g.policy) for g in groups] == [
+        (0.0, "auction"),
+        (0.0, "random"),
+        (100.0, "auction"),
+        (100.0, "random"),
+    ]
+    for g in groups:
+        assert g.config.city.height_min_m == g.config.city.height_max_m == g.sweep_value
+        assert g.config.duration_s == 20.0
+    default = make_groups(["fig14"], ["auction"], {}, None)
+    assert [g.config.city.density for g in default] == pytest.approx([k / 6 for k in range(1, 7)])
+
+
+def test_two_workers_give_the_same_episodes_as_one(tmp_path: Path) -> None:
+    argv = ["--scenario", "fig12", "--policy", "auction", "random", "--episodes", "3"]
+    argv += ["--seed", "5", "--set", "duration_s=40", "--no-gif"]
+    run([*argv, "--workers", "1", "--out", str(tmp_path / "one")])
+    evaluate._WORKER_CACHE.clear()
+    run([*argv, "--workers", "2", "--out", str(tmp_path / "two")])
+    one = read_csv(tmp_path / "one" / "episodes.csv")
+    two = read_csv(tmp_path / "two" / "episodes.csv")
+    assert len(one) == 6
+    assert metric_columns(one) == metric_columns(two)
+    # The seeds do differ: fig12 starts vehicles and target at random.
+    assert len({r["mean_joint_pd"] for r in one}) > 1
+
+
+def test_run_episode_records_what_the_env_reports() -> None:
+    env = tracking_env.parallel_env(scenario="fig12", max_cycles=60)
+    record = run_episode(env, RandomPolicy(env), seed=4)
+    assert len(record.observed) == len(record.joint_pd) == 60
+    assert record.vehicle_pd.shape == (60, 2)
+    assert record.agents == ("uav_0", "ugv_0")
+    # Replay the same seeds by hand.
+    policy = RandomPolicy(env)
+    observations, infos = env.reset(seed=4)
+    policy.reset(4)
+    first_at_reset = next(iter(infos.values()))["first_detection_s"]
+    observed, detected = [], []
+    while env.agents:
+        observations, _, _, _, infos = env.step(policy.act(observations))
+        info = next(iter(infos.values()))
+        observed.append(info["observed"])
+        detected.append(any(info["detected"].values()))
+    np.testing.assert_array_equal(record.observed, observed)
+    np.testing.assert_array_equal(record.detected, detected)
+    if first_at_reset is not None:
+        assert record.first_detection_s == 0.0
+    elif any(detected):
+        assert record.first_detection_s == pytest.approx(2.0 * (1 + int(np.argmax(detected))))
+    else:
+        assert record.first_detection_s is None
+
+
+# --------------------------------------------------------------------------- interruption
+
+
+def test_an_interrupted_write_leaves_no_output_and_no_staging(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    def interrupt(*args: Any, **kwargs: Any) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(plots, "observed_plot", interrupt)
+    out = tmp_path / "results"
+    argv = ["--scenario", "fig6", "--policy", "random", "--episodes", "2", "--workers", "1"]
+    with pytest.raises(KeyboardInterrupt):
+        main([*argv, "--set", "duration_s=20", "--out", str(out), "--quiet"])
+    assert leftovers(tmp_path, "results") == []
+
+
+def test_an_interrupted_run_keeps_the_previous_results(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "results"
+    out.mkdir()
+    (out / "episodes.csv").write_text("previous\n")
+
+    def interrupt(*args: Any, **kwargs: Any) -> None:
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(plots, "episode_gif", interrupt)
+    argv = ["--scenario", "fig6", "--policy", "random", "--episodes", "1", "--workers", "1"]
+    with pytest.raises(KeyboardInterrupt):
+        main([*argv, "--set", "duration_s=20", "--out", str(out), "--quiet"])
+    assert leftovers(tmp_path, "results") == ["results"]
+    assert sorted(p.name for p in out.iterdir()) == ["episodes.csv"]
+    assert (out / "episodes.csv").read_text() == "previous\n"
+
+
+def test_an_interrupt_during_the_episodes_writes_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    calls = []
+
+    def second_episode_interrupted(*args: Any, **kwargs: Any) -> EpisodeRecord:
+        calls.append(args)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    real = evaluate.run_episode
+    monkeypatch.setattr(evaluate, "run_episode", second_episode_interrupted)
+    out = tmp_path / "results"
+    argv = ["--scenario", "fig6", "--policy", "random", "--episodes", "3", "--workers", "1"]
+    with pytest.raises(KeyboardInterrupt):
+        main([*argv, "--set", "duration_s=20", "--out", str(out), "--quiet"])
+    assert len(calls) == 2
+    assert leftovers(tmp_path, "results") == []
+
+
+# --------------------------------------------------------------------------- bad options
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--scenario", "fig99"], r"unknown scenario\(s\) \['fig99'\]"),
+        (["--policy", "auction", "nope"], r"policy='nope' is not known"),
+        (["--scenario", "fig9", "--policy", "centralized", "--set", "n_uav=2"], r"1,953,125 joint paths"),
+        (["--episodes", "0"], r"--episodes=0 must be at least 1"),
+        (["--workers", "0"], r"--workers=0 must be at least 1"),
+        (["--horizon", "0"], r"--horizon=0 must be at least 1"),
+        (["--horizon", "1.5"], r"argument --horizon: invalid int value: '1.5'"),
+        (["--set", "n_uav"], r"--set 'n_uav': expected PATH=VALUE"),
+        (["--set", "nosuch=1"], r"unknown config key\(s\) \['nosuch'\]"),
+        (["--set", "n_uav=99"], r"n_uav=99 is not allowed"),
+    ],
+)
+def test_bad_command_lines_exit_2_naming_the_problem(
+    extra: list[str], message: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    argv = ["--scenario", "fig9", "--episodes", "1", "--workers", "1", "--out", str(tmp_path / "out")]
+    with pytest.raises(SystemExit) as exit_info:
+        main([*argv, *extra, "--quiet"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("usage: python -m baselines.evaluate")
+    assert re.search(message, err), err
+    assert leftovers(tmp_path, "out") == []
+
+
+# --------------------------------------------------------------------------- known bugs
+
+
+def test_a_second_run_in_the_same_process_uses_its_own_overrides(tmp_path: Path) -> None:
+    argv = ["--scenario", "fig6", "--policy", "random", "--episodes", "1", "--workers", "1", "--no-gif"]
+    run([*argv, "--set", "duration_s=20", "--out", str(tmp_path / "short")])
+    run([*argv, "--set", "duration_s=40", "--out", str(tmp_path / "long")])
+    long = read_csv(tmp_path / "long" / "episodes.csv")
+    assert [k for k in long[0] if k.startswith("observed_pct_w")] == ["observed_pct_w0", "observed_pct_w1"]
+
+
+def test_changing_the_team_size_of_a_scenario_with_fixed_starts() -> None:
+    (group,) = make_groups(["fig6"], ["auction"], {"n_uav": 2}, None)
+    assert group.config == make_config("fig6", n_uav=2)
+
+
+def test_out_of_the_current_directory_deletes_no_unrelated_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    cwd = tmp_path / "cwd"
+    cwd.mkdir()
+    (cwd / "precious.txt").write_text("keep me")
+    monkeypatch.chdir(cwd)
+    argv = ["--scenario", "fig6", "--policy", "random", "--episodes", "1", "--workers", "1"]
+    with contextlib.suppress(SystemExit):
+        main([*argv, "--set", "duration_s=20", "--no-gif", "--quiet", "--out", "."])
+    assert (cwd / "precious.txt").read_text() == "keep me"
+
+
+def test_the_gif_shows_the_evaluated_horizon(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    horizons: list[int | None] = []
+    real = evaluate.build_policy
+
+    def spy(spec: str, env: Any, horizon: int | None = None) -> Any:
+        horizons.append(horizon)
+        return real(spec, env, horizon)
+
+    monkeypatch.setattr(evaluate, "build_policy", spy)
+    argv = ["--scenario", "fig6", "--policy", "auction", "--episodes", "1", "--workers", "1"]
+    run([*argv, "--horizon", "1", "--set", "duration_s=20", "--out", str(tmp_path / "out")])
+    assert (tmp_path / "out" / "episode.gif").exists()
+    assert len(horizons) == 3  # validation, the episode, the GIF
+    assert horizons == [1, 1, 1]
+
+
+def test_summary_json_is_strict_json_for_a_censored_group(tmp_path: Path) -> None:
+    config = make_config("fig6", duration_s=20.0)
+    n = 10
+    censored = EpisodeRecord(
+        dt_s=2.0,
+        observed=np.zeros(n, dtype=bool),
+        detected=np.zeros(n, dtype=bool),
+        joint_pd=np.full(n, 0.1),
+        vehicle_pd=np.full((n, 2), 0.05),
+        first_detection_s=None,
+        agents=("uav_0", "ugv_0"),
+    )
+    assert math.isnan(episode_metrics(censored)["rho_after_detection_percent"])
+    group = Group("fig6", None, "random", config)
+    write_outputs([(group, 0, censored, 0.1)], tmp_path / "out", gif=False)
+
+    def refuse(token: str) -> None:
+        raise ValueError(f"not JSON: {token}")
+
+    json.loads((tmp_path / "out" / "summary.json").read_text(), parse_constant=refuse)

@@ -1,0 +1,711 @@
+"""The paper's planners against brute force: Eqs. 8-12, Algorithm 1, Lemmas 1-2 and Theorem 1.
+
+Every expected number here is re-derived from the world's primitives, never from the planners'
+own scoring: vehicles are rolled forward with single ``dynamics.step`` calls, the belief is
+predicted with ``belief.predict(b, j)``, and P_D comes from the sensor model's table of a camera
+at the centre of the node's cell, ``sensors.pd_table(kind)[cell]`` (and, for a cell just off the
+grid, ``sensors.pd_window`` at that cell's centre), placed on the grid by hand.
+
+Most checks run on a small map (21 x 21 cells, 2 x 2 blocks) where the cameras overlap a lot, so
+the vehicles compete for the same belief mass and coordination matters.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import itertools
+import math
+from collections.abc import Callable, Iterator
+from typing import Any
+
+import numpy as np
+import pytest
+
+import tracking_env
+from baselines import (
+    AuctionPlanner,
+    CentralizedPlanner,
+    GreedyPolicy,
+    IndependentPlanner,
+    LookaheadPlanner,
+    RandomPolicy,
+    make_policy,
+)
+from baselines.evaluate import run_episode
+from baselines.planning import ReturnModel
+from baselines.policies import Planner
+from tracking_env.env import UrbanTrackingEnv
+from tracking_env.world import TeamKnowledge, World
+
+#: The waypoint loop of the small map: its outer streets' crossings (the default one, at ±75 m,
+#: lies off a 21 x 21 grid).
+SMALL_WAYPOINTS = ((37.5, 37.5), (37.5, -37.5), (-37.5, -37.5), (-37.5, 37.5))
+
+Sequences = dict[str, tuple[int, ...]]
+
+
+@functools.cache
+def small_env(n_uav: int, n_ugv: int) -> UrbanTrackingEnv:
+    """A 21 x 21 cell city of 2 x 2 blocks (4 buildings 40 m high), reset once."""
+    env = tracking_env.parallel_env(
+        scenario=None,
+        grid={"rows": 21, "cols": 21},
+        city={"blocks_per_side": 2},
+        target={"waypoints": SMALL_WAYPOINTS},
+        n_uav=n_uav,
+        n_ugv=n_ugv,
+        max_cycles=50,
+    )
+    env.reset(seed=0)
+    return env
+
+
+# --------------------------------------------------------------------------- the reference
+
+
+class Reference:
+    """Brute-force returns of one world, from first principles.
+
+    Args:
+        world: the env's world.
+        horizon: look-ahead steps n.
+    """
+
+    def __init__(self, world: World, horizon: int) -> None:
+        self.world = world
+        self.horizon = horizon
+        self.grid = world.city.grid
+        self._maps: dict[tuple[str, int, int], np.ndarray] = {}
+
+    def cell(self, state: np.ndarray) -> tuple[int, int]:
+        """(row, col) of the cell holding a vehicle (off the grid allowed)."""
+        size = self.grid.cell_size_m
+        row = math.floor(float(state[0]) / size + self.grid.rows / 2.0)
+        col = math.floor(float(state[1]) / size + self.grid.cols / 2.0)
+        return row, col
+
+    def pd_map(self, kind: str, state: np.ndarray) -> np.ndarray:
+        """(rows, cols) P_D of a camera at the centre of the vehicle's cell, for each target cell."""
+        row, col = self.cell(state)
+        key = (kind, row, col)
+        if key not in self._maps:
+            self._maps[key] = self._place(kind, row, col)
+        return self._maps[key]
+
+    def _place(self, kind: str, row: int, col: int) -> np.ndarray:
+        sensors = self.world.sensors
+        radius = sensors.radius_cells(kind)
+        rows, cols = self.grid.shape
+        if not (-radius <= row < rows + radius and -radius <= col < cols + radius):
+            return np.zeros((rows, cols))
+        if 0 <= row < rows and 0 <= col < cols:
+            window = sensors.pd_table(kind)[row * cols + col].astype(np.float64)
+        else:
+            north, east = self.grid.centre_of(row, col)
+            r0, c0, window = sensors.pd_window(kind, float(north), float(east))
+            assert (r0, c0) == (row - radius, col - radius)
+            # Held at the precision of the on-grid table (float32).
+            window = window.astype(np.float32).astype(np.float64)
+        # Target cell (row - radius + i, col - radius + j) gets window[i, j]: place the window on a
+        # canvas padded by 2 radius on every side, then cut the grid out of it.
+        pad = 2 * radius
+        canvas = np.zeros((rows + 2 * pad, cols + 2 * pad))
+        top, left = row - radius + pad, col - radius + pad
+        canvas[top : top + window.shape[0], left : left + window.shape[1]] = window
+        return canvas[pad : pad + rows, pad : pad + cols].copy()
+
+    def marginals(self, belief: np.ndarray) -> list[np.ndarray]:
+        """b_0 .. b_n: the belief's cell marginals predicted j = 0..n steps ahead."""
+        return [self.world.belief.predict(belief, j).sum(axis=0) for j in range(self.horizon + 1)]
+
+    def rollout(self, kind: str, state: np.ndarray, sequence: tuple[int, ...]) -> tuple[list, bool]:
+        """The vehicle's states at depths 0..n under ``sequence`` and whether every move was legal."""
+        dynamics = self.world.dynamics[kind]
+        dt = self.world.config.dt_s
+        states = [np.array(state, dtype=np.float64)]
+        legal = True
+        for action in sequence:
+            legal = legal and bool(dynamics.action_mask(states[-1])[action])
+            states.append(dynamics.step(states[-1], int(action), dt))
+        return states, legal
+
+    def single(self, kind: str, state: np.ndarray, sequence: tuple[int, ...], marginals: list) -> float:
+        """Eq. 8: Σ_j Σ_x P_D(x_j, x) b_j(x); -inf for a sequence with a blocked move."""
+        states, legal = self.rollout(kind, state, sequence)
+        if not legal:
+            return -math.inf
+        return float(sum(np.sum(self.pd_map(kind, s) * b) for s, b in zip(states, marginals, strict=True)))
+
+    def joint(self, knowledge: TeamKnowledge, sequences: Sequences, marginals: list) -> float:
+        """Eq. 12: Σ_j Σ_x b_j(x) (1 - Π_i (1 - P_D(x_i(j), x))); -inf if a move is blocked."""
+        miss = [np.ones(self.grid.shape) for _ in range(self.horizon + 1)]
+        for agent, sequence in sequences.items():
+            i = knowledge.agents.index(agent)
+            kind = knowledge.kinds[i]
+            states, legal = self.rollout(kind, knowledge.vehicles[i], sequence)
+            if not legal:
+                return -math.inf
+            for j, s in enumerate(states):
+                miss[j] = miss[j] * (1.0 - self.pd_map(kind, s))
+        return float(sum(np.sum(b * (1.0 - m)) for b, m in zip(marginals, miss, strict=True)))
+
+    def sequences(self, kind: str) -> Iterator[tuple[int, ...]]:
+        """All A**n action sequences of a vehicle kind."""
+        return itertools.product(range(self.world.dynamics[kind].n_actions), repeat=self.horizon)
+
+    def best_single(self, kind: str, state: np.ndarray, marginals: list) -> float:
+        """max over the legal sequences of Eq. 8."""
+        return max(self.single(kind, state, seq, marginals) for seq in self.sequences(kind))
+
+    def legal_leaves(self, kind: str, state: np.ndarray) -> int:
+        """Number of action sequences with no blocked move."""
+        return sum(self.rollout(kind, state, seq)[1] for seq in self.sequences(kind))
+
+
+def random_state(world: World, kind: str, rng: np.random.Generator) -> np.ndarray:
+    """A random vehicle state: a UAV anywhere over the grid (and a little beyond), any heading;
+    a UGV on free space."""
+    if kind == "uav":
+        half_n, half_e = world.city.grid.half_extent_m
+        north = rng.uniform(-half_n - 10.0, half_n + 10.0)
+        east = rng.uniform(-half_e - 10.0, half_e + 10.0)
+        return world.dynamics["uav"].make_state(north, east, rng.uniform(-math.pi, math.pi))
+    return world.dynamics["ugv"].sample_start(rng, world.city)
+
+
+def random_belief(world: World, rng: np.random.Generator) -> np.ndarray:
+    """A random belief on the free cells: spiky (gamma 0.2) or smooth (gamma 2), normalized."""
+    free = world.city.free
+    shape = rng.choice([0.2, 2.0])
+    belief = rng.gamma(shape, size=(8, *free.shape)) * free[None]
+    return np.ascontiguousarray(belief / belief.sum())
+
+
+def random_knowledge(world: World, rng: np.random.Generator) -> TeamKnowledge:
+    """Random vehicle states and belief of a world's team."""
+    vehicles = tuple(random_state(world, kind, rng) for kind in world.kinds)
+    return TeamKnowledge(0, world.agents, world.kinds, vehicles, random_belief(world, rng))
+
+
+def use_knowledge(monkeypatch: pytest.MonkeyPatch, env: UrbanTrackingEnv, knowledge: TeamKnowledge) -> None:
+    """Make ``env.team_knowledge()`` return ``knowledge``."""
+    monkeypatch.setattr(env, "team_knowledge", lambda: knowledge)
+
+
+def random_legal_sequence(ref: Reference, kind: str, state: np.ndarray, rng: np.random.Generator) -> tuple:
+    """A uniformly drawn action sequence with no blocked move."""
+    legal = [s for s in ref.sequences(kind) if ref.rollout(kind, state, s)[1]]
+    return legal[rng.integers(len(legal))]
+
+
+# --------------------------------------------------------------------------- the small map
+
+
+def test_the_small_map_is_a_valid_world() -> None:
+    env = small_env(1, 1)
+    city = env.world.city
+    assert len(city.buildings) == 4
+    assert city.free.shape == (21, 21)
+    # 4 blocks of 5 x 5 building cells (25 m footprints on 5 m cells).
+    assert int((~city.free).sum()) == 4 * 25
+    for north, east in SMALL_WAYPOINTS:
+        assert city.points_free(np.array([[north, east]]), 0.0)[0]
+    observations, _ = env.reset(seed=3)
+    assert set(observations) == {"uav_0", "ugv_0"}
+    env.step({"uav_0": 0, "ugv_0": 0})
+
+
+# --------------------------------------------------------------------------- 1. single vehicle
+
+
+@pytest.mark.parametrize("kind", ["uav", "ugv"])
+def test_tree_nodes_are_single_step_rollouts(kind: str) -> None:
+    env = small_env(*((1, 0) if kind == "uav" else (0, 1)))
+    model = ReturnModel(env.world, 3)
+    ref = Reference(env.world, 3)
+    rng = np.random.default_rng(11)
+    blocked = 0
+    for _ in range(10):
+        state = random_state(env.world, kind, rng)
+        tree = model.tree(kind, state)
+        for sequence in ref.sequences(kind):
+            leaf = tree.leaf_of(sequence)
+            assert tree.sequence(leaf) == sequence
+            states, legal = ref.rollout(kind, state, sequence)
+            for depth, expected in enumerate(states):
+                node = tree.states[depth][tree.node(depth, leaf)]
+                np.testing.assert_allclose(node[:2], expected[:2], atol=1e-9)
+            assert bool(tree.legal[-1][leaf]) == legal
+            blocked += not legal
+    if kind == "ugv":
+        assert blocked > 0, "no UGV start had a blocked move: the legality check was not exercised"
+
+
+@pytest.mark.parametrize("kind", ["uav", "ugv"])
+def test_joint_return_of_one_vehicle_equals_brute_force_for_every_sequence(
+    kind: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    env = small_env(*((1, 0) if kind == "uav" else (0, 1)))
+    planner = LookaheadPlanner(env, horizon=3)
+    ref = Reference(env.world, 3)
+    rng = np.random.default_rng(12)
+    agent = env.possible_agents[0]
+    for _ in range(6):
+        knowledge = random_knowledge(env.world, rng)
+        use_knowledge(monkeypatch, env, knowledge)
+        marginals = ref.marginals(knowledge.belief)
+        for sequence in ref.sequences(kind):
+            expected = ref.single(kind, knowledge.vehicles[0], sequence, marginals)
+            got = planner.joint_return({}, {agent: sequence})
+            if expected == -math.inf:
+                assert got == -math.inf
+            else:
+                assert got == pytest.approx(expected, rel=1e-9, abs=1e-12)
+
+
+@pytest.mark.parametrize("kind", ["uav", "ugv"])
+def test_tree_search_finds_the_brute_force_optimum(kind: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    env = small_env(*((1, 0) if kind == "uav" else (0, 1)))
+    planner = LookaheadPlanner(env, horizon=3)
+    model = planner.model
+    ref = Reference(env.world, 3)
+    rng = np.random.default_rng(13)
+    agent = env.possible_agents[0]
+    for _ in range(24):
+        knowledge = random_knowledge(env.world, rng)
+        use_knowledge(monkeypatch, env, knowledge)
+        state = knowledge.vehicles[0]
+        marginals = ref.marginals(knowledge.belief)
+        values = {seq: ref.single(kind, state, seq, marginals) for seq in ref.sequences(kind)}
+        best = max(values.values())
+        found = model.best_path(kind, model.tree(kind, state), model.predicted_beliefs(knowledge))
+        assert found.value == pytest.approx(best, rel=1e-9, abs=1e-12)
+        plan = planner.plan({})[agent]
+        assert plan == found.sequence
+        assert values[plan] == pytest.approx(best, rel=1e-9, abs=1e-12)
+
+
+def test_predicted_beliefs_are_repeated_one_step_predictions() -> None:
+    env = small_env(1, 1)
+    model = ReturnModel(env.world, 3)
+    ref = Reference(env.world, 3)
+    knowledge = random_knowledge(env.world, np.random.default_rng(14))
+    stack = model.predicted_beliefs(knowledge)
+    assert stack.shape == (4, 21, 21)
+    by_hand = [knowledge.belief.sum(axis=0)]
+    belief = knowledge.belief
+    for _ in range(3):
+        belief = env.world.belief.predict(belief)
+        by_hand.append(belief.sum(axis=0))
+    for got, expected, again in zip(stack, by_hand, ref.marginals(knowledge.belief), strict=True):
+        np.testing.assert_allclose(got, expected, atol=1e-12)
+        np.testing.assert_allclose(got, again, atol=1e-12)
+        assert got.sum() == pytest.approx(1.0)
+
+
+# --------------------------------------------------------------------------- 2. Theorem 1
+
+#: (n_uav, n_ugv, horizon, states): 140 states of 2 vehicles and 60 of 3.
+THEOREM_TEAMS = {
+    2: [(1, 1, 2, 60), (2, 0, 2, 40), (0, 2, 2, 30), (1, 1, 3, 10)],
+    3: [(2, 1, 2, 15), (1, 2, 2, 15), (3, 0, 1, 15), (1, 2, 1, 15)],
+}
+
+
+def auction_and_optimum(
+    env: UrbanTrackingEnv, horizon: int, states: int, seed: int, monkeypatch: pytest.MonkeyPatch
+) -> list[tuple[float, float, float]]:
+    """(J of the auction's plan, J of the centralized plan, the centralized best value) per state,
+    both J scored by ``joint_return``."""
+    auction = AuctionPlanner(env, horizon=horizon)
+    central = CentralizedPlanner(env, horizon=horizon)
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(states):
+        knowledge = random_knowledge(env.world, rng)
+        use_knowledge(monkeypatch, env, knowledge)
+        j_auction = auction.joint_return({}, auction.plan({}))
+        j_central = central.joint_return({}, central.plan({}))
+        out.append((j_auction, j_central, central.best_value))
+    return out
+
+
+@pytest.mark.parametrize(
+    "n_vehicles",
+    [
+        2,
+        3,
+    ],
+)
+def test_theorem_1_auction_gets_at_least_half_the_optimum(
+    n_vehicles: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    ratios = []
+    for k, (n_uav, n_ugv, horizon, states) in enumerate(THEOREM_TEAMS[n_vehicles]):
+        env = small_env(n_uav, n_ugv)
+        for j_auction, j_opt, best in auction_and_optimum(env, horizon, states, 100 + k, monkeypatch):
+            assert j_opt > 0.0
+            assert best == pytest.approx(j_opt, rel=1e-9)
+            ratio = j_auction / j_opt
+            assert 0.5 <= ratio <= 1.0 + 1e-9, (n_uav, n_ugv, horizon, j_auction, j_opt)
+            ratios.append(ratio)
+    assert len(ratios) == sum(t[3] for t in THEOREM_TEAMS[n_vehicles])
+    print(
+        f"\n{n_vehicles} vehicles: auction / optimum over {len(ratios)} states: mean {np.mean(ratios):.4f}, "
+        f"min {np.min(ratios):.4f}, below 1 in {sum(r < 1 - 1e-9 for r in ratios)}"
+    )
+    # The states make the vehicles compete: the auction is not always optimal.
+    assert min(ratios) < 1.0 - 1e-6
+
+
+@pytest.mark.parametrize("n_vehicles", sorted(THEOREM_TEAMS))
+def test_centralized_value_is_the_joint_return_of_its_plan_and_bounds_the_others(
+    n_vehicles: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    n_uav, n_ugv, horizon, _ = THEOREM_TEAMS[n_vehicles][0]
+    env = small_env(n_uav, n_ugv)
+    central = CentralizedPlanner(env, horizon=horizon)
+    others = [AuctionPlanner(env, horizon=horizon), IndependentPlanner(env, horizon=horizon)]
+    rng = np.random.default_rng(200 + n_vehicles)
+    for _ in range(8):
+        knowledge = random_knowledge(env.world, rng)
+        use_knowledge(monkeypatch, env, knowledge)
+        plan = central.plan({})
+        assert central.best_value == pytest.approx(central.joint_return({}, plan), rel=1e-9)
+        for planner in others:
+            assert planner.joint_return({}, planner.plan({})) <= central.best_value + 1e-9
+
+
+@pytest.mark.parametrize(("n_uav", "n_ugv", "horizon"), [(1, 1, 2), (2, 0, 1), (0, 2, 2)])
+def test_centralized_equals_brute_force_over_joint_sequences(
+    n_uav: int, n_ugv: int, horizon: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    env = small_env(n_uav, n_ugv)
+    central = CentralizedPlanner(env, horizon=horizon)
+    ref = Reference(env.world, horizon)
+    rng = np.random.default_rng(300 + 10 * n_uav + horizon)
+    for _ in range(4):
+        knowledge = random_knowledge(env.world, rng)
+        use_knowledge(monkeypatch, env, knowledge)
+        marginals = ref.marginals(knowledge.belief)
+        per_agent = [list(ref.sequences(kind)) for kind in knowledge.kinds]
+        best = max(
+            ref.joint(knowledge, dict(zip(knowledge.agents, combo, strict=True)), marginals)
+            for combo in itertools.product(*per_agent)
+        )
+        plan = central.plan({})
+        assert central.best_value == pytest.approx(best, rel=1e-9)
+        assert ref.joint(knowledge, plan, marginals) == pytest.approx(best, rel=1e-9)
+
+
+@pytest.mark.parametrize(("n_uav", "n_ugv"), [(1, 0), (0, 1)])
+def test_auction_of_one_vehicle_is_the_optimum(
+    n_uav: int, n_ugv: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    env = small_env(n_uav, n_ugv)
+    auction, central = AuctionPlanner(env, horizon=3), CentralizedPlanner(env, horizon=3)
+    ref = Reference(env.world, 3)
+    rng = np.random.default_rng(400 + n_uav)
+    for _ in range(10):
+        knowledge = random_knowledge(env.world, rng)
+        use_knowledge(monkeypatch, env, knowledge)
+        best = ref.best_single(knowledge.kinds[0], knowledge.vehicles[0], ref.marginals(knowledge.belief))
+        j_auction = auction.joint_return({}, auction.plan({}))
+        j_central = central.joint_return({}, central.plan({}))
+        assert j_central == pytest.approx(best, rel=1e-9)
+        assert j_auction == pytest.approx(j_central, rel=1e-12, abs=1e-12)
+
+
+# --------------------------------------------------------------------------- 3. Lemmas 1-2
+
+
+def test_lemmas_1_and_2_joint_return_is_monotone_and_submodular(monkeypatch: pytest.MonkeyPatch) -> None:
+    env = small_env(2, 2)
+    planner = AuctionPlanner(env, horizon=3)
+    ref = Reference(env.world, 3)
+    rng = np.random.default_rng(500)
+    agents = tuple(env.possible_agents)
+    subsets = [frozenset(c) for r in range(len(agents) + 1) for c in itertools.combinations(agents, r)]
+    strict_decrease = 0
+    for _ in range(12):
+        knowledge = random_knowledge(env.world, rng)
+        use_knowledge(monkeypatch, env, knowledge)
+        marginals = ref.marginals(knowledge.belief)
+        paths = {
+            a: random_legal_sequence(ref, k, v, rng)
+            for a, k, v in zip(agents, knowledge.kinds, knowledge.vehicles, strict=True)
+        }
+        J = {s: planner.joint_return({}, {a: paths[a] for a in s}) for s in subsets}
+        assert J[frozenset()] == 0.0
+        for s in subsets:
+            assert J[s] == pytest.approx(ref.joint(knowledge, {a: paths[a] for a in s}, marginals), abs=1e-12)
+        for big in subsets:
+            for small in (s for s in subsets if s <= big):
+                assert J[small] <= J[big] + 1e-12  # Lemma 2
+                for i in set(agents) - big:
+                    gain_small = J[small | {i}] - J[small]
+                    gain_big = J[big | {i}] - J[big]
+                    assert gain_small >= gain_big - 1e-12  # Lemma 1
+                    strict_decrease += gain_small > gain_big + 1e-9
+    assert strict_decrease > 0, "no overlapping paths: the submodularity check was vacuous"
+
+
+# --------------------------------------------------------------------------- 4. counting
+
+
+@pytest.mark.parametrize(("n_uav", "n_ugv"), [(1, 0), (1, 1), (2, 1), (2, 2)])
+def test_auction_runs_n_n_plus_1_over_2_optimizations(
+    n_uav: int, n_ugv: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    env = small_env(n_uav, n_ugv)
+    n = n_uav + n_ugv
+    auction = AuctionPlanner(env, horizon=2)
+    rng = np.random.default_rng(600 + n)
+    for _ in range(3):
+        use_knowledge(monkeypatch, env, random_knowledge(env.world, rng))
+        plan = auction.plan({})
+        assert set(plan) == set(env.possible_agents)
+        assert len(auction.rounds) == n
+        assert sorted(r.winner for r in auction.rounds) == sorted(env.possible_agents)
+        for rank, round_ in enumerate(auction.rounds, start=1):
+            # Round ``rank`` has the N - rank + 1 unassigned vehicles bidding, so its winner has
+            # run one optimization in each of the rounds 1..rank.
+            assert len(round_.bids) == n - rank + 1
+            assert auction.optimizations[round_.winner] == rank
+        assert max(auction.optimizations.values()) <= n
+        assert sum(auction.optimizations.values()) == n * (n + 1) // 2
+
+
+@pytest.mark.parametrize("cls", [IndependentPlanner, LookaheadPlanner, GreedyPolicy])
+def test_independent_planners_run_one_optimization_each(
+    cls: type[Planner], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    env = small_env(2, 2)
+    planner = cls(env)
+    use_knowledge(monkeypatch, env, random_knowledge(env.world, np.random.default_rng(700)))
+    planner.plan({})
+    assert planner.optimizations == dict.fromkeys(env.possible_agents, 1)
+
+
+def test_centralized_scores_every_joint_path_of_an_aerial_team(monkeypatch: pytest.MonkeyPatch) -> None:
+    env = small_env(3, 0)
+    central = CentralizedPlanner(env, horizon=2)
+    assert central.joint_paths == 5 ** (2 * 3)
+    use_knowledge(monkeypatch, env, random_knowledge(env.world, np.random.default_rng(800)))
+    central.plan({})
+    assert central.evaluations == 5 ** (2 * 3)
+
+
+def test_centralized_scores_the_product_of_legal_leaves(monkeypatch: pytest.MonkeyPatch) -> None:
+    env = small_env(1, 2)
+    world = env.world
+    ref = Reference(world, 2)
+    # ugv_0 on the central north-south street beside the north-east block (its east move enters
+    # the building); ugv_1 in the south-west corner of the area (its south and west moves leave it).
+    vehicles = (
+        world.dynamics["uav"].make_state(0.0, 0.0, 0.0),
+        world.dynamics["ugv"].make_state(18.75, 3.0),
+        world.dynamics["ugv"].make_state(-49.0, -49.0),
+    )
+    belief = random_belief(world, np.random.default_rng(801))
+    use_knowledge(monkeypatch, env, TeamKnowledge(0, world.agents, world.kinds, vehicles, belief))
+    leaves = [ref.legal_leaves(k, v) for k, v in zip(world.kinds, vehicles, strict=True)]
+    assert leaves[0] == 25 and leaves[1] < 25 and leaves[2] < 25
+    central = CentralizedPlanner(env, horizon=2)
+    central.plan({})
+    assert central.evaluations == leaves[0] * leaves[1] * leaves[2]
+    assert central.joint_paths == 25**3
+
+
+def test_centralized_refuses_a_team_too_big_and_says_how_big() -> None:
+    env = small_env(2, 1)
+    with pytest.raises(ValueError, match=r"1,953,125 joint paths"):
+        CentralizedPlanner(env, horizon=3)
+    with pytest.raises(ValueError, match=r"1,953,125"):
+        make_policy("centralized", env)
+    with pytest.raises(ValueError, match=r"15,625 joint paths.*max_joint_paths=15,624"):
+        CentralizedPlanner(env, horizon=2, max_joint_paths=15_624)
+    assert CentralizedPlanner(env, horizon=2, max_joint_paths=15_625).joint_paths == 15_625
+
+
+# --------------------------------------------------------------------------- 5. auction bids
+
+
+def test_auction_winner_has_the_highest_bid_and_ties_go_to_the_first_agent(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    env = small_env(2, 1)
+    auction = AuctionPlanner(env, horizon=2)
+    rng = np.random.default_rng(900)
+    for _ in range(5):
+        use_knowledge(monkeypatch, env, random_knowledge(env.world, rng))
+        auction.plan({})
+        previous = 0.0
+        for round_ in auction.rounds:
+            assert round_.bids[round_.winner] == max(round_.bids.values())
+            assert round_.bids[round_.winner] >= previous - 1e-12
+            previous = round_.bids[round_.winner]
+    # Two UAVs in the very same state bid the same: the first one wins round 1.
+    pair = small_env(2, 0)
+    pair_auction = AuctionPlanner(pair, horizon=2)
+    for _ in range(3):
+        knowledge = random_knowledge(pair.world, rng)
+        same = (knowledge.vehicles[0], knowledge.vehicles[0].copy())
+        use_knowledge(monkeypatch, pair, dataclasses.replace(knowledge, vehicles=same))
+        pair_auction.plan({})
+        first = pair_auction.rounds[0]
+        assert first.bids["uav_0"] == first.bids["uav_1"]
+        assert first.winner == "uav_0"
+
+
+def test_auction_bids_are_the_brute_force_conditional_returns(monkeypatch: pytest.MonkeyPatch) -> None:
+    env = small_env(2, 1)
+    auction = AuctionPlanner(env, horizon=2)
+    ref = Reference(env.world, 2)
+    rng = np.random.default_rng(901)
+    for _ in range(5):
+        knowledge = random_knowledge(env.world, rng)
+        use_knowledge(monkeypatch, env, knowledge)
+        marginals = ref.marginals(knowledge.belief)
+        plan = auction.plan({})
+        assigned: Sequences = {}
+        for rank, round_ in enumerate(auction.rounds, start=1):
+            for agent, bid in round_.bids.items():
+                kind = knowledge.kinds[knowledge.agents.index(agent)]
+                state = knowledge.vehicles[knowledge.agents.index(agent)]
+                # J(Θ_i | Θ_K) maximized over the bidder's paths, K the vehicles assigned so far.
+                expected = max(
+                    ref.joint(knowledge, {**assigned, agent: seq}, marginals) for seq in ref.sequences(kind)
+                )
+                assert bid == pytest.approx(expected, rel=1e-9), (rank, agent)
+                if rank == 1:
+                    assert bid == pytest.approx(ref.best_single(kind, state, marginals), rel=1e-9)
+            assigned[round_.winner] = round_.sequence
+        assert assigned == plan
+        last = auction.rounds[-1]
+        assert auction.joint_return({}, plan) == pytest.approx(last.bids[last.winner], rel=1e-9)
+
+
+# --------------------------------------------------------------------------- 6. fig9 and the target
+
+#: Seeds of the fig9 comparison. Over 1000 s the auction observes the target 8-17 % of the time
+#: on these seeds, the random policy at most 2 %.
+FIG9_SEEDS = (4, 5, 6, 7)
+
+
+def test_auction_observes_the_target_far_more_than_random_on_fig9() -> None:
+    env = tracking_env.parallel_env(scenario="fig9")
+    observed: dict[str, list[float]] = {"auction": [], "random": []}
+    for seed in FIG9_SEEDS:
+        for name in observed:
+            record = run_episode(env, make_policy(name, env), seed)
+            assert len(record.observed) == 500
+            observed[name].append(100.0 * float(np.mean(record.observed)))
+    auction, random = np.mean(observed["auction"]), np.mean(observed["random"])
+    print(
+        f"\nfig9 observed %: auction {observed['auction']} (mean {auction:.1f}), random {observed['random']}"
+    )
+    assert all(a > r for a, r in zip(observed["auction"], observed["random"], strict=True))
+    assert auction >= random + 5.0
+    assert auction >= 3.0 * random
+
+
+class Poison:
+    """Raises on any attribute access: stands in for what planners must not read."""
+
+    def __getattr__(self, name: str) -> Any:
+        raise AssertionError(f"a planner read the true world state (.{name})")
+
+
+PLANNERS: dict[str, Callable[[UrbanTrackingEnv], Any]] = {
+    "auction": AuctionPlanner,
+    "centralized": lambda env: CentralizedPlanner(env, horizon=2),
+    "independent": IndependentPlanner,
+    "lookahead": LookaheadPlanner,
+    "greedy": GreedyPolicy,
+}
+
+
+@pytest.mark.parametrize("name", sorted(PLANNERS))
+def test_planners_never_read_the_true_target(name: str, monkeypatch: pytest.MonkeyPatch) -> None:
+    env = small_env(1, 1)
+    observations, _ = env.reset(seed=5)
+    planner = PLANNERS[name](env)
+    for _ in range(3):
+        observations, *_ = env.step(planner.act(observations))
+    knowledge = env.team_knowledge()
+    expected = planner.act(observations)
+    expected_plan = planner.plan(observations)
+
+    # The true target elsewhere, the team's knowledge the same: the same plan.
+    state = env.world_state
+    other = env.world.target_motion.reset(np.random.default_rng(99))
+    moved = dataclasses.replace(state.target, position=(-37.5, -37.5))
+    for target in (other, moved):
+        monkeypatch.setattr(env, "_state", dataclasses.replace(state, target=target))
+        assert env.world_state.target.position != state.target.position
+        assert planner.plan(observations) == expected_plan
+
+    # No access to the world state, the events or env.state() while acting.
+    use_knowledge(monkeypatch, env, knowledge)
+    monkeypatch.setattr(env, "_state", Poison())
+    monkeypatch.setattr(env, "_events", Poison())
+    monkeypatch.setattr(UrbanTrackingEnv, "world_state", property(lambda self: Poison().target))
+    assert planner.act(observations) == expected
+    assert planner.plan(observations) == expected_plan
+
+
+def test_random_policy_is_seeded_and_legal() -> None:
+    env = small_env(1, 2)
+    observations, _ = env.reset(seed=1)
+    a, b = RandomPolicy(env, seed=3), RandomPolicy(env, seed=3)
+    for _ in range(10):
+        actions = a.act(observations)
+        assert actions == b.act(observations)
+        for agent, action in actions.items():
+            assert observations[agent]["action_mask"][action] == 1
+        observations, *_ = env.step(actions)
+
+
+# --------------------------------------------------------------------------- 7. bad options
+
+
+@pytest.mark.parametrize("horizon", [0, -1, 2.5, True, "3", None])
+@pytest.mark.parametrize("cls", [AuctionPlanner, CentralizedPlanner, IndependentPlanner, LookaheadPlanner])
+def test_bad_horizons_are_refused_with_a_clear_error(cls: type[Planner], horizon: Any) -> None:
+    env = small_env(1, 1)
+    with pytest.raises(ValueError, match=rf"horizon={horizon!r} is not allowed: expected an integer >= 1"):
+        cls(env, horizon=horizon)
+    with pytest.raises(ValueError, match="horizon"):
+        make_policy(cls.name, env, horizon=horizon)
+
+
+def test_unknown_policies_and_options_are_refused_by_name() -> None:
+    env = small_env(1, 1)
+    with pytest.raises(ValueError, match=r"policy='nope' is not known: expected one of \['auction'"):
+        make_policy("nope", env)
+    with pytest.raises(ValueError, match=r"bad options \{'horizon': 3\} for policy 'random'"):
+        make_policy("random", env, horizon=3)
+    with pytest.raises(ValueError, match=r"bad options .* for policy 'auction'"):
+        make_policy("auction", env, depth=3)
+
+
+def test_joint_return_refuses_bad_sequences_by_agent(monkeypatch: pytest.MonkeyPatch) -> None:
+    env = small_env(1, 1)
+    planner = AuctionPlanner(env, horizon=3)
+    use_knowledge(monkeypatch, env, random_knowledge(env.world, np.random.default_rng(1000)))
+    with pytest.raises(ValueError, match=r"'uav_0' has 2 actions: expected 3"):
+        planner.joint_return({}, {"uav_0": (0, 1)})
+    with pytest.raises(ValueError, match=r"'ugv_0' has an action outside \[0, 4\]"):
+        planner.joint_return({}, {"ugv_0": (0, 5, 1)})
+    with pytest.raises(ValueError, match=r"unknown agents \['uav_7'\]"):
+        planner.joint_return({}, {"uav_7": (0, 0, 0)})
+
+
+def test_joint_return_refuses_a_fractional_action(monkeypatch: pytest.MonkeyPatch) -> None:
+    env = small_env(1, 1)
+    planner = AuctionPlanner(env, horizon=3)
+    use_knowledge(monkeypatch, env, random_knowledge(env.world, np.random.default_rng(1001)))
+    with pytest.raises(ValueError, match="uav_0"):
+        planner.joint_return({}, {"uav_0": (0, 1.5, 2)})
