@@ -41,7 +41,7 @@ def main() -> None:
     predict = per_call_us(lambda: belief_filter.predict(belief))
     update = per_call_us(lambda: belief_filter.update(belief, likelihood))
     print(
-        f"paper map, grid {city.grid.rows}x{city.grid.cols}, belief (8, 49, 49), {config.belief_substeps} sub-steps"
+        f"paper map, grid {city.grid.rows}x{city.grid.cols}, belief (8, 49, 49), {config.belief_moves_per_step:g} cell moves per step"
     )
     print(row("belief predict, one env step", predict, "µs"))
     print(row("belief update, two sensors' likelihood", update, "µs"))

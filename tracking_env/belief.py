@@ -13,8 +13,14 @@ inadmissible moves (into a building or off the grid) are dropped and the rest re
 per ``(d, cell)``, so no mass enters a building or leaves the grid; the mass arriving at the
 neighbour is stored under ``d'``. A ``(d, cell)`` with no admissible move of positive weight
 (a free cell walled in on all sides, or ``P_c = 1`` facing a wall) keeps its mass in place,
-under ``d``. Mass found on a building cell is discarded. One env step is ``substeps``
-sub-steps (:attr:`Config.belief_substeps <tracking_env.config.Config.belief_substeps>`).
+under ``d``. Mass found on a building cell is discarded.
+
+One env step is ``m`` cell moves, ``m = v_T dt / cell`` (2.4 with the paper's numbers,
+:attr:`Config.belief_moves_per_step <tracking_env.config.Config.belief_moves_per_step>`):
+``floor(m)`` sub-steps, then a fractional one that moves the fraction ``f = m - floor(m)`` of
+the mass (``b <- (1 - f) b + f T(b)``: the last move happens with probability ``f``). The
+model's mean speed is then the target's; rounding 2.4 to 2 moves would leave the belief 2 m
+behind the target every step, which loses it within seconds of a detection.
 
 Update (paper Eq. 2, read as the product of independent likelihoods): the posterior is
 ``L(cell) * predicted`` normalized to sum 1, with ``L`` a ``(rows, cols)`` likelihood (the
@@ -156,35 +162,67 @@ def _substep(
     return total
 
 
+@njit(cache=True, fastmath=_FAST)
+def _mix(src: np.ndarray, dst: np.ndarray, fraction: float) -> float:
+    """``dst <- (1 - fraction) src + fraction dst`` over flat arrays; returns the total of ``dst``."""
+    keep = 1.0 - fraction
+    s = src.ravel()
+    o = dst.ravel()
+    total = 0.0
+    for k in range(o.size):
+        i = np.uint64(k)
+        v = keep * s[i] + fraction * o[i]
+        o[i] = v
+        total += v
+    return total
+
+
 @njit(cache=True)
 def _predict_batch(
     belief: np.ndarray,
     out: np.ndarray,
+    steps: int,
     n_sub: int,
-    tmp: np.ndarray,
+    fraction: float,
+    work: np.ndarray,
     scaled: np.ndarray,
     admissible: np.ndarray,
     coef: np.ndarray,
     stay: np.ndarray,
     floor: float,
 ) -> int:
-    """``n_sub >= 1`` sub-steps of each (8, R, C) item of ``belief`` (B, 8, R, C) into ``out``.
+    """``steps`` env steps of each (8, R, C) item of ``belief`` (B, 8, R, C) into ``out``.
 
-    Each sub-step is normalized and floored. Sub-steps alternate between ``out`` and the
-    (8, R, C) scratch ``tmp`` so that the last one lands in ``out``. Returns the number of
-    items that held no positive finite mass on free cells.
+    An env step is ``n_sub`` sub-steps and, when ``fraction > 0``, a fractional one that mixes
+    ``(1 - fraction)`` of the belief before it with ``fraction`` of the belief after it. Every
+    sub-step is normalized and floored; sub-steps alternate between the two (8, R, C) planes of
+    the scratch ``work``. Returns the number of items that held no positive finite mass on free
+    cells.
     """
     n_bad = 0
+    moves = n_sub + (1 if fraction > 0.0 else 0)
     for b in range(belief.shape[0]):
         src = belief[b]
-        for k in range(n_sub):
-            dst = out[b] if (n_sub - 1 - k) % 2 == 0 else tmp
-            total = _substep(src, dst, scaled, admissible, coef, stay)
-            if not (total > 0.0 and total < math.inf):
-                n_bad += 1
+        use = 0
+        bad = False
+        for _ in range(steps):
+            for k in range(moves):
+                dst = work[use]
+                total = _substep(src, dst, scaled, admissible, coef, stay)
+                if k == n_sub:
+                    total = _mix(src, dst, fraction)
+                if not (total > 0.0 and total < math.inf):
+                    bad = True
+                    break
+                _normalize(dst.ravel(), total, floor)
+                src = dst
+                use = 1 - use
+            if bad:
                 break
-            _normalize(dst.ravel(), total, floor)
-            src = dst
+        if bad:
+            n_bad += 1
+        else:
+            out[b] = src
     return n_bad
 
 
@@ -192,7 +230,8 @@ def _predict_batch(
 def _predict_stack(
     out: np.ndarray,
     n_sub: int,
-    tmp: np.ndarray,
+    fraction: float,
+    work: np.ndarray,
     scaled: np.ndarray,
     admissible: np.ndarray,
     coef: np.ndarray,
@@ -202,7 +241,7 @@ def _predict_stack(
     """Fill ``out[k + 1] = predict(out[k])`` for the (n+1, B, 8, R, C) ``out``; returns bad items."""
     n_bad = 0
     for k in range(out.shape[0] - 1):
-        n_bad += _predict_batch(out[k], out[k + 1], n_sub, tmp, scaled, admissible, coef, stay, floor)
+        n_bad += _predict_batch(out[k], out[k + 1], 1, n_sub, fraction, work, scaled, admissible, coef, stay, floor)
     return n_bad
 
 
@@ -284,7 +323,7 @@ class BeliefFilter:
         admissible: (8, rows, cols) bool, move ``d`` from cell ``(r, c)`` lands on a free cell
             of the grid (:meth:`City.moves_admissible <tracking_env.city.City.moves_admissible>`).
         p_continue: P_c, the probability of keeping the last direction, in [0, 1].
-        substeps: cell moves per env step, >= 1.
+        moves_per_step: cell moves per env step, > 0 (whole sub-steps, then a fractional one).
         floor: entries below this are set to 0, >= 0.
         free: (rows, cols) bool free cells; by default the cells that start or end an
             admissible move (a free cell with no free neighbour then counts as a building).
@@ -300,7 +339,7 @@ class BeliefFilter:
         self,
         admissible: np.ndarray,
         p_continue: float = 0.9,
-        substeps: int = 1,
+        moves_per_step: float = 1.0,
         floor: float = 1e-12,
         free: np.ndarray | None = None,
         prior_cell: tuple[int, int] | None = None,
@@ -310,8 +349,8 @@ class BeliefFilter:
             raise ValueError(f"admissible must be a (8, rows, cols) bool array, got {adm.dtype} {adm.shape}")
         if not 0.0 <= p_continue <= 1.0:
             raise ValueError(f"p_continue={p_continue!r} must lie in [0, 1]")
-        if int(substeps) != substeps or substeps < 1:
-            raise ValueError(f"substeps={substeps!r} must be an integer >= 1")
+        if not 0.0 < moves_per_step < math.inf:
+            raise ValueError(f"moves_per_step={moves_per_step!r} must be a finite number > 0")
         if not 0.0 <= floor < math.inf:
             raise ValueError(f"floor={floor!r} must be a finite number >= 0")
         rows, cols = adm.shape[1:]
@@ -336,7 +375,11 @@ class BeliefFilter:
         self._admissible = np.ascontiguousarray(adm)
         self._free = free_mask.copy()
         self._p_continue = float(p_continue)
-        self._substeps = int(substeps)
+        self._moves_per_step = float(moves_per_step)
+        self._substeps = int(math.floor(moves_per_step + 1e-12))
+        self._fraction = max(0.0, self._moves_per_step - self._substeps)
+        if self._fraction < 1e-12:
+            self._fraction = 0.0
         self._floor = float(floor)
         q = (1.0 - self._p_continue) / (N_DIRECTIONS - 1)
         g = self._p_continue - q
@@ -358,7 +401,7 @@ class BeliefFilter:
 
         uniform = np.where(free_mask, 1.0 / (N_DIRECTIONS * free_mask.sum()), 0.0)
         self._uniform = np.ascontiguousarray(np.broadcast_to(uniform, (N_DIRECTIONS, rows, cols)))
-        self._tmp = np.zeros((N_DIRECTIONS, rows, cols))
+        self._tmp = np.zeros((2, N_DIRECTIONS, rows, cols))
         self._scaled = np.zeros((rows, cols))
         self._flag = np.zeros(1, dtype=bool)
         self._prior_cell: tuple[int, int] | None = None
@@ -381,7 +424,7 @@ class BeliefFilter:
         return cls(
             city.moves_admissible(),
             p_continue=config.belief.p_continue,
-            substeps=config.belief_substeps,
+            moves_per_step=config.belief_moves_per_step,
             floor=config.belief.floor,
             free=city.free,
             prior_cell=prior_cell,
@@ -390,7 +433,7 @@ class BeliefFilter:
     @property
     def shape(self) -> tuple[int, int, int]:
         """(8, rows, cols): the shape of one belief."""
-        return self._tmp.shape  # type: ignore[return-value]
+        return self._uniform.shape  # type: ignore[return-value]
 
     @property
     def free(self) -> np.ndarray:
@@ -403,9 +446,9 @@ class BeliefFilter:
         return self._p_continue
 
     @property
-    def substeps(self) -> int:
-        """Cell moves per env step."""
-        return self._substeps
+    def moves_per_step(self) -> float:
+        """Cell moves per env step (whole sub-steps plus a fraction)."""
+        return self._moves_per_step
 
     @property
     def floor(self) -> float:
@@ -449,7 +492,7 @@ class BeliefFilter:
         return out
 
     def predict(self, belief: np.ndarray, steps: int = 1, out: np.ndarray | None = None) -> np.ndarray:
-        """The belief ``steps`` env steps (``steps * substeps`` cell moves) later, without measurement.
+        """The belief ``steps`` env steps (``steps * moves_per_step`` cell moves) later, without measurement.
 
         Args:
             belief: (8, rows, cols) or (B, 8, rows, cols) float64, C-contiguous.
@@ -474,7 +517,9 @@ class BeliefFilter:
         n_bad = _predict_batch(
             b4,
             out.reshape(b4.shape),
-            steps * self._substeps,
+            steps,
+            self._substeps,
+            self._fraction,
             self._tmp,
             self._scaled,
             self._admissible,
@@ -507,6 +552,7 @@ class BeliefFilter:
         n_bad = _predict_stack(
             out5,
             self._substeps,
+            self._fraction,
             self._tmp,
             self._scaled,
             self._admissible,

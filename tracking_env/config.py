@@ -309,7 +309,7 @@ class BeliefConfig(_Section):
     _name: ClassVar[str] = "belief."
     p_continue: float = _num(0.9, 0.0, 1.0, "P_c: probability the target keeps its direction")
     target_speed_mps: float = _num(6.0, 0.0, 100.0, "speed the motion model assumes (m/s)")
-    substeps: int = _num(0, 0, 100, "cell moves per env step; 0 derives round(v*dt/cell), >= 1")
+    moves_per_step: float = _num(0.0, 0.0, 100.0, "cell moves per env step; 0 derives v*dt/cell")
     prior: str = _choice("uniform", ("uniform", "point"), "initial belief")
     prior_point: tuple[tuple[float, float], ...] = _points(((0.0, 0.0),), 2, "point prior (north, east)")
     floor: float = _num(1e-12, 0.0, 1e-3, "mass below this is set to 0 (no subnormals)")
@@ -373,12 +373,18 @@ class Config(_Section):
         return round(self.duration_s / self.dt_s)
 
     @property
-    def belief_substeps(self) -> int:
-        """Cell moves of the belief's motion model per env step (>= 1)."""
-        if self.belief.substeps:
-            return self.belief.substeps
+    def belief_moves_per_step(self) -> float:
+        """Cell moves of the belief's motion model per env step (> 0): ``belief.moves_per_step``,
+        or when that is 0, the assumed target speed times ``dt_s`` over the cell size (2.4)."""
+        if self.belief.moves_per_step:
+            return self.belief.moves_per_step
         moves = self.belief.target_speed_mps * self.dt_s / self.grid.cell_size_m
-        return max(1, round(moves))
+        if moves <= 0:
+            raise ConfigError(
+                f"belief.target_speed_mps={self.belief.target_speed_mps} gives no cell move per step: "
+                "set it > 0 or set belief.moves_per_step"
+            )
+        return moves
 
     @property
     def agent_names(self) -> tuple[str, ...]:

@@ -31,9 +31,9 @@ def admissible_of(free: np.ndarray) -> np.ndarray:
 
 
 def make_filter(
-    free: np.ndarray, p_continue: float = PC, substeps: int = 1, floor: float = 1e-12
+    free: np.ndarray, p_continue: float = PC, moves_per_step: float = 1.0, floor: float = 1e-12
 ) -> BeliefFilter:
-    return BeliefFilter(admissible_of(free), p_continue, substeps, floor, free=free)
+    return BeliefFilter(admissible_of(free), p_continue, moves_per_step, floor, free=free)
 
 
 def reference_substep(free: np.ndarray, belief: np.ndarray, p_continue: float) -> np.ndarray:
@@ -100,7 +100,7 @@ def test_open_space_one_substep_heading_east() -> None:
 
 def test_open_space_two_substeps_heading_east() -> None:
     free = np.ones((7, 7), dtype=bool)
-    predicted = make_filter(free, substeps=2).predict(heading((7, 7), E, 3, 3))
+    predicted = make_filter(free, moves_per_step=2).predict(heading((7, 7), E, 3, 3))
     marginal = predicted.sum(axis=0)
     # Two cells east: E, E is the only path ending in direction E; NE, SE and SE, NE also arrive.
     assert predicted[E, 3, 5] == pytest.approx(PC**2, rel=1e-13)
@@ -284,12 +284,28 @@ def test_priors(paper_map) -> None:
     np.testing.assert_array_equal(default.prior(), default.uniform())
 
 
-def test_from_config_takes_the_derived_substeps(paper_map) -> None:
+def test_from_config_takes_the_derived_moves_per_step(paper_map) -> None:
     filt, free = paper_map
-    assert filt.substeps == 2 and filt.p_continue == 0.9 and filt.floor == 1e-12
+    assert filt.moves_per_step == pytest.approx(2.4) and filt.p_continue == 0.9 and filt.floor == 1e-12
     belief = random_belief(np.random.default_rng(2), free)
     one_move = BeliefFilter(admissible_of(free), 0.9, 1, 1e-12, free=free)
-    np.testing.assert_allclose(filt.predict(belief), one_move.predict(one_move.predict(belief)), rtol=1e-13)
+    two = one_move.predict(belief, 2)
+    # 2.4 moves: two whole sub-steps, then 0.4 of the mass takes a third move.
+    expected = 0.6 * two + 0.4 * one_move.predict(two)
+    np.testing.assert_allclose(filt.predict(belief), expected, rtol=1e-12, atol=1e-300)
+
+
+def test_fractional_moves_give_the_target_speed_on_average() -> None:
+    # A straight corridor with P_c = 1: the mass moves east only, 2 cells then 0.4 of it a third.
+    free = np.zeros((3, 12), dtype=bool)
+    free[1] = True
+    filt = make_filter(free, p_continue=1.0, moves_per_step=2.4)
+    predicted = filt.predict(heading((3, 12), E, 1, 0))
+    assert predicted[E, 1, 2] == pytest.approx(0.6, abs=1e-12)
+    assert predicted[E, 1, 3] == pytest.approx(0.4, abs=1e-12)
+    assert predicted.sum() == pytest.approx(1.0, abs=1e-12)
+    mean_col = float((filt.marginal(filt.predict(heading((3, 12), E, 1, 0), 3))[1] * np.arange(12)).sum())
+    assert mean_col == pytest.approx(3 * 2.4, abs=1e-9)
 
 
 def test_floor_zeroes_tiny_mass_and_renormalizes() -> None:
@@ -327,6 +343,7 @@ def test_a_floor_above_every_entry_is_skipped() -> None:
 def test_no_entry_below_the_floor_after_many_tiny_updates(paper_map) -> None:
     filt, free = paper_map
     unfloored = BeliefFilter(admissible_of(free), 0.9, 1, 0.0, free=free)
+    unfloored_step = BeliefFilter(admissible_of(free), 0.9, 2.4, 0.0, free=free)
 
     def floored(belief: np.ndarray) -> np.ndarray:
         belief = np.where(belief < filt.floor, 0.0, belief)
@@ -340,8 +357,9 @@ def test_no_entry_below_the_floor_after_many_tiny_updates(paper_map) -> None:
     for _ in range(15):
         likelihood = np.where(rng.random(free.shape) < 0.5, 1e-6, 1.0)
         belief, _ = filt.update(filt.predict(belief), likelihood)
-        raw, _ = unfloored.update(unfloored.predict(raw, steps=2), likelihood)
-        emulated = floored(unfloored.predict(floored(unfloored.predict(emulated))))
+        raw, _ = unfloored_step.update(unfloored_step.predict(raw), likelihood)
+        two = floored(unfloored.predict(floored(unfloored.predict(emulated))))
+        emulated = floored(0.6 * two + 0.4 * unfloored.predict(two))
         emulated = floored(unfloored.update(emulated, likelihood)[0])
         saw_tiny |= bool(((raw > 0) & (raw < filt.floor)).any())
         assert not ((belief > 0) & (belief < filt.floor)).any()
@@ -438,7 +456,7 @@ def test_random_sequences_on_small_maps_keep_a_distribution(seed: int, ops: list
     rng = np.random.default_rng(seed)
     free = rng.random((7, 7)) < 0.75
     free[3, 3] = True
-    filt = make_filter(free, p_continue=float(rng.uniform(0.5, 1.0)), substeps=int(rng.integers(1, 3)))
+    filt = make_filter(free, p_continue=float(rng.uniform(0.5, 1.0)), moves_per_step=float(rng.choice([1.0, 2.0, 2.4])))
     run_ops(filt, free, filt.uniform() if seed % 2 else filt.point(3, 3), ops)
 
 

@@ -24,8 +24,8 @@ def test_defaults_are_the_papers_numbers() -> None:
     assert cfg.sensor.sigma2_m2(cfg.grid.cell_size_m) == 500.0
     assert cfg.duration_s == 300.0 and cfg.max_steps == 150
     assert cfg.belief.prior == "point" and cfg.belief.prior_point == ((0.0, 0.0),)
-    # 6 m/s * 2 s / 5 m = 2.4 cell moves per step, rounded to 2.
-    assert cfg.belief_substeps == 2
+    # 6 m/s * 2 s / 5 m = 2.4 cell moves per step.
+    assert cfg.belief_moves_per_step == pytest.approx(2.4)
     assert cfg.agent_names == ("uav_0", "ugv_0")
 
 
