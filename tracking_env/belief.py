@@ -241,7 +241,9 @@ def _predict_stack(
     """Fill ``out[k + 1] = predict(out[k])`` for the (n+1, B, 8, R, C) ``out``; returns bad items."""
     n_bad = 0
     for k in range(out.shape[0] - 1):
-        n_bad += _predict_batch(out[k], out[k + 1], 1, n_sub, fraction, work, scaled, admissible, coef, stay, floor)
+        n_bad += _predict_batch(
+            out[k], out[k + 1], 1, n_sub, fraction, work, scaled, admissible, coef, stay, floor
+        )
     return n_bad
 
 
@@ -376,7 +378,7 @@ class BeliefFilter:
         self._free = free_mask.copy()
         self._p_continue = float(p_continue)
         self._moves_per_step = float(moves_per_step)
-        self._substeps = int(math.floor(moves_per_step + 1e-12))
+        self._substeps = math.floor(moves_per_step + 1e-12)
         self._fraction = max(0.0, self._moves_per_step - self._substeps)
         if self._fraction < 1e-12:
             self._fraction = 0.0

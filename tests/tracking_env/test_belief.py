@@ -456,7 +456,9 @@ def test_random_sequences_on_small_maps_keep_a_distribution(seed: int, ops: list
     rng = np.random.default_rng(seed)
     free = rng.random((7, 7)) < 0.75
     free[3, 3] = True
-    filt = make_filter(free, p_continue=float(rng.uniform(0.5, 1.0)), moves_per_step=float(rng.choice([1.0, 2.0, 2.4])))
+    filt = make_filter(
+        free, p_continue=float(rng.uniform(0.5, 1.0)), moves_per_step=float(rng.choice([1.0, 2.0, 2.4]))
+    )
     run_ops(filt, free, filt.uniform() if seed % 2 else filt.point(3, 3), ops)
 
 
