@@ -211,6 +211,7 @@ def write_outputs(
         if gif:
             group, seed = results[0][0], results[0][1]
             plots.episode_gif(group.config, group.policy, seed, staging / "episode.gif", horizon=horizon)
+        staging.chmod(0o755)
         if out.exists():
             shutil.rmtree(out)
         os.replace(staging, out)
