@@ -13,6 +13,7 @@ from typing import Any, ClassVar
 import gymnasium
 import numpy as np
 from gymnasium import spaces
+from numba import njit
 from pettingzoo import ParallelEnv
 
 from tracking_env.config import Config, make_config
@@ -209,6 +210,7 @@ class UrbanTrackingEnv(ParallelEnv):
         n_state = 2 + 6 * len(self.possible_agents) + grid.n_cells
         self.state_space = spaces.Box(-POSITION_CLIP, POSITION_CLIP, (n_state,), np.float32)
         self._half_extent = grid.half_extent_m
+        self._is_uav = np.array([kind == "uav" for kind in self.world.kinds])
         self._max_roll_rad = math.radians(max(abs(a) for a in config.uav.roll_angles_deg)) or 1.0
         self._heights = np.clip(self.world.city.heights_m / config.uav.altitude_m, 0.0, 1.0).astype(
             np.float32
@@ -324,21 +326,8 @@ class UrbanTrackingEnv(ParallelEnv):
         n = len(state.vehicles)
         marginal = world.belief.marginal(state.belief)
         maps = np.empty((n, len(MAP_CHANNELS), *grid.shape), dtype=np.float32)
-        maps[:, 0] = marginal
-        maps[:, 1] = marginal * (1.0 / float(marginal.max()))
-        maps[:, 2] = self._heights
-        maps[:, 3:6] = 0.0
-        cells = [_cell(grid, vehicle[0], vehicle[1]) for vehicle in state.vehicles]
-        for i, cell in enumerate(cells):
-            if cell is None:
-                continue
-            maps[i, 3, cell[0], cell[1]] = 1.0
-            channel = 4 if world.kinds[i] == "uav" else 5
-            for j in range(n):
-                if j != i:
-                    maps[j, channel, cell[0], cell[1]] = 1.0
-        maps[:, 6] = events.pd_maps
-        maps[:, 7] = 1.0 - _product_of_others(1.0 - events.pd_maps)
+        cells = np.array([_cell(grid, vehicle[0], vehicle[1]) or (-1, -1) for vehicle in state.vehicles])
+        _fill_maps(maps, marginal, self._heights, events.pd_maps, cells, self._is_uav)
         team_detected = float(events.detected.any())
         time_fraction = state.step / self.config.max_steps
         observations = {}
@@ -489,15 +478,50 @@ def _cell(grid: Grid, north: float, east: float) -> tuple[int, int] | None:
     return (row, col) if 0 <= row < grid.rows and 0 <= col < grid.cols else None
 
 
-def _product_of_others(factors: np.ndarray) -> np.ndarray:
-    """(N, ...) products over the leading axis leaving each index out in turn (no division)."""
-    out = np.empty_like(factors)
-    running = np.ones(factors.shape[1:])
-    for i in range(len(factors)):
-        out[i] = running
-        running = running * factors[i]
-    running = np.ones(factors.shape[1:])
-    for i in reversed(range(len(factors))):
-        out[i] *= running
-        running = running * factors[i]
-    return out
+@njit(cache=True)
+def _fill_maps(
+    maps: np.ndarray,
+    marginal: np.ndarray,
+    heights: np.ndarray,
+    pd_maps: np.ndarray,
+    cells: np.ndarray,
+    is_uav: np.ndarray,
+) -> None:
+    """Fill every agent's ``map`` channels (see :data:`MAP_CHANNELS`) in one pass.
+
+    Args:
+        maps: (N, 8, rows, cols) float32 output.
+        marginal: (rows, cols) belief marginal.
+        heights: (rows, cols) normalized building heights.
+        pd_maps: (N, rows, cols) each vehicle's P_D.
+        cells: (N, 2) each vehicle's (row, col), (-1, -1) off the grid.
+        is_uav: (N,) vehicle types.
+    """
+    n, _, rows, cols = maps.shape
+    peak = marginal.max()
+    scale = 1.0 / peak if peak > 0.0 else 0.0
+    for r in range(rows):
+        for c in range(cols):
+            weight = marginal[r, c]
+            for i in range(n):
+                maps[i, 0, r, c] = weight
+                maps[i, 1, r, c] = weight * scale
+                maps[i, 2, r, c] = heights[r, c]
+                maps[i, 3, r, c] = 0.0
+                maps[i, 4, r, c] = 0.0
+                maps[i, 5, r, c] = 0.0
+                maps[i, 6, r, c] = pd_maps[i, r, c]
+                others = 1.0
+                for j in range(n):
+                    if j != i:
+                        others *= 1.0 - pd_maps[j, r, c]
+                maps[i, 7, r, c] = 1.0 - others
+    for i in range(n):
+        r, c = cells[i, 0], cells[i, 1]
+        if r < 0:
+            continue
+        maps[i, 3, r, c] = 1.0
+        channel = 4 if is_uav[i] else 5
+        for j in range(n):
+            if j != i:
+                maps[j, channel, r, c] = 1.0

@@ -150,7 +150,9 @@ class Renderer:
         self._heading_index = [world.dynamics[kind].STATE_FIELDS.index("heading") for kind in world.kinds]
         self._colours = self._vehicle_colours()
         self._labels = [self._small_font.render(name, True, _OUTLINE) for name in world.agents]
-        self.height_ramp_top_m = max([float(config.uav.altitude_m), *(b.height_m for b in world.city.buildings)])
+        self.height_ramp_top_m = max(
+            [float(config.uav.altitude_m), *(b.height_m for b in world.city.buildings)]
+        )
         self._lut = _belief_lut()
         self._lut_bgra = np.ascontiguousarray(self._lut[:, [2, 1, 0, 3]])
         self._free_image = np.ascontiguousarray(world.city.free[::-1])

@@ -111,6 +111,8 @@ class UAVDynamics:
         #: ``(n_actions,)`` roll angle (rad) each action selects.
         self.roll_angles_rad = np.radians(np.asarray(config.uav.roll_angles_deg, dtype=np.float64))
         self._tan_roll = np.tan(self.roll_angles_rad)
+        self._all_legal = np.ones(len(self.roll_angles_rad), dtype=bool)
+        self._all_legal.flags.writeable = False
 
     @property
     def n_actions(self) -> int:
@@ -177,6 +179,8 @@ class UAVDynamics:
 
     def action_mask(self, state: np.ndarray, dt: float | None = None) -> np.ndarray:
         """All True: ``(n_actions,)`` for a state ``(6,)``, ``(B, n_actions)`` for a batch (any ``dt``)."""
+        if np.shape(state) == (6,):
+            return self._all_legal
         rows, single = _as_batch(state, 6)
         mask = np.ones((len(rows), self.n_actions), dtype=bool)
         return mask[0] if single else mask

@@ -19,6 +19,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
+from numba import njit
 
 from tracking_env.belief import BeliefFilter
 from tracking_env.city import City, build_city
@@ -239,8 +240,10 @@ class World:
         ]
         for pd_map, window in zip(pd_maps, windows, strict=True):
             add_window(pd_map, *window)
-        miss = np.prod(1.0 - pd_maps, axis=0)
         marginal = self.belief.marginal(predicted)
+        miss = np.empty(self.city.grid.shape)
+        expected_pd = np.empty(n)
+        joint_pd = _team_detection(pd_maps, marginal, miss, expected_pd)
         p_detect = pd_maps[:, tr, tc]
         reports = tuple(
             self.sensors.draw_detection(streams.sensing, float(p), kind, tr, tc) if p > 0 else None
@@ -258,8 +261,8 @@ class World:
             detected=detected,
             reports=reports,
             observed=p_detect > 0,
-            expected_pd=np.einsum("nrc,rc->n", pd_maps, marginal),
-            joint_pd=float(1.0 - np.vdot(marginal, miss)),
+            expected_pd=expected_pd,
+            joint_pd=joint_pd,
             blocked=blocked,
             recovered=recovered,
         )
@@ -279,3 +282,28 @@ class World:
             else:
                 likelihood *= self.sensors.hit_likelihood(kind, window, report)
         return likelihood
+
+
+@njit(cache=True)
+def _team_detection(
+    pd_maps: np.ndarray, marginal: np.ndarray, miss: np.ndarray, expected: np.ndarray
+) -> float:
+    """The team's detection terms in one pass over the cells.
+
+    Writes ``miss = Π_i (1 - P_D,i)`` (rows, cols), ``expected[i] = Σ_x P_D,i(x) b(x)`` (N,) and
+    returns the joint probability of detection ``Σ_x b(x) (1 - miss(x))`` (Eq. 11).
+    """
+    n, rows, cols = pd_maps.shape
+    expected[:] = 0.0
+    joint = 0.0
+    for r in range(rows):
+        for c in range(cols):
+            weight = marginal[r, c]
+            product = 1.0
+            for i in range(n):
+                p = pd_maps[i, r, c]
+                product *= 1.0 - p
+                expected[i] += p * weight
+            miss[r, c] = product
+            joint += weight * (1.0 - product)
+    return joint
