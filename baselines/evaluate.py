@@ -112,7 +112,7 @@ def make_groups(
     """Every (scenario, sweep value, policy) combination, with configs validated up front."""
     groups = []
     for name in scenarios:
-        base = make_config(name, **_nested(overrides))
+        base = scenario_config(name, overrides)
         scenario = SCENARIOS[name]
         if sweep and not scenario.sweep_path:
             raise ValueError(f"--sweep was given but scenario {name!r} sweeps nothing (fig13 and fig14 do)")
@@ -277,17 +277,23 @@ def _fmt(value: float) -> str:
     return "-" if value is None or math.isnan(value) else f"{value:.1f}"
 
 
-def _parse_overrides(items: Sequence[str]) -> dict[str, Any]:
-    overrides = {}
+def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
+    """``PATH=VALUE`` strings (``--set``) as a dict; VALUE is parsed as JSON when it can be, else text."""
+    overrides: dict[str, Any] = {}
     for item in items:
         path, sep, text = item.partition("=")
-        if not sep:
+        if not sep or not path:
             raise ValueError(f"--set {item!r}: expected PATH=VALUE, e.g. n_uav=2 or target.motion=evasive")
         try:
             overrides[path] = json.loads(text)
         except json.JSONDecodeError:
             overrides[path] = text
     return overrides
+
+
+def scenario_config(name: str, overrides: dict[str, Any]) -> Config:
+    """The config of a scenario with dotted ``PATH: value`` overrides (as :func:`make_config` applies them)."""
+    return make_config(name, **_nested(overrides))
 
 
 def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print) -> int:
@@ -330,7 +336,7 @@ def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print)
             raise ValueError(
                 f"--out {args.out} is the current directory or holds it: name a results directory"
             )
-        groups = make_groups(args.scenario, args.policy, _parse_overrides(args.overrides), args.sweep)
+        groups = make_groups(args.scenario, args.policy, parse_overrides(args.overrides), args.sweep)
         for spec in {g.policy for g in groups}:
             build_policy(spec, UrbanTrackingEnv(config=groups[0].config), args.horizon)
     except (ValueError, ConfigError, OSError) as err:

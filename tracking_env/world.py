@@ -291,7 +291,8 @@ def _team_detection(
     """The team's detection terms in one pass over the cells.
 
     Writes ``miss = Π_i (1 - P_D,i)`` (rows, cols), ``expected[i] = Σ_x P_D,i(x) b(x)`` (N,) and
-    returns the joint probability of detection ``Σ_x b(x) (1 - miss(x))`` (Eq. 11).
+    returns the joint probability of detection ``Σ_x b(x) (1 - miss(x))`` (Eq. 11), clipped to
+    [0, 1] against rounding.
     """
     n, rows, cols = pd_maps.shape
     expected[:] = 0.0
@@ -306,4 +307,4 @@ def _team_detection(
                 expected[i] += p * weight
             miss[r, c] = product
             joint += weight * (1.0 - product)
-    return joint
+    return min(max(joint, 0.0), 1.0)

@@ -29,7 +29,8 @@ an MLP over the vector.
    linear layer to ``vector_dim`` features.
 
 The output is the concatenation, ``features_dim = cnn_dim + vector_dim`` (default 128 + 64).
-About 0.2 M parameters; on one CPU thread a forward pass costs tens of microseconds per agent.
+About 0.22 M parameters; on one CPU thread a batched forward pass costs about 0.13 ms per
+agent (about 1.4 ms for a team of two, most of it fixed per-call overhead).
 """
 
 from __future__ import annotations

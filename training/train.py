@@ -58,9 +58,9 @@ from stable_baselines3.common.vec_env import VecEnvWrapper, VecMonitor
 from stable_baselines3.common.vec_env.base_vec_env import VecEnvObs, VecEnvStepReturn
 from tqdm import tqdm
 
-from baselines.evaluate import run_episode
+from baselines.evaluate import parse_overrides, run_episode, scenario_config
 from baselines.metrics import episode_metrics
-from tracking_env.config import SCENARIOS, Config, ConfigError, make_config
+from tracking_env.config import SCENARIOS, Config, ConfigError
 from tracking_env.env import UrbanTrackingEnv
 from training.features import TrackingExtractor
 from training.policy import ALGORITHMS, LearnedPolicy
@@ -96,32 +96,13 @@ class Hyperparameters:
     max_grad_norm: float = 0.5
 
 
-def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
-    """``PATH=VALUE`` strings as a dict; VALUE is parsed as JSON when it can be, else kept as text."""
-    overrides: dict[str, Any] = {}
-    for item in items:
-        path, sep, text = item.partition("=")
-        if not sep or not path:
-            raise ValueError(
-                f"--set {item!r}: expected PATH=VALUE, e.g. duration_s=300 or target.motion=evasive"
-            )
-        try:
-            overrides[path] = json.loads(text)
-        except json.JSONDecodeError:
-            overrides[path] = text
-    return overrides
-
-
 def build_configs(scenarios: Sequence[str], overrides: dict[str, Any]) -> list[Config]:
     """One validated config per scenario name, with the overrides applied to each."""
     configs = []
     for name in scenarios:
         if name not in SCENARIOS:
             raise ValueError(f"unknown scenario {name!r}: expected one of {sorted(SCENARIOS)}")
-        config = make_config(name)
-        for path, value in overrides.items():
-            config = config.with_path(path, value)
-        configs.append(config)
+        configs.append(scenario_config(name, overrides))
     return configs
 
 

@@ -286,7 +286,11 @@ class MultiAgentVecEnv(VecEnv):
                 start_method = "forkserver" if "forkserver" in mp.get_all_start_methods() else "spawn"
             ctx = mp.get_context(start_method)
             self._remotes = [_Remote(ctx, fn) for fn in env_fns]
-            specs = [remote.call("spec") for remote in self._remotes]
+            try:
+                specs = [remote.call("spec") for remote in self._remotes]
+            except BaseException:
+                self.close()
+                raise
         else:
             self._copies = [_Copy(fn()) for fn in env_fns]
             specs = [copy.spec() for copy in self._copies]

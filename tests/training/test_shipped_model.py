@@ -19,7 +19,7 @@ def test_shipped_model_beats_random_on_short_fig9_episodes() -> None:
     seeds = range(500, 504)
     learned_pd = np.mean([run_episode(env, learned, s).joint_pd.mean() for s in seeds])
     random_pd = np.mean([run_episode(env, random, s).joint_pd.mean() for s in seeds])
-    # Over 300 s episodes random moves average a joint P_D of about 0.015, the auction planner
-    # about 0.07; the trained policy must be far above random.
-    assert learned_pd > 3 * random_pd
-    assert learned_pd > 0.04
+    # Over 300 s fig9 episodes random moves average a joint P_D of about 0.015 and the auction
+    # planner about 0.07; the trained policy must be far above random and above 0.08.
+    assert learned_pd > 5 * random_pd
+    assert learned_pd > 0.08

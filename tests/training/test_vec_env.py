@@ -192,3 +192,9 @@ def test_agents_with_different_spaces_are_refused() -> None:
         MultiAgentVecEnv([factory])
     with pytest.raises(ValueError, match="env_fns is empty"):
         MultiAgentVecEnv([])
+
+
+def test_a_failing_env_in_a_worker_is_reported() -> None:
+    factory = functools.partial(make_env, uav={"roll_angles_deg": (-20.0, 0.0, 20.0)})
+    with pytest.raises(RuntimeError, match="observation spaces differ"):
+        MultiAgentVecEnv([factory], subprocess=True, start_method="fork")
