@@ -406,6 +406,17 @@ class BeliefFilter:
         self._tmp = np.zeros((2, N_DIRECTIONS, rows, cols))
         self._scaled = np.zeros((rows, cols))
         self._flag = np.zeros(1, dtype=bool)
+        #: The motion model's arguments of the prediction kernels, in their order.
+        self._motion = (
+            self._substeps,
+            self._fraction,
+            self._tmp,
+            self._scaled,
+            self._admissible,
+            self._coef,
+            self._stay,
+            self._floor,
+        )
         self._prior_cell: tuple[int, int] | None = None
         if prior_cell is not None:
             self.point(*prior_cell)
@@ -516,19 +527,7 @@ class BeliefFilter:
         if steps == 0:
             out[...] = belief
             return out
-        n_bad = _predict_batch(
-            b4,
-            out.reshape(b4.shape),
-            steps,
-            self._substeps,
-            self._fraction,
-            self._tmp,
-            self._scaled,
-            self._admissible,
-            self._coef,
-            self._stay,
-            self._floor,
-        )
+        n_bad = _predict_batch(b4, out.reshape(b4.shape), steps, *self._motion)
         if n_bad:
             raise ValueError("cannot predict a belief with no positive finite mass on free cells")
         return out
@@ -551,17 +550,7 @@ class BeliefFilter:
         out = self._check_out(out, (n + 1, *belief.shape), belief)
         out5 = out.reshape((n + 1, *b4.shape))
         out5[0] = b4
-        n_bad = _predict_stack(
-            out5,
-            self._substeps,
-            self._fraction,
-            self._tmp,
-            self._scaled,
-            self._admissible,
-            self._coef,
-            self._stay,
-            self._floor,
-        )
+        n_bad = _predict_stack(out5, *self._motion)
         if n_bad:
             raise ValueError("cannot predict a belief with no positive finite mass on free cells")
         return out
