@@ -26,9 +26,11 @@ Update (paper Eq. 2, read as the product of independent likelihoods): the poster
 ``L(cell) * predicted`` normalized to sum 1, with ``L`` a ``(rows, cols)`` likelihood (the
 product over sensors) shared by the 8 directions.
 
-After every sub-step and every update, entries below ``floor`` are set to 0 and the belief
-renormalized, so no subnormal number (which makes arithmetic several times slower) ever
-appears; if every entry lies below ``floor``, the floor is skipped for that step.
+After every prediction (once per env step, after all its sub-steps) and every update,
+entries below ``floor`` are set to 0 and the belief renormalized, so no subnormal number
+(which makes arithmetic several times slower) ever appears: within one env step the
+sub-steps shrink an entry by a few orders of magnitude at most. If every entry lies below
+``floor``, the floor is skipped for that step.
 
 Recovery: when an update rules every cell out (the total posterior mass is 0 or not finite,
 a mismatch between the model and the world), the posterior falls back to the predicted
@@ -100,12 +102,17 @@ def _normalize(x: np.ndarray, total: float, floor: float) -> None:
 def _substep(
     src: np.ndarray,
     dst: np.ndarray,
+    keep: float,
+    gain: float,
     scaled: np.ndarray,
     admissible: np.ndarray,
     coef: np.ndarray,
     stay: np.ndarray,
 ) -> float:
-    """One cell move of the (8, R, C) ``src`` into ``dst``; returns the total mass of ``dst``.
+    """``dst <- keep src + gain T(src)`` for one cell move ``T`` of the (8, R, C) ``src``.
+
+    Returns the total mass of ``dst``. A whole move is ``keep = 0, gain = 1``; the fractional
+    move ``f`` is ``keep = 1 - f, gain = f``.
 
     From ``(d, s)`` the move ``d'`` has weight ``w(d, d') = q + g [d == d']`` (``q = (1 - P_c)
     / 7``, ``g = P_c - q``) over ``Z[d, s]``, the sum of the admissible weights:
@@ -139,41 +146,31 @@ def _substep(
     for d in range(n_dir):
         # In flat cell indices a move is a constant offset. A destination whose source wraps
         # around a row end reads a first- or last-column source moving further out: that move
-        # is inadmissible, so the destination receives 0 as it must.
+        # is inadmissible, so the destination receives nothing from it, as it must.
         offset = _DR[d] * cols + _DC[d]
         lo = max(0, offset)
         hi = min(n_cells, n_cells + offset)
         plane = d * n_cells
         for j in range(lo):
-            o[np.uint64(plane + j)] = 0.0
+            v = keep * s[np.uint64(plane + j)]
+            o[np.uint64(plane + j)] = v
+            total += v
         for j in range(hi, n_cells):
-            o[np.uint64(plane + j)] = 0.0
+            v = keep * s[np.uint64(plane + j)]
+            o[np.uint64(plane + j)] = v
+            total += v
         for j in range(lo, hi):
             cell = np.uint64(j - offset)
             i = np.uint64(plane + j - offset)
             # g < 0 when P_c < q: clip the rounding error of the cancellation at 0.
-            v = max(sc[cell] + forward[cell] * s[i], 0.0) if m[i] else 0.0
+            moved = max(sc[cell] + forward[cell] * s[i], 0.0) if m[i] else 0.0
+            v = keep * s[np.uint64(plane + j)] + gain * moved
             o[np.uint64(plane + j)] = v
             total += v
     for k in range(stay.size):
         i = np.uint64(stay[k])
-        o[i] += s[i]
-        total += s[i]
-    return total
-
-
-@njit(cache=True, fastmath=_FAST)
-def _mix(src: np.ndarray, dst: np.ndarray, fraction: float) -> float:
-    """``dst <- (1 - fraction) src + fraction dst`` over flat arrays; returns the total of ``dst``."""
-    keep = 1.0 - fraction
-    s = src.ravel()
-    o = dst.ravel()
-    total = 0.0
-    for k in range(o.size):
-        i = np.uint64(k)
-        v = keep * s[i] + fraction * o[i]
-        o[i] = v
-        total += v
+        o[i] += gain * s[i]
+        total += gain * s[i]
     return total
 
 
@@ -193,36 +190,29 @@ def _predict_batch(
 ) -> int:
     """``steps`` env steps of each (8, R, C) item of ``belief`` (B, 8, R, C) into ``out``.
 
-    An env step is ``n_sub`` sub-steps and, when ``fraction > 0``, a fractional one that mixes
-    ``(1 - fraction)`` of the belief before it with ``fraction`` of the belief after it. Every
-    sub-step is normalized and floored; sub-steps alternate between the two (8, R, C) planes of
-    the scratch ``work``. Returns the number of items that held no positive finite mass on free
-    cells.
+    An env step is ``n_sub`` whole moves and, when ``fraction > 0``, a fractional one that
+    mixes ``(1 - fraction)`` of the belief before it with ``fraction`` of the belief after it;
+    then the belief is normalized and floored. Moves alternate between the two (8, R, C)
+    planes of the scratch ``work``; the last one writes ``out``. Returns the number of items
+    that held no positive finite mass on free cells (their ``out`` is left undefined).
     """
     n_bad = 0
     moves = n_sub + (1 if fraction > 0.0 else 0)
     for b in range(belief.shape[0]):
         src = belief[b]
         use = 0
-        bad = False
-        for _ in range(steps):
+        for step in range(steps):
+            total = 0.0
             for k in range(moves):
-                dst = work[use]
-                total = _substep(src, dst, scaled, admissible, coef, stay)
-                if k == n_sub:
-                    total = _mix(src, dst, fraction)
-                if not (total > 0.0 and total < math.inf):
-                    bad = True
-                    break
-                _normalize(dst.ravel(), total, floor)
+                dst = out[b] if step == steps - 1 and k == moves - 1 else work[use]
+                keep, gain = (1.0 - fraction, fraction) if k == n_sub else (0.0, 1.0)
+                total = _substep(src, dst, keep, gain, scaled, admissible, coef, stay)
                 src = dst
                 use = 1 - use
-            if bad:
+            if not (total > 0.0 and total < math.inf):
+                n_bad += 1
                 break
-        if bad:
-            n_bad += 1
-        else:
-            out[b] = src
+            _normalize(src.ravel(), total, floor)
     return n_bad
 
 
@@ -465,7 +455,7 @@ class BeliefFilter:
 
     @property
     def floor(self) -> float:
-        """Entries below this are set to 0 after every sub-step and update."""
+        """Entries below this are set to 0 after every prediction and update."""
         return self._floor
 
     def uniform(self) -> np.ndarray:

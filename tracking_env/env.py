@@ -17,7 +17,6 @@ from numba import njit
 from pettingzoo import ParallelEnv
 
 from tracking_env.config import Config, make_config
-from tracking_env.grid import Grid
 from tracking_env.world import StepEvents, Streams, TeamKnowledge, World, WorldState
 
 #: Names of the ``map`` observation channels, in order.
@@ -324,10 +323,11 @@ class UrbanTrackingEnv(ParallelEnv):
         world = self.world
         grid = world.city.grid
         n = len(state.vehicles)
-        marginal = world.belief.marginal(state.belief)
         maps = np.empty((n, len(MAP_CHANNELS), *grid.shape), dtype=np.float32)
-        cells = np.array([_cell(grid, vehicle[0], vehicle[1]) or (-1, -1) for vehicle in state.vehicles])
-        _fill_maps(maps, marginal, self._heights, events.pd_maps, cells, self._is_uav)
+        positions = np.array([vehicle[:2] for vehicle in state.vehicles])
+        _fill_maps(
+            maps, state.belief, self._heights, events.pd_maps, positions, grid.cell_size_m, self._is_uav
+        )
         team_detected = float(events.detected.any())
         time_fraction = state.step / self.config.max_steps
         observations = {}
@@ -471,54 +471,64 @@ def _parse_starts(options: Mapping[str, Any] | None, agents: list[str]) -> dict[
     return parsed
 
 
-def _cell(grid: Grid, north: float, east: float) -> tuple[int, int] | None:
-    """(row, col) of the cell holding a point, None off the grid."""
-    row = math.floor(north / grid.cell_size_m + grid.rows / 2.0)
-    col = math.floor(east / grid.cell_size_m + grid.cols / 2.0)
-    return (row, col) if 0 <= row < grid.rows and 0 <= col < grid.cols else None
-
-
 @njit(cache=True)
 def _fill_maps(
     maps: np.ndarray,
-    marginal: np.ndarray,
+    belief: np.ndarray,
     heights: np.ndarray,
     pd_maps: np.ndarray,
-    cells: np.ndarray,
+    positions: np.ndarray,
+    cell_m: float,
     is_uav: np.ndarray,
 ) -> None:
-    """Fill every agent's ``map`` channels (see :data:`MAP_CHANNELS`) in one pass.
+    """Fill every agent's ``map`` channels (see :data:`MAP_CHANNELS`) in one call.
 
     Args:
         maps: (N, 8, rows, cols) float32 output.
-        marginal: (rows, cols) belief marginal.
+        belief: (8, rows, cols) posterior belief.
         heights: (rows, cols) normalized building heights.
         pd_maps: (N, rows, cols) each vehicle's P_D.
-        cells: (N, 2) each vehicle's (row, col), (-1, -1) off the grid.
+        positions: (N, 2) each vehicle's (north, east) metres.
+        cell_m: cell side (m).
         is_uav: (N,) vehicle types.
     """
-    n, _, rows, cols = maps.shape
+    n, n_channels, rows, cols = maps.shape
+    n_cells = rows * cols
+    flat = maps.reshape(n, n_channels, n_cells)
+    pd = pd_maps.reshape(n, n_cells)
+    b = belief.reshape(belief.shape[0], n_cells)
+    h = heights.ravel()
+    marginal = np.zeros(n_cells)
+    for d in range(b.shape[0]):
+        for k in range(n_cells):
+            marginal[k] += b[d, k]
     peak = marginal.max()
     scale = 1.0 / peak if peak > 0.0 else 0.0
-    for r in range(rows):
-        for c in range(cols):
-            weight = marginal[r, c]
-            for i in range(n):
-                maps[i, 0, r, c] = weight
-                maps[i, 1, r, c] = weight * scale
-                maps[i, 2, r, c] = heights[r, c]
-                maps[i, 3, r, c] = 0.0
-                maps[i, 4, r, c] = 0.0
-                maps[i, 5, r, c] = 0.0
-                maps[i, 6, r, c] = pd_maps[i, r, c]
-                others = 1.0
-                for j in range(n):
-                    if j != i:
-                        others *= 1.0 - pd_maps[j, r, c]
-                maps[i, 7, r, c] = 1.0 - others
+    others = np.empty(n_cells)
     for i in range(n):
-        r, c = cells[i, 0], cells[i, 1]
-        if r < 0:
+        others[:] = 1.0
+        for j in range(n):
+            if j != i:
+                for k in range(n_cells):
+                    others[k] *= 1.0 - pd[j, k]
+        # One loop per channel: each is a contiguous stream that vectorizes.
+        for k in range(n_cells):
+            flat[i, 0, k] = marginal[k]
+        for k in range(n_cells):
+            flat[i, 1, k] = marginal[k] * scale
+        for k in range(n_cells):
+            flat[i, 2, k] = h[k]
+        for channel in range(3, 6):
+            for k in range(n_cells):
+                flat[i, channel, k] = 0.0
+        for k in range(n_cells):
+            flat[i, 6, k] = pd[i, k]
+        for k in range(n_cells):
+            flat[i, 7, k] = 1.0 - others[k]
+    for i in range(n):
+        r = math.floor(positions[i, 0] / cell_m + rows / 2.0)
+        c = math.floor(positions[i, 1] / cell_m + cols / 2.0)
+        if not (0 <= r < rows and 0 <= c < cols):
             continue
         maps[i, 3, r, c] = 1.0
         channel = 4 if is_uav[i] else 5

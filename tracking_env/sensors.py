@@ -99,24 +99,77 @@ def _pd_kernel(
     inv_two_sigma2: float,
     p_max: float,
     clear: np.ndarray,
-) -> np.ndarray:
-    """(S, S) P_D over target cells ``r0 + i, c0 + j`` with ``clear`` (S, S) the line of sight."""
+    out: np.ndarray,
+) -> None:
+    """Write into ``out`` (S, S) P_D over target cells ``r0 + i, c0 + j``, ``clear`` (S, S) the
+    line of sight."""
     size = clear.shape[0]
-    out = np.zeros((size, size))
     reach2 = reach_m * reach_m
     for i in range(size):
         dn = (r0 + i - half_rows) * cell_m - north
-        if abs(dn) > reach_m:
-            continue
         for j in range(size):
-            if not clear[i, j]:
-                continue
             de = (c0 + j - half_cols) * cell_m - east
             d2 = dn * dn + de * de
-            inside = d2 <= reach2 if disc else abs(de) <= reach_m
-            if inside:
-                out[i, j] = p_max * math.exp(-d2 * inv_two_sigma2)
-    return out
+            inside = d2 <= reach2 if disc else abs(dn) <= reach_m and abs(de) <= reach_m
+            out[i, j] = p_max * math.exp(-d2 * inv_two_sigma2) if inside and clear[i, j] else 0.0
+
+
+@njit(cache=True)
+def _pd_windows_kernel(
+    positions: np.ndarray,
+    kinds: np.ndarray,
+    radius: np.ndarray,
+    reach_m: np.ndarray,
+    disc: np.ndarray,
+    rows: int,
+    cols: int,
+    cell_m: float,
+    inv_two_sigma2: float,
+    p_max: float,
+    uav_clear: np.ndarray,
+    ugv_clear: np.ndarray,
+    corners: np.ndarray,
+    windows: np.ndarray,
+    off_grid: np.ndarray,
+) -> int:
+    """P_D windows of N cameras in one call (see :meth:`SensorModel.pd_windows`).
+
+    ``positions`` (N, 2) metres, ``kinds`` (N,) 0 for a UAV and 1 for a UGV; ``radius``,
+    ``reach_m`` and ``disc`` (2,) per kind; the clear tables (rows, cols, S_k, S_k) per kind.
+    Writes ``corners`` (N, 2), ``windows`` (N, S, S) and ``off_grid`` (N,) bool. A camera off
+    the grid whose window reaches the grid is flagged in ``off_grid`` and gets its window with
+    every line of sight on the grid taken as clear (for the caller to compute directly).
+    Returns the number of flagged cameras.
+    """
+    half_rows = (rows - 1) / 2.0
+    half_cols = (cols - 1) / 2.0
+    windows[:] = 0.0
+    n_off = 0
+    for v in range(positions.shape[0]):
+        north = positions[v, 0]
+        east = positions[v, 1]
+        kind = kinds[v]
+        sr = math.floor(north / cell_m + rows / 2.0)
+        sc = math.floor(east / cell_m + cols / 2.0)
+        r0 = sr - radius[kind]
+        c0 = sc - radius[kind]
+        corners[v, 0] = r0
+        corners[v, 1] = c0
+        size = 2 * radius[kind] + 1
+        out = windows[v, :size, :size]
+        args = (north, east, r0, c0, half_rows, half_cols, cell_m, reach_m[kind], disc[kind])
+        off_grid[v] = False
+        if not (0 <= sr < rows and 0 <= sc < cols):
+            on_grid = np.zeros((size, size), dtype=np.bool_)
+            on_grid[max(0, -r0) : max(0, rows - r0), max(0, -c0) : max(0, cols - c0)] = True
+            _pd_kernel(*args, inv_two_sigma2, p_max, on_grid, out)
+            off_grid[v] = out.max() > 0.0
+            n_off += off_grid[v]
+        elif kind == 0:
+            _pd_kernel(*args, inv_two_sigma2, p_max, uav_clear[sr, sc], out)
+        else:
+            _pd_kernel(*args, inv_two_sigma2, p_max, ugv_clear[sr, sc], out)
+    return n_off
 
 
 def _axis_report_pmf(report: int, first: int, count: int, n: int, std: float) -> np.ndarray:
@@ -173,9 +226,20 @@ class SensorModel:
         self._half_rows = (self.grid.rows - 1) / 2.0
         self._half_cols = (self.grid.cols - 1) / 2.0
         self._pd_tables: dict[str, np.ndarray] = {}
-        self._all_clear = {
-            kind: np.ones((cam.size, cam.size), dtype=bool) for kind, cam in self.cameras.items()
-        }
+        cams = [self.cameras[kind] for kind in KINDS]
+        self._max_size = max(cam.size for cam in cams)
+        #: The per-kind arguments of :func:`_pd_windows_kernel`, in its order.
+        self._kernel_args = (
+            np.array([cam.radius_cells for cam in cams], dtype=np.int64),
+            np.array([cam.reach_m for cam in cams]),
+            np.array([cam.disc for cam in cams]),
+            self.grid.rows,
+            self.grid.cols,
+            float(self.grid.cell_size_m),
+            self._inv_two_sigma2,
+            self.p_max,
+            *(cam.table.clear_table for cam in cams),
+        )
 
     def camera(self, kind: str) -> Camera:
         """The camera of ``kind`` (``"uav"`` or ``"ugv"``)."""
@@ -196,32 +260,40 @@ class SensorModel:
             ``r0 .. r0 + 2R`` and cols ``c0 .. c0 + 2R``, centred on the camera's cell; entries
             off the grid are 0.
         """
-        cam = self.camera(kind)
-        grid = self.grid
-        cell = grid.cell_size_m
-        sr = math.floor(north / cell + grid.rows / 2.0)
-        sc = math.floor(east / cell + grid.cols / 2.0)
-        r0 = sr - cam.radius_cells
-        c0 = sc - cam.radius_cells
-        inside = 0 <= sr < grid.rows and 0 <= sc < grid.cols
-        clear = cam.table.clear_table[sr, sc] if inside else self._all_clear[kind]
-        window = _pd_kernel(
-            float(north),
-            float(east),
-            r0,
-            c0,
-            self._half_rows,
-            self._half_cols,
-            cell,
-            cam.reach_m,
-            cam.disc,
-            self._inv_two_sigma2,
-            self.p_max,
-            clear,
+        size = self.camera(kind).size
+        corners, windows = self.pd_windows(
+            np.array([KINDS.index(kind)]), np.array([[north, east]], dtype=np.float64)
         )
-        if not inside:
-            window *= cam.table.clear_window_direct(north, east, r0, c0, window > 0.0)
-        return r0, c0, window
+        return int(corners[0, 0]), int(corners[0, 1]), windows[0, :size, :size]
+
+    def pd_windows(self, kinds: np.ndarray, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`pd_window` of N cameras in one call.
+
+        Args:
+            kinds: (N,) integer kind codes, the indices into :data:`KINDS` (0 UAV, 1 UGV).
+            positions: (N, 2) float64 (north, east) metres.
+
+        Returns:
+            ``(corners, windows)``: corners (N, 2) int64 ``(r0, c0)``; windows (N, S, S) float64
+            with S the larger window side, camera ``i``'s window in ``windows[i, :S_i, :S_i]``
+            (S_i its kind's side, :meth:`window_size`) and zeros beyond.
+        """
+        n = len(positions)
+        corners = np.empty((n, 2), dtype=np.int64)
+        windows = np.empty((n, self._max_size, self._max_size))
+        off_grid = np.empty(n, dtype=bool)
+        if not _pd_windows_kernel(positions, kinds, *self._kernel_args, corners, windows, off_grid):
+            return corners, windows
+        for i in np.flatnonzero(off_grid):
+            cam = self.cameras[KINDS[kinds[i]]]
+            window = windows[i, : cam.size, : cam.size]
+            r0, c0 = corners[i]
+            window *= cam.table.clear_window_direct(positions[i, 0], positions[i, 1], r0, c0, window > 0.0)
+        return corners, windows
+
+    def window_size(self, kind: str) -> int:
+        """Window side 2R + 1 (cells) of ``kind``."""
+        return self.camera(kind).size
 
     def pd_map(self, kind: str, north: float, east: float) -> np.ndarray:
         """(rows, cols) float64 P_D of a camera at (north, east) (m); 0 outside its window."""
@@ -239,7 +311,8 @@ class SensorModel:
         if kind not in self._pd_tables:
             cam = self.camera(kind)
             radius = cam.radius_cells
-            base = _pd_kernel(
+            base = np.empty((cam.size, cam.size))
+            _pd_kernel(
                 0.0,
                 0.0,
                 -radius,
@@ -251,7 +324,8 @@ class SensorModel:
                 cam.disc,
                 self._inv_two_sigma2,
                 self.p_max,
-                self._all_clear[kind],
+                np.ones((cam.size, cam.size), dtype=bool),
+                base,
             )
             clear = cam.table.clear_table.reshape(self.grid.n_cells, cam.size, cam.size)
             table = (base[None] * clear).astype(np.float32)

@@ -35,6 +35,9 @@ class Dynamics(Protocol):
     ``make_state`` builds the state of a vehicle at rest (for the UAV: in level flight) at a
     pose. ``step`` advances one state ``(S,)`` by an integer action, or a batch ``(B, S)`` by
     ``(B,)`` actions (a scalar action applies to every row), over ``dt`` seconds.
+    ``advance`` is ``step`` of one state by one action in scalar arithmetic (the environment's
+    hot path), returning the new state and whether the action was masked (the vehicle then
+    stays in place).
     ``action_mask`` is ``(n_actions,)`` bool for one state and ``(B, n_actions)`` for a
     batch, for a step of ``dt`` seconds (default: the config's ``dt_s``). ``sample_start``
     draws a random legal start state from ``rng``. ``position`` is the horizontal position:
@@ -49,6 +52,8 @@ class Dynamics(Protocol):
     def make_state(self, north: float, east: float, heading: float = 0.0) -> np.ndarray: ...
 
     def step(self, state: np.ndarray, action: int | np.ndarray, dt: float) -> np.ndarray: ...
+
+    def advance(self, state: np.ndarray, action: int, dt: float) -> tuple[np.ndarray, bool]: ...
 
     def action_mask(self, state: np.ndarray, dt: float | None = None) -> np.ndarray: ...
 
@@ -138,7 +143,7 @@ class UAVDynamics:
             A new array of the shape of ``state``.
         """
         if isinstance(action, (int, np.integer)) and np.shape(state) == (6,):
-            return self._step_one(state, int(action), dt)
+            return self.advance(state, int(action), dt)[0]
         rows, single = _as_batch(state, 6)
         actions = _as_actions(action, len(rows), self.n_actions)
         heading, speed = rows[:, 3], rows[:, 4]
@@ -152,8 +157,8 @@ class UAVDynamics:
         out[:, 5] = self.roll_angles_rad[actions]
         return out[0] if single else out
 
-    def _step_one(self, state: np.ndarray, action: int, dt: float) -> np.ndarray:
-        """:meth:`step` of one ``(6,)`` state, in scalar arithmetic (the environment's hot path)."""
+    def advance(self, state: np.ndarray, action: int, dt: float) -> tuple[np.ndarray, bool]:
+        """:meth:`step` of one ``(6,)`` state by one action, and False: no UAV action is masked."""
         if not 0 <= action < self.n_actions:
             raise ValueError(f"actions must lie in [0, {self.n_actions}), got {action}")
         north, east, altitude, heading, speed, _ = (float(v) for v in state)
@@ -166,7 +171,7 @@ class UAVDynamics:
             new_heading -= 2.0 * math.pi
         elif new_heading <= -math.pi:
             new_heading += 2.0 * math.pi
-        return np.array(
+        moved = np.array(
             [
                 north + chord * math.cos(mid),
                 east + chord * math.sin(mid),
@@ -176,6 +181,7 @@ class UAVDynamics:
                 float(self.roll_angles_rad[action]),
             ]
         )
+        return moved, False
 
     def action_mask(self, state: np.ndarray, dt: float | None = None) -> np.ndarray:
         """All True: ``(n_actions,)`` for a state ``(6,)``, ``(B, n_actions)`` for a batch (any ``dt``)."""
@@ -276,12 +282,11 @@ class UGVDynamics:
             A new array of the shape of ``state``; rows whose move is blocked keep their
             position and heading and get speed 0.
         """
+        if isinstance(action, (int, np.integer)) and np.shape(state) == (4,):
+            return self.advance(state, int(action), dt)[0]
         rows, single = _as_batch(state, 4)
         actions = _as_actions(action, len(rows), self.n_actions)
-        if single:
-            legal = self.action_mask(rows[0], dt)[actions]
-        else:
-            legal = np.stack(self._lookup(rows[:, :2], dt))[np.arange(len(rows)), actions]
+        legal = np.stack(self._lookup(rows[:, :2], dt))[np.arange(len(rows)), actions]
         moving = legal & (actions != 0)
         out = rows.copy()
         go = actions[moving]
@@ -290,18 +295,20 @@ class UGVDynamics:
         out[:, 3] = np.where(moving, self.speed_mps, 0.0)
         return out[0] if single else out
 
-    def _step_one(self, state: np.ndarray, action: int, dt: float) -> np.ndarray:
-        """:meth:`step` of one ``(4,)`` state with a cached mask (the environment's hot path)."""
+    def advance(self, state: np.ndarray, action: int, dt: float) -> tuple[np.ndarray, bool]:
+        """:meth:`step` of one ``(4,)`` state by one action with a cached mask, and whether the
+        move was masked (the UGV then stays, with speed 0)."""
         if not 0 <= action < self.n_actions:
             raise ValueError(f"actions must lie in [0, {self.n_actions}), got {action}")
         north, east, heading = float(state[0]), float(state[1]), float(state[2])
-        if action == 0 or not self.action_mask(state, dt)[action]:
-            return np.array([north, east, heading, 0.0])
+        if action == 0:
+            return np.array([north, east, heading, 0.0]), False
+        if not self.action_mask(state, dt)[action]:
+            return np.array([north, east, heading, 0.0]), True
         d_north, d_east = self._direction_tuples[action]
         length = self.speed_mps * dt
-        return np.array(
-            [north + length * d_north, east + length * d_east, self._heading_list[action], self.speed_mps]
-        )
+        moved = [north + length * d_north, east + length * d_east, self._heading_list[action], self.speed_mps]
+        return np.array(moved), False
 
     def action_mask(self, state: np.ndarray, dt: float | None = None) -> np.ndarray:
         """Legal actions: ``(n_actions,)`` bool for a state ``(4,)``, ``(B, n_actions)`` for a batch.

@@ -16,7 +16,7 @@ predicted belief (paper Eqs. 10-11), computed from the same miss likelihoods.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
 
 import numpy as np
 from numba import njit
@@ -24,8 +24,7 @@ from numba import njit
 from tracking_env.belief import BeliefFilter
 from tracking_env.city import City, build_city
 from tracking_env.config import Config
-from tracking_env.grid import add_window
-from tracking_env.sensors import SensorModel
+from tracking_env.sensors import KINDS, SensorModel
 from tracking_env.target import TargetMotion, TargetState, make_target
 from tracking_env.vehicles import Dynamics, make_dynamics
 
@@ -130,6 +129,16 @@ class World:
     kinds: tuple[str, ...]
     dynamics: Mapping[str, Dynamics]
     target_motion: TargetMotion
+    _vehicle_dynamics: tuple[Dynamics, ...] = field(init=False, repr=False)
+    _kind_codes: np.ndarray = field(init=False, repr=False)
+    _window_sizes: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        # Per vehicle, in agent order: its dynamics, camera kind code and P_D window side.
+        object.__setattr__(self, "_vehicle_dynamics", tuple(self.dynamics[kind] for kind in self.kinds))
+        object.__setattr__(self, "_kind_codes", np.array([KINDS.index(kind) for kind in self.kinds]))
+        sizes = [self.sensors.window_size(kind) for kind in self.kinds]
+        object.__setattr__(self, "_window_sizes", np.array(sizes, dtype=np.int64))
 
     @classmethod
     def from_config(cls, config: Config) -> World:
@@ -197,28 +206,26 @@ class World:
             uav_i += kind == "uav"
             ugv_i += kind == "ugv"
         target = self.target_motion.reset(streams.target)
-        prior = self.belief.prior()
-        state = WorldState(step=0, vehicles=tuple(vehicles), target=target, belief=prior)
-        return self._sense(state, prior, streams, np.zeros(len(vehicles), dtype=bool))
+        state = WorldState(step=0, vehicles=tuple(vehicles), target=target, belief=self.belief.prior())
+        positions = np.array([vehicle[:2] for vehicle in vehicles])
+        return self._sense(state, positions, streams, np.zeros(len(vehicles), dtype=bool))
 
     def step(
         self, state: WorldState, actions: Sequence[int], streams: Streams
     ) -> tuple[WorldState, StepEvents]:
         """Advance one planning interval with one valid action index per vehicle (agent order)."""
         dt = self.config.dt_s
-        vehicles = []
-        blocked = np.zeros(len(state.vehicles), dtype=bool)
-        for i, (kind, vehicle, action) in enumerate(zip(self.kinds, state.vehicles, actions, strict=True)):
-            dynamics = self.dynamics[kind]
-            blocked[i] = not dynamics.action_mask(vehicle)[action]
-            vehicles.append(dynamics.step(vehicle, action, dt))
-        positions = np.array(
-            [self.dynamics[k].position(v) for k, v in zip(self.kinds, vehicles, strict=True)]
-        )
+        moved = [
+            dynamics.advance(vehicle, action, dt)
+            for dynamics, vehicle, action in zip(self._vehicle_dynamics, state.vehicles, actions, strict=True)
+        ]
+        vehicles = tuple(vehicle for vehicle, _ in moved)
+        blocked = np.array([masked for _, masked in moved], dtype=bool)
+        positions = np.array([vehicle[:2] for vehicle in vehicles])
         target = self.target_motion.step(state.target, streams.target, dt, positions)
         predicted = self.belief.predict(state.belief)
-        moved = replace(state, step=state.step + 1, vehicles=tuple(vehicles), target=target)
-        return self._sense(moved, predicted, streams, blocked)
+        moved_state = WorldState(state.step + 1, vehicles, target, predicted, state.first_detection_step)
+        return self._sense(moved_state, positions, streams, blocked)
 
     def knowledge(self, state: WorldState) -> TeamKnowledge:
         """The team's view of a state: everything but the target."""
@@ -230,81 +237,118 @@ class World:
         return int(r), int(c)
 
     def _sense(
-        self, state: WorldState, predicted: np.ndarray, streams: Streams, blocked: np.ndarray
+        self, state: WorldState, positions: np.ndarray, streams: Streams, blocked: np.ndarray
     ) -> tuple[WorldState, StepEvents]:
+        """Sense the target from every vehicle of ``state`` (its belief: the predicted one) at
+        ``positions`` (N, 2), then update the belief."""
         tr, tc = self.target_cell(state.target)
-        n = len(state.vehicles)
-        pd_maps = np.zeros((n, *self.city.grid.shape))
-        windows = [
-            self.sensors.pd_window(k, v[0], v[1]) for k, v in zip(self.kinds, state.vehicles, strict=True)
-        ]
-        for pd_map, window in zip(pd_maps, windows, strict=True):
-            add_window(pd_map, *window)
-        marginal = self.belief.marginal(predicted)
+        predicted = state.belief
+        corners, windows = self.sensors.pd_windows(self._kind_codes, positions)
+        n = len(positions)
+        pd_maps = np.empty((n, *self.city.grid.shape))
         miss = np.empty(self.city.grid.shape)
         expected_pd = np.empty(n)
-        joint_pd = _team_detection(pd_maps, marginal, miss, expected_pd)
-        p_detect = pd_maps[:, tr, tc]
-        reports = tuple(
-            self.sensors.draw_detection(streams.sensing, float(p), kind, tr, tc) if p > 0 else None
-            for p, kind in zip(p_detect, self.kinds, strict=True)
+        p_detect = np.empty(n)
+        joint_pd = _team_detection(
+            predicted, corners, self._window_sizes, windows, tr, tc, pd_maps, miss, expected_pd, p_detect
         )
-        detected = np.array([r is not None for r in reports], dtype=bool)
-        likelihood = miss if not detected.any() else self._hit_likelihood(pd_maps, windows, reports)
-        posterior, recovered = self.belief.update(predicted, likelihood)
+        reports = tuple(
+            self.sensors.draw_detection(streams.sensing, p, kind, tr, tc) if p > 0.0 else None
+            for p, kind in zip(p_detect.tolist(), self.kinds, strict=True)
+        )
+        detected = np.array([report is not None for report in reports], dtype=bool)
         first = state.first_detection_step
-        if first < 0 and detected.any():
-            first = state.step
+        if detected.any():
+            likelihood = self._hit_likelihood(pd_maps, corners, windows, reports)
+            if first < 0:
+                first = state.step
+        else:
+            likelihood = miss
+        posterior, recovered = self.belief.update(predicted, likelihood)
         events = StepEvents(
             pd_maps=pd_maps,
             p_detect=p_detect,
             detected=detected,
             reports=reports,
-            observed=p_detect > 0,
+            observed=p_detect > 0.0,
             expected_pd=expected_pd,
             joint_pd=joint_pd,
             blocked=blocked,
             recovered=recovered,
         )
-        return replace(state, belief=posterior, first_detection_step=first), events
+        return WorldState(state.step, state.vehicles, state.target, posterior, first), events
 
     def _hit_likelihood(
         self,
         pd_maps: np.ndarray,
-        windows: Sequence[tuple[int, int, np.ndarray]],
+        corners: np.ndarray,
+        windows: np.ndarray,
         reports: Sequence[tuple[int, int] | None],
     ) -> np.ndarray:
         """Π_i of each vehicle's likelihood: 1 - P_D for a miss, P_D · P(ẑ | x) for a hit."""
         likelihood = np.ones(self.city.grid.shape)
-        for kind, pd_map, window, report in zip(self.kinds, pd_maps, windows, reports, strict=True):
+        for i, (kind, pd_map, report) in enumerate(zip(self.kinds, pd_maps, reports, strict=True)):
             if report is None:
                 likelihood *= 1.0 - pd_map
             else:
+                size = self._window_sizes[i]
+                window = (int(corners[i, 0]), int(corners[i, 1]), windows[i, :size, :size])
                 likelihood *= self.sensors.hit_likelihood(kind, window, report)
         return likelihood
 
 
 @njit(cache=True)
 def _team_detection(
-    pd_maps: np.ndarray, marginal: np.ndarray, miss: np.ndarray, expected: np.ndarray
+    predicted: np.ndarray,
+    corners: np.ndarray,
+    sizes: np.ndarray,
+    windows: np.ndarray,
+    target_row: int,
+    target_col: int,
+    pd_maps: np.ndarray,
+    miss: np.ndarray,
+    expected: np.ndarray,
+    p_detect: np.ndarray,
 ) -> float:
-    """The team's detection terms in one pass over the cells.
+    """The team's detection terms from the vehicles' P_D windows, in one call.
 
-    Writes ``miss = Π_i (1 - P_D,i)`` (rows, cols), ``expected[i] = Σ_x P_D,i(x) b(x)`` (N,) and
-    returns the joint probability of detection ``Σ_x b(x) (1 - miss(x))`` (Eq. 11), clipped to
-    [0, 1] against rounding.
+    Args:
+        predicted: (8, rows, cols) predicted belief.
+        corners, sizes, windows: (N, 2) window corners (r0, c0), (N,) window sides and
+            (N, S, S) windows of :meth:`SensorModel.pd_windows <tracking_env.sensors.SensorModel.pd_windows>`.
+        target_row, target_col: the true target's cell.
+        pd_maps: (N, rows, cols) output, each vehicle's P_D over the grid.
+        miss: (rows, cols) output, ``Π_i (1 - P_D,i)``.
+        expected: (N,) output, ``Σ_x P_D,i(x) b(x)`` with ``b`` the predicted marginal (Eq. 5).
+        p_detect: (N,) output, each P_D at the target cell.
+
+    Returns:
+        The joint probability of detection ``Σ_x b(x) (1 - miss(x))`` (Eq. 11), clipped to
+        [0, 1] against rounding.
     """
     n, rows, cols = pd_maps.shape
-    expected[:] = 0.0
+    pd_maps[:] = 0.0
+    miss[:] = 1.0
     joint = 0.0
-    for r in range(rows):
-        for c in range(cols):
-            weight = marginal[r, c]
-            product = 1.0
-            for i in range(n):
-                p = pd_maps[i, r, c]
-                product *= 1.0 - p
-                expected[i] += p * weight
-            miss[r, c] = product
-            joint += weight * (1.0 - product)
+    for i in range(n):
+        r0 = corners[i, 0]
+        c0 = corners[i, 1]
+        size = sizes[i]
+        total = 0.0
+        for wi in range(max(0, -r0), min(size, rows - r0)):
+            r = r0 + wi
+            for wj in range(max(0, -c0), min(size, cols - c0)):
+                c = c0 + wj
+                p = windows[i, wi, wj]
+                if p == 0.0:
+                    continue
+                weight = 0.0
+                for d in range(predicted.shape[0]):
+                    weight += predicted[d, r, c]
+                pd_maps[i, r, c] = p
+                total += p * weight
+                joint += weight * miss[r, c] * p
+                miss[r, c] *= 1.0 - p
+        expected[i] = total
+        p_detect[i] = pd_maps[i, target_row, target_col]
     return min(max(joint, 0.0), 1.0)

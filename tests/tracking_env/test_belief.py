@@ -358,7 +358,8 @@ def test_no_entry_below_the_floor_after_many_tiny_updates(paper_map) -> None:
         likelihood = np.where(rng.random(free.shape) < 0.5, 1e-6, 1.0)
         belief, _ = filt.update(filt.predict(belief), likelihood)
         raw, _ = unfloored_step.update(unfloored_step.predict(raw), likelihood)
-        two = floored(unfloored.predict(floored(unfloored.predict(emulated))))
+        # The floor applies once per env step: after the 2.4 moves, not between them.
+        two = unfloored.predict(unfloored.predict(emulated))
         emulated = floored(0.6 * two + 0.4 * unfloored.predict(two))
         emulated = floored(unfloored.update(emulated, likelihood)[0])
         saw_tiny |= bool(((raw > 0) & (raw < filt.floor)).any())
