@@ -330,50 +330,56 @@ class UrbanTrackingEnv(ParallelEnv):
         )
         team_detected = float(events.detected.any())
         time_fraction = state.step / self.config.max_steps
-        observations = {}
-        for i, agent in enumerate(self.possible_agents):
-            if agent not in self.agents:
-                continue
-            kind = world.kinds[i]
-            observations[agent] = {
-                "map": maps[i],
-                "vector": self._vector(
-                    kind, state.vehicles[i], time_fraction, team_detected, events.detected[i]
-                ),
-                "action_mask": world.dynamics[kind].action_mask(state.vehicles[i]).astype(np.int8),
-            }
-        return observations
-
-    def _vector(
-        self, kind: str, vehicle: np.ndarray, time_fraction: float, team_detected: float, own_detected: bool
-    ) -> np.ndarray:
-        north, east, heading, speed, roll = self._kinematics(kind, vehicle)
-        is_uav = float(kind == "uav")
-        return np.array(
+        own_detected = events.detected.tolist()
+        vectors = np.array(
             [
-                north,
-                east,
-                math.cos(heading),
-                math.sin(heading),
-                speed,
-                roll,
-                is_uav,
-                1.0 - is_uav,
-                time_fraction,
-                team_detected,
-                float(own_detected),
+                self._vector(kind, vehicle, time_fraction, team_detected, own)
+                for kind, vehicle, own in zip(world.kinds, state.vehicles, own_detected, strict=True)
             ],
             dtype=np.float32,
         )
+        live = self.agents
+        return {
+            agent: {
+                "map": maps[i],
+                "vector": vectors[i],
+                "action_mask": np.array(dynamics.action_mask(vehicle), dtype=np.int8),
+            }
+            for i, (agent, dynamics, vehicle) in enumerate(
+                zip(self.possible_agents, world.vehicle_dynamics, state.vehicles, strict=True)
+            )
+            if agent in live
+        }
+
+    def _vector(
+        self, kind: str, vehicle: np.ndarray, time_fraction: float, team_detected: float, own_detected: bool
+    ) -> list[float]:
+        """The ``vector`` entries (see :data:`VECTOR_FIELDS`) of one vehicle."""
+        north, east, heading, speed, roll = self._kinematics(kind, vehicle)
+        is_uav = float(kind == "uav")
+        return [
+            north,
+            east,
+            math.cos(heading),
+            math.sin(heading),
+            speed,
+            roll,
+            is_uav,
+            1.0 - is_uav,
+            time_fraction,
+            team_detected,
+            float(own_detected),
+        ]
 
     def _kinematics(self, kind: str, vehicle: np.ndarray) -> tuple[float, float, float, float, float]:
         """Normalized (north, east, heading rad, speed fraction, roll fraction) of a vehicle."""
-        north = min(max(float(vehicle[0]) / self._half_extent[0], -POSITION_CLIP), POSITION_CLIP)
-        east = min(max(float(vehicle[1]) / self._half_extent[1], -POSITION_CLIP), POSITION_CLIP)
+        values = vehicle.tolist()
+        north = min(max(values[0] / self._half_extent[0], -POSITION_CLIP), POSITION_CLIP)
+        east = min(max(values[1] / self._half_extent[1], -POSITION_CLIP), POSITION_CLIP)
         if kind == "uav":
-            speed = float(vehicle[4]) / self.config.uav.speed_mps
-            return north, east, float(vehicle[3]), speed, float(vehicle[5]) / self._max_roll_rad
-        return north, east, float(vehicle[2]), float(vehicle[3]) / self.config.ugv.speed_mps, 0.0
+            speed = values[4] / self.config.uav.speed_mps
+            return north, east, values[3], speed, values[5] / self._max_roll_rad
+        return north, east, values[2], values[3] / self.config.ugv.speed_mps, 0.0
 
     def _infos(self) -> dict[str, dict[str, Any]]:
         state, events = self._state, self._events
@@ -384,18 +390,19 @@ class UrbanTrackingEnv(ParallelEnv):
             "time_s": state.step * self.config.dt_s,
             "target_position": np.array(state.target.position, dtype=np.float64),
             "observed": bool(events.observed.any()),
-            "observed_by": {a: bool(v) for a, v in zip(agents, events.observed, strict=True)},
-            "detected": {a: bool(v) for a, v in zip(agents, events.detected, strict=True)},
-            "p_detect": {a: float(v) for a, v in zip(agents, events.p_detect, strict=True)},
-            "expected_pd": {a: float(v) for a, v in zip(agents, events.expected_pd, strict=True)},
+            "observed_by": dict(zip(agents, events.observed.tolist(), strict=True)),
+            "detected": dict(zip(agents, events.detected.tolist(), strict=True)),
+            "p_detect": dict(zip(agents, events.p_detect.tolist(), strict=True)),
+            "expected_pd": dict(zip(agents, events.expected_pd.tolist(), strict=True)),
             "joint_pd": events.joint_pd,
             "first_detection_s": None if first < 0 else first * self.config.dt_s,
             "belief_recovered": events.recovered,
         }
+        live = self.agents
         return {
-            agent: {**shared, "blocked": bool(events.blocked[i])}
-            for i, agent in enumerate(agents)
-            if agent in self.agents
+            agent: {**shared, "blocked": blocked}
+            for agent, blocked in zip(agents, events.blocked.tolist(), strict=True)
+            if agent in live
         }
 
     def state(self) -> np.ndarray:

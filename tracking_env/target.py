@@ -22,7 +22,6 @@ import numpy as np
 
 from tracking_env.city import City, StreetNetwork
 from tracking_env.config import Config
-from tracking_env.vehicles import wrap_angle
 
 Point = tuple[float, float]
 
@@ -70,7 +69,8 @@ class TargetMotion(Protocol):
 
 def _heading(start: Point, end: Point) -> float:
     """Heading (rad) of the direction from ``start`` to ``end``."""
-    return float(wrap_angle(math.atan2(end[1] - start[1], end[0] - start[0])))
+    heading = math.atan2(end[1] - start[1], end[0] - start[0])
+    return heading if heading > -math.pi else math.pi
 
 
 class _StreetGraph:

@@ -319,8 +319,8 @@ class UGVDynamics:
         step_s = self.config.dt_s if dt is None else dt
         arr = np.asarray(state, dtype=np.float64)
         if arr.shape == (4,):
-            key = (round(arr[0] * 1e6), round(arr[1] * 1e6), step_s)
-            mask = self._masks.get(key)
+            north, east = arr[:2].tolist()
+            mask = self._masks.get((round(north * 1e6), round(east * 1e6), step_s))
             return mask if mask is not None else self._lookup(arr[None, :2], step_s)[0]
         rows, _ = _as_batch(arr, 4)
         return np.stack(self._lookup(rows[:, :2], step_s))

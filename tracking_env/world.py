@@ -15,6 +15,7 @@ predicted belief (paper Eqs. 10-11), computed from the same miss likelihoods.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 
@@ -129,13 +130,14 @@ class World:
     kinds: tuple[str, ...]
     dynamics: Mapping[str, Dynamics]
     target_motion: TargetMotion
-    _vehicle_dynamics: tuple[Dynamics, ...] = field(init=False, repr=False)
+    #: Each vehicle's dynamics, in agent order.
+    vehicle_dynamics: tuple[Dynamics, ...] = field(init=False, repr=False)
     _kind_codes: np.ndarray = field(init=False, repr=False)
     _window_sizes: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         # Per vehicle, in agent order: its dynamics, camera kind code and P_D window side.
-        object.__setattr__(self, "_vehicle_dynamics", tuple(self.dynamics[kind] for kind in self.kinds))
+        object.__setattr__(self, "vehicle_dynamics", tuple(self.dynamics[kind] for kind in self.kinds))
         object.__setattr__(self, "_kind_codes", np.array([KINDS.index(kind) for kind in self.kinds]))
         sizes = [self.sensors.window_size(kind) for kind in self.kinds]
         object.__setattr__(self, "_window_sizes", np.array(sizes, dtype=np.int64))
@@ -217,7 +219,7 @@ class World:
         dt = self.config.dt_s
         moved = [
             dynamics.advance(vehicle, action, dt)
-            for dynamics, vehicle, action in zip(self._vehicle_dynamics, state.vehicles, actions, strict=True)
+            for dynamics, vehicle, action in zip(self.vehicle_dynamics, state.vehicles, actions, strict=True)
         ]
         vehicles = tuple(vehicle for vehicle, _ in moved)
         blocked = np.array([masked for _, masked in moved], dtype=bool)
@@ -233,8 +235,12 @@ class World:
 
     def target_cell(self, target: TargetState) -> tuple[int, int]:
         """(row, col) of the target's cell (the target always stays on the grid's free cells)."""
-        r, c = self.city.grid.cell_of(target.position[0], target.position[1])
-        return int(r), int(c)
+        grid = self.city.grid
+        north, east = target.position
+        return (
+            math.floor(north / grid.cell_size_m + grid.rows / 2.0),
+            math.floor(east / grid.cell_size_m + grid.cols / 2.0),
+        )
 
     def _sense(
         self, state: WorldState, positions: np.ndarray, streams: Streams, blocked: np.ndarray
