@@ -328,9 +328,9 @@ class UrbanTrackingEnv(ParallelEnv):
         _fill_maps(
             maps, state.belief, self._heights, events.pd_maps, positions, grid.cell_size_m, self._is_uav
         )
-        team_detected = float(events.detected.any())
-        time_fraction = state.step / self.config.max_steps
         own_detected = events.detected.tolist()
+        team_detected = float(any(own_detected))
+        time_fraction = state.step / self.config.max_steps
         vectors = np.array(
             [
                 self._vector(kind, vehicle, time_fraction, team_detected, own)
@@ -386,11 +386,12 @@ class UrbanTrackingEnv(ParallelEnv):
         assert state is not None and events is not None
         agents = self.possible_agents
         first = state.first_detection_step
+        observed = events.observed.tolist()
         shared = {
             "time_s": state.step * self.config.dt_s,
             "target_position": np.array(state.target.position, dtype=np.float64),
-            "observed": bool(events.observed.any()),
-            "observed_by": dict(zip(agents, events.observed.tolist(), strict=True)),
+            "observed": any(observed),
+            "observed_by": dict(zip(agents, observed, strict=True)),
             "detected": dict(zip(agents, events.detected.tolist(), strict=True)),
             "p_detect": dict(zip(agents, events.p_detect.tolist(), strict=True)),
             "expected_pd": dict(zip(agents, events.expected_pd.tolist(), strict=True)),
@@ -513,7 +514,8 @@ def _fill_maps(
     scale = 1.0 / peak if peak > 0.0 else 0.0
     others = np.empty(n_cells)
     for i in range(n):
-        others[:] = 1.0
+        for k in range(n_cells):
+            others[k] = 1.0
         for j in range(n):
             if j != i:
                 for k in range(n_cells):

@@ -136,14 +136,14 @@ def _pd_windows_kernel(
 
     ``positions`` (N, 2) metres, ``kinds`` (N,) 0 for a UAV and 1 for a UGV; ``radius``,
     ``reach_m`` and ``disc`` (2,) per kind; the clear tables (rows, cols, S_k, S_k) per kind.
-    Writes ``corners`` (N, 2), ``windows`` (N, S, S) and ``off_grid`` (N,) bool. A camera off
+    Writes ``corners`` (N, 2), ``windows`` (N, S, S) (zeros on entry: a smaller window leaves
+    its padding untouched) and ``off_grid`` (N,) bool. A camera off
     the grid whose window reaches the grid is flagged in ``off_grid`` and gets its window with
     every line of sight on the grid taken as clear (for the caller to compute directly).
     Returns the number of flagged cameras.
     """
     half_rows = (rows - 1) / 2.0
     half_cols = (cols - 1) / 2.0
-    windows[:] = 0.0
     n_off = 0
     for v in range(positions.shape[0]):
         north = positions[v, 0]
@@ -280,7 +280,7 @@ class SensorModel:
         """
         n = len(positions)
         corners = np.empty((n, 2), dtype=np.int64)
-        windows = np.empty((n, self._max_size, self._max_size))
+        windows = np.zeros((n, self._max_size, self._max_size))
         off_grid = np.empty(n, dtype=bool)
         if not _pd_windows_kernel(positions, kinds, *self._kernel_args, corners, windows, off_grid):
             return corners, windows

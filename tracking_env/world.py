@@ -264,7 +264,7 @@ class World:
         )
         detected = np.array([report is not None for report in reports], dtype=bool)
         first = state.first_detection_step
-        if detected.any():
+        if any(report is not None for report in reports):
             likelihood = self._hit_likelihood(pd_maps, corners, windows, reports)
             if first < 0:
                 first = state.step
@@ -333,8 +333,12 @@ def _team_detection(
         [0, 1] against rounding.
     """
     n, rows, cols = pd_maps.shape
-    pd_maps[:] = 0.0
-    miss[:] = 1.0
+    flat_maps = pd_maps.ravel()
+    for k in range(flat_maps.size):
+        flat_maps[k] = 0.0
+    flat_miss = miss.ravel()
+    for k in range(flat_miss.size):
+        flat_miss[k] = 1.0
     joint = 0.0
     for i in range(n):
         r0 = corners[i, 0]
