@@ -175,6 +175,35 @@ def _substep(
 
 
 @njit(cache=True)
+def _one_step(
+    src: np.ndarray,
+    dst: np.ndarray,
+    n_sub: int,
+    fraction: float,
+    work: np.ndarray,
+    scaled: np.ndarray,
+    admissible: np.ndarray,
+    coef: np.ndarray,
+    stay: np.ndarray,
+) -> float:
+    """One env step of the motion model from the (8, R, C) ``src`` into ``dst``, unnormalized.
+
+    ``n_sub`` whole moves and, when ``fraction > 0``, a fractional one that mixes ``(1 -
+    fraction)`` of the belief before it with ``fraction`` of the belief after it. The moves
+    alternate between ``work[0]`` and ``work[1]``; the last one writes ``dst``, which must
+    not overlap ``src`` or those planes. Returns the total mass of ``dst``.
+    """
+    moves = n_sub + (1 if fraction > 0.0 else 0)
+    total = 0.0
+    for k in range(moves):
+        target = dst if k == moves - 1 else work[k % 2]
+        keep, gain = (1.0 - fraction, fraction) if k == n_sub else (0.0, 1.0)
+        total = _substep(src, target, keep, gain, scaled, admissible, coef, stay)
+        src = target
+    return total
+
+
+@njit(cache=True)
 def _predict_batch(
     belief: np.ndarray,
     out: np.ndarray,
@@ -190,30 +219,85 @@ def _predict_batch(
 ) -> int:
     """``steps`` env steps of each (8, R, C) item of ``belief`` (B, 8, R, C) into ``out``.
 
-    An env step is ``n_sub`` whole moves and, when ``fraction > 0``, a fractional one that
-    mixes ``(1 - fraction)`` of the belief before it with ``fraction`` of the belief after it;
-    then the belief is normalized and floored. Moves alternate between the two (8, R, C)
-    planes of the scratch ``work``; the last one writes ``out``. Returns the number of items
-    that held no positive finite mass on free cells (their ``out`` is left undefined).
+    Each env step is :func:`_one_step`, then normalized and floored; after the first, a
+    step starts from a copy of ``out`` in ``work[2]``. Returns the number of items that held
+    no positive finite mass on free cells (their ``out`` is left undefined).
     """
     n_bad = 0
-    moves = n_sub + (1 if fraction > 0.0 else 0)
     for b in range(belief.shape[0]):
         src = belief[b]
-        use = 0
         for step in range(steps):
-            total = 0.0
-            for k in range(moves):
-                dst = out[b] if step == steps - 1 and k == moves - 1 else work[use]
-                keep, gain = (1.0 - fraction, fraction) if k == n_sub else (0.0, 1.0)
-                total = _substep(src, dst, keep, gain, scaled, admissible, coef, stay)
-                src = dst
-                use = 1 - use
+            if step > 0:
+                work[2] = out[b]
+                src = work[2]
+            total = _one_step(src, out[b], n_sub, fraction, work, scaled, admissible, coef, stay)
             if not (total > 0.0 and total < math.inf):
                 n_bad += 1
                 break
-            _normalize(src.ravel(), total, floor)
+            _normalize(out[b].ravel(), total, floor)
     return n_bad
+
+
+@njit(cache=True, fastmath=_FAST)
+def _apply_likelihood(x: np.ndarray, likelihood: np.ndarray, marginal: np.ndarray) -> float:
+    """``x <- likelihood * x`` for the (8, R, C) ``x`` and (R, C) ``likelihood``, writing the
+    sum of ``x`` over directions before it into ``marginal`` (R, C); returns the new total."""
+    n_cells = likelihood.size
+    flat = x.ravel()
+    lik = likelihood.ravel()
+    marg = marginal.ravel()
+    for k in range(n_cells):
+        marg[np.uint64(k)] = 0.0
+    total = 0.0
+    for d in range(N_DIRECTIONS):
+        for k in range(n_cells):
+            cell = np.uint64(k)
+            i = np.uint64(d * n_cells + k)
+            v = flat[i]
+            marg[cell] += v
+            w = lik[cell] * v
+            flat[i] = w
+            total += w
+    return total
+
+
+@njit(cache=True)
+def _predict_update(
+    belief: np.ndarray,
+    likelihood: np.ndarray,
+    out: np.ndarray,
+    marginal: np.ndarray,
+    n_sub: int,
+    fraction: float,
+    work: np.ndarray,
+    scaled: np.ndarray,
+    admissible: np.ndarray,
+    coef: np.ndarray,
+    stay: np.ndarray,
+    floor: float,
+) -> int:
+    """The posterior of one env step into ``out`` and the predicted marginal into ``marginal``.
+
+    Returns 0 when done, 1 when the likelihood ruled every cell out (``out`` and
+    ``marginal`` are undefined), 2 when ``belief`` held no positive finite mass, 3 when a
+    likelihood entry is negative or NaN (nothing is written).
+    """
+    lik = likelihood.ravel()
+    for k in range(lik.size):
+        if not lik[k] >= 0.0:
+            return 3
+    predicted = _one_step(belief, out, n_sub, fraction, work, scaled, admissible, coef, stay)
+    if not (predicted > 0.0 and predicted < math.inf):
+        return 2
+    total = _apply_likelihood(out, likelihood, marginal)
+    if not (total > 0.0 and total < math.inf):
+        return 1
+    _normalize(out.ravel(), total, floor)
+    scale = 1.0 / predicted
+    flat = marginal.ravel()
+    for k in range(flat.size):
+        flat[k] *= scale
+    return 0
 
 
 @njit(cache=True)
@@ -393,7 +477,7 @@ class BeliefFilter:
 
         uniform = np.where(free_mask, 1.0 / (N_DIRECTIONS * free_mask.sum()), 0.0)
         self._uniform = np.ascontiguousarray(np.broadcast_to(uniform, (N_DIRECTIONS, rows, cols)))
-        self._tmp = np.zeros((2, N_DIRECTIONS, rows, cols))
+        self._tmp = np.zeros((3, N_DIRECTIONS, rows, cols))
         self._scaled = np.zeros((rows, cols))
         self._flag = np.zeros(1, dtype=bool)
         #: The motion model's arguments of the prediction kernels, in their order.
@@ -580,6 +664,45 @@ class BeliefFilter:
         if belief.ndim == 3:
             return out, bool(status)
         return out, flags
+
+    def predict_update(
+        self, belief: np.ndarray, likelihood: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, bool]:
+        """One env step of the filter: the posterior of the prediction of ``belief`` under ``likelihood``.
+
+        The same as ``update(predict(belief), likelihood)`` except that the floor applies once,
+        after the update, and in fewer passes over the belief (the environment's hot path).
+
+        Args:
+            belief: (8, rows, cols) float64 C-contiguous.
+            likelihood: (rows, cols) float64 C-contiguous, >= 0.
+
+        Returns:
+            (posterior, predicted_marginal, recovered): ``predicted_marginal`` (rows, cols) is
+            the marginal of ``predict(belief)``; ``recovered`` as in :meth:`update`.
+
+        Raises:
+            ValueError: bad shapes, a negative likelihood entry, or a belief with no positive
+                finite mass on free cells.
+        """
+        self._as_batch(belief)
+        if belief.ndim != 3:
+            raise ValueError(f"belief has shape {belief.shape}, expected {self.shape}")
+        lik = np.ascontiguousarray(likelihood, dtype=np.float64)
+        if lik.shape != self.shape[1:]:
+            raise ValueError(f"likelihood has shape {lik.shape}, expected {self.shape[1:]}")
+        out = np.empty(self.shape)
+        marginal = np.empty(self.shape[1:])
+        status = _predict_update(belief, lik, out, marginal, *self._motion)
+        if status == 3:
+            raise ValueError("the likelihood has a negative or NaN entry: likelihoods must be >= 0")
+        if status == 2:
+            raise ValueError("cannot predict a belief with no positive finite mass on free cells")
+        if status == 0:
+            return out, marginal, False
+        predicted = self.predict(belief)
+        posterior, recovered = self.update(predicted, lik)
+        return posterior, self.marginal(predicted), recovered
 
     def _as_batch(self, belief: np.ndarray) -> np.ndarray:
         """(B, 8, rows, cols) view of a belief of one or B items."""

@@ -155,6 +155,8 @@ class Renderer:
         )
         self._lut = _belief_lut()
         self._lut_bgra = np.ascontiguousarray(self._lut[:, [2, 1, 0, 3]])
+        #: Fading colours of a trail's segments, oldest first, by (colour, segment count).
+        self._trail_shades: dict[tuple[Colour, int], list[Colour]] = {}
         self._free_image = np.ascontiguousarray(world.city.free[::-1])
         rows, cols = world.city.grid.shape
         self._bgra = np.zeros((rows, cols, 4), dtype=np.uint8)
@@ -378,7 +380,7 @@ class Renderer:
         return frame
 
     def _draw_belief(self, belief: np.ndarray) -> None:
-        marginal = belief.sum(axis=0)[::-1]
+        marginal = self.world.belief.marginal(belief)[::-1]
         peak = float(marginal.max())
         if not peak > 0.0:
             return
@@ -393,12 +395,15 @@ class Renderer:
     def _draw_trail(self, trail: deque[tuple[float, float]], colour: Colour) -> None:
         if len(trail) < 2:
             return
-        points = self.to_pixels(np.array(trail))
+        points = self.to_pixels(np.array(trail)).tolist()
         n = len(points) - 1
+        shades = self._trail_shades.get((colour, n))
+        if shades is None:
+            shades = [_blend(GROUND_COLOUR, colour, 0.25 + 0.75 * (k + 1) / n) for k in range(n)]
+            self._trail_shades[colour, n] = shades
         width = max(1, round(2 * self._unit))
-        for k in range(n):
-            faded = _blend(GROUND_COLOUR, colour, 0.25 + 0.75 * (k + 1) / n)
-            pygame.draw.line(self._frame, faded, points[k], points[k + 1], width)
+        for k, shade in enumerate(shades):
+            pygame.draw.line(self._frame, shade, points[k], points[k + 1], width)
 
     def _draw_target(self, centre: tuple[float, float]) -> None:
         radius = 10.0 * self._unit

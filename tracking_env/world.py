@@ -210,7 +210,7 @@ class World:
         target = self.target_motion.reset(streams.target)
         state = WorldState(step=0, vehicles=tuple(vehicles), target=target, belief=self.belief.prior())
         positions = np.array([vehicle[:2] for vehicle in vehicles])
-        return self._sense(state, positions, streams, np.zeros(len(vehicles), dtype=bool))
+        return self._sense(state, positions, streams, np.zeros(len(vehicles), dtype=bool), predict=False)
 
     def step(
         self, state: WorldState, actions: Sequence[int], streams: Streams
@@ -225,9 +225,8 @@ class World:
         blocked = np.array([masked for _, masked in moved], dtype=bool)
         positions = np.array([vehicle[:2] for vehicle in vehicles])
         target = self.target_motion.step(state.target, streams.target, dt, positions)
-        predicted = self.belief.predict(state.belief)
-        moved_state = WorldState(state.step + 1, vehicles, target, predicted, state.first_detection_step)
-        return self._sense(moved_state, positions, streams, blocked)
+        moved = WorldState(state.step + 1, vehicles, target, state.belief, state.first_detection_step)
+        return self._sense(moved, positions, streams, blocked, predict=True)
 
     def knowledge(self, state: WorldState) -> TeamKnowledge:
         """The team's view of a state: everything but the target."""
@@ -243,21 +242,27 @@ class World:
         )
 
     def _sense(
-        self, state: WorldState, positions: np.ndarray, streams: Streams, blocked: np.ndarray
+        self,
+        state: WorldState,
+        positions: np.ndarray,
+        streams: Streams,
+        blocked: np.ndarray,
+        predict: bool,
     ) -> tuple[WorldState, StepEvents]:
-        """Sense the target from every vehicle of ``state`` (its belief: the predicted one) at
-        ``positions`` (N, 2), then update the belief."""
+        """Sense the target from every vehicle of ``state`` at ``positions`` (N, 2) and update
+        the belief of ``state``, predicted first when ``predict`` (a step; not at reset).
+
+        The detections depend only on the poses and the target, so they are drawn first; the
+        prediction, the update and the predicted marginal then come from one
+        :meth:`~tracking_env.belief.BeliefFilter.predict_update`.
+        """
         tr, tc = self.target_cell(state.target)
-        predicted = state.belief
         corners, windows = self.sensors.pd_windows(self._kind_codes, positions)
         n = len(positions)
         pd_maps = np.empty((n, *self.city.grid.shape))
         miss = np.empty(self.city.grid.shape)
-        expected_pd = np.empty(n)
         p_detect = np.empty(n)
-        joint_pd = _team_detection(
-            predicted, corners, self._window_sizes, windows, tr, tc, pd_maps, miss, expected_pd, p_detect
-        )
+        _detection_maps(corners, self._window_sizes, windows, tr, tc, pd_maps, miss, p_detect)
         reports = tuple(
             self.sensors.draw_detection(streams.sensing, p, kind, tr, tc) if p > 0.0 else None
             for p, kind in zip(p_detect.tolist(), self.kinds, strict=True)
@@ -270,7 +275,13 @@ class World:
                 first = state.step
         else:
             likelihood = miss
-        posterior, recovered = self.belief.update(predicted, likelihood)
+        if predict:
+            posterior, marginal, recovered = self.belief.predict_update(state.belief, likelihood)
+        else:
+            marginal = self.belief.marginal(state.belief)
+            posterior, recovered = self.belief.update(state.belief, likelihood)
+        expected_pd = np.empty(n)
+        joint_pd = _expected_detection(corners, self._window_sizes, windows, marginal, miss, expected_pd)
         events = StepEvents(
             pd_maps=pd_maps,
             p_detect=p_detect,
@@ -304,8 +315,7 @@ class World:
 
 
 @njit(cache=True)
-def _team_detection(
-    predicted: np.ndarray,
+def _detection_maps(
     corners: np.ndarray,
     sizes: np.ndarray,
     windows: np.ndarray,
@@ -313,24 +323,17 @@ def _team_detection(
     target_col: int,
     pd_maps: np.ndarray,
     miss: np.ndarray,
-    expected: np.ndarray,
     p_detect: np.ndarray,
-) -> float:
-    """The team's detection terms from the vehicles' P_D windows, in one call.
+) -> None:
+    """Place the vehicles' P_D windows on the grid.
 
     Args:
-        predicted: (8, rows, cols) predicted belief.
         corners, sizes, windows: (N, 2) window corners (r0, c0), (N,) window sides and
             (N, S, S) windows of :meth:`SensorModel.pd_windows <tracking_env.sensors.SensorModel.pd_windows>`.
         target_row, target_col: the true target's cell.
         pd_maps: (N, rows, cols) output, each vehicle's P_D over the grid.
-        miss: (rows, cols) output, ``Π_i (1 - P_D,i)``.
-        expected: (N,) output, ``Σ_x P_D,i(x) b(x)`` with ``b`` the predicted marginal (Eq. 5).
+        miss: (rows, cols) output, ``Π_i (1 - P_D,i)``: the likelihood of no detection.
         p_detect: (N,) output, each P_D at the target cell.
-
-    Returns:
-        The joint probability of detection ``Σ_x b(x) (1 - miss(x))`` (Eq. 11), clipped to
-        [0, 1] against rounding.
     """
     n, rows, cols = pd_maps.shape
     flat_maps = pd_maps.ravel()
@@ -339,26 +342,43 @@ def _team_detection(
     flat_miss = miss.ravel()
     for k in range(flat_miss.size):
         flat_miss[k] = 1.0
-    joint = 0.0
     for i in range(n):
         r0 = corners[i, 0]
         c0 = corners[i, 1]
-        size = sizes[i]
-        total = 0.0
-        for wi in range(max(0, -r0), min(size, rows - r0)):
-            r = r0 + wi
-            for wj in range(max(0, -c0), min(size, cols - c0)):
-                c = c0 + wj
+        for wi in range(max(0, -r0), min(sizes[i], rows - r0)):
+            for wj in range(max(0, -c0), min(sizes[i], cols - c0)):
                 p = windows[i, wi, wj]
-                if p == 0.0:
-                    continue
-                weight = 0.0
-                for d in range(predicted.shape[0]):
-                    weight += predicted[d, r, c]
-                pd_maps[i, r, c] = p
-                total += p * weight
-                joint += weight * miss[r, c] * p
-                miss[r, c] *= 1.0 - p
-        expected[i] = total
+                pd_maps[i, r0 + wi, c0 + wj] = p
+                miss[r0 + wi, c0 + wj] *= 1.0 - p
         p_detect[i] = pd_maps[i, target_row, target_col]
+
+
+@njit(cache=True)
+def _expected_detection(
+    corners: np.ndarray,
+    sizes: np.ndarray,
+    windows: np.ndarray,
+    marginal: np.ndarray,
+    miss: np.ndarray,
+    expected: np.ndarray,
+) -> float:
+    """The detection probabilities under a belief marginal ``marginal`` (rows, cols).
+
+    Writes ``expected[i] = Σ_x P_D,i(x) b(x)`` (N,) (Eq. 5) and returns the team's joint
+    probability of detection ``Σ_x b(x) (1 - miss(x))`` (Eq. 11), ``miss`` from
+    :func:`_detection_maps`, clipped to [0, 1] against rounding.
+    """
+    rows, cols = marginal.shape
+    for i in range(expected.size):
+        r0 = corners[i, 0]
+        c0 = corners[i, 1]
+        total = 0.0
+        for wi in range(max(0, -r0), min(sizes[i], rows - r0)):
+            for wj in range(max(0, -c0), min(sizes[i], cols - c0)):
+                total += windows[i, wi, wj] * marginal[r0 + wi, c0 + wj]
+        expected[i] = total
+    joint = 0.0
+    for r in range(rows):
+        for c in range(cols):
+            joint += marginal[r, c] * (1.0 - miss[r, c])
     return min(max(joint, 0.0), 1.0)

@@ -240,6 +240,34 @@ def test_all_zero_likelihood_recovers_to_the_predicted_belief(paper_map) -> None
     np.testing.assert_allclose(posterior, predicted, rtol=1e-14)
 
 
+def test_predict_update_equals_update_of_predict(paper_map) -> None:
+    filt, free = paper_map
+    rng = np.random.default_rng(8)
+    for belief in (random_belief(rng, free), filt.predict(filt.prior(), steps=4)):
+        likelihood = np.where(rng.random(free.shape) < 0.3, 0.1, 1.0)
+        posterior, marginal, recovered = filt.predict_update(belief, likelihood)
+        predicted = filt.predict(belief)
+        want, want_recovered = filt.update(predicted, likelihood)
+        assert recovered is want_recovered is False
+        np.testing.assert_allclose(posterior, want, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(marginal, filt.marginal(predicted), rtol=1e-12, atol=1e-15)
+        assert posterior.sum() == pytest.approx(1.0, abs=1e-12)
+    # A likelihood that rules the predicted mass out falls back like update.
+    predicted = filt.predict(belief)
+    away = (filt.marginal(predicted) == 0).astype(float)
+    posterior, marginal, recovered = filt.predict_update(belief, away)
+    assert recovered is True
+    np.testing.assert_allclose(posterior, predicted, rtol=1e-14)
+    np.testing.assert_allclose(marginal, filt.marginal(predicted), rtol=1e-14)
+    for bad in (-np.ones(free.shape), np.full(free.shape, np.nan)):
+        with pytest.raises(ValueError, match="negative or NaN"):
+            filt.predict_update(belief, bad)
+    with pytest.raises(ValueError, match="likelihood has shape"):
+        filt.predict_update(belief, np.ones((3, 3)))
+    with pytest.raises(ValueError, match="no positive finite mass"):
+        filt.predict_update(np.zeros(filt.shape), np.ones(free.shape))
+
+
 def test_recovery_from_an_empty_belief_is_uniform_over_free_cells(paper_map) -> None:
     filt, free = paper_map
     posterior, recovered = filt.update(np.zeros(filt.shape), np.zeros(free.shape))

@@ -8,6 +8,7 @@ import pytest
 
 from tracking_env.city import City, build_city
 from tracking_env.config import make_config
+from tracking_env.grid import add_window
 from tracking_env.sensors import SensorModel
 from tracking_env.visibility import line_of_sight
 
@@ -212,3 +213,24 @@ def test_unknown_kind_is_rejected(city: City) -> None:
     with pytest.raises(ValueError, match="kind='tank'"):
         model.pd_window("tank", 0.0, 0.0)
     assert model.radius_cells("uav") == 9 and model.radius_cells("ugv") == 3
+
+
+def test_pd_windows_of_a_mixed_team_equal_the_brute_force_maps(city: City) -> None:
+    model = _model(city)
+    rng = np.random.default_rng(5)
+    # Cameras inside the grid, just off it (window still on the grid) and far off it.
+    positions = np.array([*rng.uniform(-125, 125, (6, 2)), (128.0, 10.0), (-20.0, -131.0), (400.0, 0.0)])
+    kinds = np.array([0, 1, 0, 1, 1, 0, 0, 1, 0])
+    corners, windows = model.pd_windows(kinds, positions)
+    sizes = {"uav": 19, "ugv": 7}
+    assert windows.shape == (9, 19, 19) and corners.shape == (9, 2)
+    for (north, east), code, (r0, c0), window in zip(positions, kinds, corners, windows, strict=True):
+        kind = ("uav", "ugv")[code]
+        size = sizes[kind]
+        assert not window[size:].any() and not window[:, size:].any()
+        full = np.zeros((49, 49))
+        add_window(full, r0, c0, window[:size, :size])
+        np.testing.assert_allclose(full, _brute_pd_map(city, kind, north, east), rtol=1e-12, atol=0)
+        rows_on = (r0 + np.arange(size) >= 0) & (r0 + np.arange(size) < 49)
+        cols_on = (c0 + np.arange(size) >= 0) & (c0 + np.arange(size) < 49)
+        assert not window[:size, :size][~(rows_on[:, None] & cols_on[None, :])].any()

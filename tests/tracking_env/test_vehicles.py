@@ -103,6 +103,8 @@ def test_uav_zero_roll_flies_20_m_straight_along_the_heading() -> None:
     # 20 m at 60° from north: 20 cos 60° = 10 north, 20 sin 60° = 17.3205 east.
     assert np.allclose(out[:2], (15.0, 22.320508), atol=1e-6)
     assert out[3] == pytest.approx(math.radians(60.0)) and out[5] == 0.0
+    moved, masked = dyn.advance(dyn.make_state(5.0, 5.0, math.radians(60.0)), 2, 2.0)
+    assert masked is False and np.array_equal(moved, out)
 
 
 def test_uav_positive_roll_turns_right_clockwise() -> None:
@@ -187,6 +189,11 @@ def test_ugv_between_blocks_on_an_east_west_street_cannot_go_north_or_south() ->
     assert np.allclose(dyn.step(state, 4, 2.0), (0.0, 10.75, -math.pi / 2, 4.0))
     blocked = dyn.step(state, 1, 2.0)
     assert np.array_equal(blocked, (0.0, 18.75, math.pi / 2, 0.0))
+    # advance reports the masked move (and only it): stay and legal moves are not blocked.
+    moved, masked = dyn.advance(state, 3, 2.0)
+    assert masked is True and np.array_equal(moved, blocked)
+    assert [dyn.advance(state, a, 2.0)[1] for a in (0, 2, 4)] == [False, False, False]
+    assert np.array_equal(dyn.advance(state, 2, 2.0)[0], dyn.step(state[None], np.array([2]), 2.0)[0])
 
 
 def test_ugv_cannot_leave_the_grid_area() -> None:
