@@ -1,8 +1,11 @@
 """Steps per second of the environment against PettingZoo's own environments, in one run.
 
-Run: ``python benchmarks/env.py`` (``pip install mpe2`` adds MPE's simple_spread_v3 for
-comparison). Uniform random actions from each action space (a masked UGV move keeps the UGV in
-place), parallel API, episodes reset as they end. Nothing is asserted.
+Run: ``python benchmarks/env.py [steps] [repeats]`` (``pip install mpe2`` adds MPE's
+simple_spread_v3 for comparison). Uniform random actions from each action space (a masked UGV
+move keeps the UGV in place), parallel API, episodes reset as they end. Each figure is the best
+of ``repeats`` runs of ``steps`` steps (the usual timeit practice: the best run is the one the
+machine disturbed least), and every environment is measured the same way in the same process.
+Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -19,38 +22,43 @@ os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 import tracking_env
 
 
-def steps_per_second(make: Callable[[], Any], steps: int, render: bool = False) -> float:
-    """Random-action steps per second of a parallel env (``render``: an rgb_array frame each step)."""
+def steps_per_second(make: Callable[[], Any], steps: int, repeats: int, render: bool = False) -> float:
+    """Best random-action steps per second of a parallel env over ``repeats`` runs of ``steps``
+    steps (``render``: an rgb_array frame each step), after a warm-up run."""
     env = make()
     env.reset(seed=0)
     spaces = {agent: env.action_space(agent) for agent in env.possible_agents}
     for space in spaces.values():
         space.seed(0)
-    done = 0
-    start = time.perf_counter()
-    while done < steps:
-        if not env.agents:
-            env.reset()
-        env.step({a: spaces[a].sample() for a in env.agents})
-        if render:
-            env.render()
-        done += 1
-    elapsed = time.perf_counter() - start
+
+    def run(n: int) -> float:
+        start = time.perf_counter()
+        for _ in range(n):
+            if not env.agents:
+                env.reset()
+            env.step({a: spaces[a].sample() for a in env.agents})
+            if render:
+                env.render()
+        return n / (time.perf_counter() - start)
+
+    run(max(1, steps // 5))
+    best = max(run(steps) for _ in range(repeats))
     env.close()
-    return steps / elapsed
+    return best
 
 
-def main(steps: int = 3000) -> None:
+def main(steps: int = 2000, repeats: int = 5) -> None:
     cases: list[tuple[str, Callable[[], Any], bool]] = [
-        (
-            "urban_tracking_v0 default (1 UAV + 1 UGV)",
-            lambda: tracking_env.parallel_env(scenario="fig9"),
-            False,
-        ),
+        ("urban_tracking_v0 default (fig6: 1 UAV + 1 UGV)", tracking_env.parallel_env, False),
         (
             "urban_tracking_v0 default, rgb_array every step",
-            lambda: tracking_env.parallel_env(scenario="fig9", render_mode="rgb_array"),
+            lambda: tracking_env.parallel_env(render_mode="rgb_array"),
             True,
+        ),
+        (
+            "urban_tracking_v0 fig9 (random starts, 1000 s)",
+            lambda: tracking_env.parallel_env(scenario="fig9"),
+            False,
         ),
         (
             "urban_tracking_v0 4 UAV + 4 UGV",
@@ -75,9 +83,11 @@ def main(steps: int = 3000) -> None:
 
     cases.append(("pettingzoo pursuit_v5", lambda: pursuit_v5.parallel_env(), False))
     for label, make, render in cases:
-        rate = steps_per_second(make, steps, render=render)
+        # Rendering and pursuit run 10-30x slower: a tenth of the steps keeps each run short.
+        slow = render or "pursuit" in label
+        rate = steps_per_second(make, max(1, steps // 10) if slow else steps, repeats, render=render)
         print(f"{label:<52} {rate:>9,.0f} steps/s")
 
 
 if __name__ == "__main__":
-    main(int(sys.argv[1]) if len(sys.argv) > 1 else 3000)
+    main(*(int(arg) for arg in sys.argv[1:3]))

@@ -512,14 +512,15 @@ def _fill_maps(
             marginal[k] += b[d, k]
     peak = marginal.max()
     scale = 1.0 / peak if peak > 0.0 else 0.0
-    others = np.empty(n_cells)
-    for i in range(n):
+    # Π_{j != i} (1 - P_D,j) as (products of the vehicles before i) x (those after i).
+    before = np.empty((n, n_cells))
+    for k in range(n_cells):
+        before[0, k] = 1.0
+    for i in range(1, n):
         for k in range(n_cells):
-            others[k] = 1.0
-        for j in range(n):
-            if j != i:
-                for k in range(n_cells):
-                    others[k] *= 1.0 - pd[j, k]
+            before[i, k] = before[i - 1, k] * (1.0 - pd[i - 1, k])
+    after = np.ones(n_cells)
+    for i in range(n - 1, -1, -1):
         # One loop per channel: each is a contiguous stream that vectorizes.
         for k in range(n_cells):
             flat[i, 0, k] = marginal[k]
@@ -533,7 +534,8 @@ def _fill_maps(
         for k in range(n_cells):
             flat[i, 6, k] = pd[i, k]
         for k in range(n_cells):
-            flat[i, 7, k] = 1.0 - others[k]
+            flat[i, 7, k] = 1.0 - before[i, k] * after[k]
+            after[k] *= 1.0 - pd[i, k]
     for i in range(n):
         r = math.floor(positions[i, 0] / cell_m + rows / 2.0)
         c = math.floor(positions[i, 1] / cell_m + cols / 2.0)
