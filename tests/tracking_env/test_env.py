@@ -130,12 +130,14 @@ def test_observations_and_rewards_equal_a_plain_numpy_recomputation() -> None:
     saw_expected = False
     for step in range(1, 41):
         before = env.world_state.belief
-        observations, rewards, _, _, infos = env.step(_random_actions(env, observations, rng))
+        observations, rewards, *_ = env.step(_random_actions(env, observations, rng))
         state, events = env.world_state, env.last_events
         predicted = world.belief.marginal(world.belief.predict(before))
         pd = events.pd_maps
         # predict() floors the predicted belief, the step does not: relative differences < 1e-6.
-        np.testing.assert_allclose(events.expected_pd, (pd * predicted).sum(axis=(1, 2)), rtol=1e-6, atol=1e-10)
+        np.testing.assert_allclose(
+            events.expected_pd, (pd * predicted).sum(axis=(1, 2)), rtol=1e-6, atol=1e-10
+        )
         joint = float(((1.0 - np.prod(1.0 - pd, axis=0)) * predicted).sum())
         assert rewards["uav_0"] == pytest.approx(joint, rel=1e-6, abs=1e-10)
         marginal = state.belief.sum(axis=0)
