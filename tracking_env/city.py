@@ -117,28 +117,30 @@ class City:
         return dest & self.free[None]
 
     def points_free(self, points: np.ndarray, clearance_m: float = 0.0) -> np.ndarray:
-        """(M,) bool: each of (M, 2) (north, east) points is at least ``clearance_m`` from buildings."""
+        """(M,) bool: each of (M, 2) (north, east) points lies farther than ``clearance_m`` (m)
+        from every footprint (exact distance; with 0, outside every footprint and off its walls)."""
         pts = shapely.points(np.asarray(points, dtype=float).reshape(-1, 2))
-        region = self.clearance_region(clearance_m)
-        return np.ones(len(pts), dtype=bool) if region is None else ~region.intersects(pts)
+        union = self.footprint_union()
+        return np.ones(len(pts), dtype=bool) if union is None else ~shapely.dwithin(union, pts, clearance_m)
 
     def segment_free(self, start: Sequence[float], end: Sequence[float], clearance_m: float = 0.0) -> bool:
-        """True when the straight segment from ``start`` to ``end`` keeps ``clearance_m`` from buildings."""
-        region = self.clearance_region(clearance_m)
-        return region is None or not region.intersects(LineString([tuple(start), tuple(end)]))
+        """True when every point of the segment from ``start`` to ``end`` lies farther than
+        ``clearance_m`` (m) from every footprint (exact distance)."""
+        union = self.footprint_union()
+        segment = LineString([tuple(start), tuple(end)])
+        return union is None or not bool(shapely.dwithin(union, segment, clearance_m))
 
-    def clearance_region(self, clearance_m: float) -> shapely.Geometry | None:
-        """The union of the footprints grown by ``clearance_m`` (m), prepared for fast
-        intersection tests and kept per clearance; None when the map has no building."""
+    def footprint_union(self) -> shapely.Geometry | None:
+        """The union of the footprints, prepared for fast distance tests and built once; None
+        when the map has no building."""
         if not self.buildings:
             return None
-        cache: dict[float, shapely.Geometry] = self._obstacles  # type: ignore[assignment]
-        if clearance_m not in cache:
+        cache: dict[str, shapely.Geometry] = self._obstacles  # type: ignore[assignment]
+        if "union" not in cache:
             union = shapely.union_all([b.footprint for b in self.buildings])
-            grown = union.buffer(clearance_m) if clearance_m > 0 else union
-            shapely.prepare(grown)
-            cache[clearance_m] = grown
-        return cache[clearance_m]
+            shapely.prepare(union)
+            cache["union"] = union
+        return cache["union"]
 
     def in_area(self, points: np.ndarray) -> np.ndarray:
         """(M,) bool: each of (M, 2) points lies inside the grid's area."""

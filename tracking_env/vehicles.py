@@ -16,10 +16,11 @@ import math
 from typing import ClassVar, Literal, Protocol, runtime_checkable
 
 import numpy as np
-import shapely
+from numba import njit
 
 from tracking_env.city import City
 from tracking_env.config import Config
+from tracking_env.visibility import Occluders
 
 
 def wrap_angle(angle: np.ndarray | float) -> np.ndarray:
@@ -223,10 +224,11 @@ class UGVDynamics:
     that of the last step: the configured speed after a move, 0 after staying). Actions are
     ``UGV_ACTION_NAMES[:n_actions]``: 0 stay, 1 N, 2 E, 3 S, 4 W, and with connectivity 8
     also 5 NE, 6 SE, 7 SW, 8 NW. A move covers ``speed_mps * dt`` metres along its unit
-    direction (diagonals too). It is legal when the whole segment keeps ``clearance_m`` from
-    every building footprint (the same clearance region as :meth:`City.segment_free`) and
-    ends inside the grid area; staying is always legal. A blocked move sent anyway leaves the
-    vehicle where it is, with speed 0 and the heading unchanged.
+    direction (diagonals too). It is legal when the segment's exact distance to every
+    building footprint is larger than ``clearance_m`` (the test :meth:`City.segment_free` makes
+    with shapely, here a numba kernel over the footprint edges) and it ends inside the grid
+    area; staying is always legal. A blocked move sent anyway leaves the vehicle where it is,
+    with speed 0 and the heading unchanged.
 
     A move's legality depends only on the position (and the step length), and the vehicle
     lives on a lattice (its start plus multiples of the move vectors), so masks are cached
@@ -252,7 +254,7 @@ class UGVDynamics:
         self.move_headings = wrap_angle(np.arctan2(self.directions[:, 1], self.directions[:, 0]))
         self._direction_tuples = [tuple(d) for d in self.directions.tolist()]
         self._heading_list = self.move_headings.tolist()
-        self._obstacle = city.clearance_region(self.clearance_m)
+        self._occluders = Occluders.from_city(city)
         self._masks: dict[tuple[int, int, float], np.ndarray] = {}
 
     @property
@@ -342,14 +344,19 @@ class UGVDynamics:
 
     def _compute_masks(self, positions: np.ndarray, dt: float) -> np.ndarray:
         """``(M, n_actions)`` legality of every move from ``(M, 2)`` positions, from the geometry."""
-        m = len(positions)
-        starts = np.broadcast_to(positions[:, None, :], (m, self.n_actions - 1, 2))
-        ends = starts + self.speed_mps * dt * self.directions[None, 1:]
-        legal = self.city.in_area(ends.reshape(-1, 2))
-        if self._obstacle is not None:
-            segments = shapely.linestrings(np.stack([starts, ends], axis=2).reshape(-1, 2, 2))
-            legal &= ~shapely.intersects(self._obstacle, segments)
-        return np.concatenate([np.ones((m, 1), dtype=bool), legal.reshape(m, -1)], axis=1)
+        occ = self._occluders
+        half_north, half_east = self.city.grid.half_extent_m
+        moves = self.speed_mps * dt * self.directions
+        return _move_masks(
+            np.ascontiguousarray(positions, dtype=np.float64),
+            moves,
+            half_north,
+            half_east,
+            occ.edges,
+            occ.edge_offsets,
+            occ.bboxes,
+            self.clearance_m,
+        )
 
     def sample_start(self, rng: np.random.Generator, city: City | None = None) -> np.ndarray:
         """A ``(4,)`` start: position uniform over the free space of ``city`` (default: this
@@ -373,6 +380,115 @@ class UGVDynamics:
         """(north, east) metres: ``(2,)`` for a state, ``(B, 2)`` for a batch."""
         rows, single = _as_batch(state, 4)
         return rows[0, :2].copy() if single else rows[:, :2].copy()
+
+
+@njit(cache=True)
+def _point_segment_d2(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+    """Squared distance from point p to the segment ab."""
+    dx, dy = bx - ax, by - ay
+    length2 = dx * dx + dy * dy
+    t = 0.0 if length2 == 0.0 else min(max(((px - ax) * dx + (py - ay) * dy) / length2, 0.0), 1.0)
+    ex, ey = ax + t * dx - px, ay + t * dy - py
+    return ex * ex + ey * ey
+
+
+@njit(cache=True)
+def _segment_clear(
+    px: float,
+    py: float,
+    qx: float,
+    qy: float,
+    edges: np.ndarray,
+    offsets: np.ndarray,
+    bboxes: np.ndarray,
+    clearance_m: float,
+) -> bool:
+    """Whether the segment p -> q lies farther than ``clearance_m`` from every footprint.
+
+    ``edges``, ``offsets`` and ``bboxes`` are the footprints of
+    :class:`~tracking_env.visibility.Occluders`. Two segments that do not cross are closest
+    at an endpoint of one of them; a segment clear of every edge of a footprint is inside it
+    when its start is (even-odd rule over every ring, holes included).
+    """
+    reach2 = clearance_m * clearance_m
+    for b in range(bboxes.shape[0]):
+        if (
+            max(px, qx) < bboxes[b, 0] - clearance_m
+            or min(px, qx) > bboxes[b, 2] + clearance_m
+            or max(py, qy) < bboxes[b, 1] - clearance_m
+            or min(py, qy) > bboxes[b, 3] + clearance_m
+        ):
+            continue
+        inside = False
+        for e in range(offsets[b], offsets[b + 1]):
+            ax, ay, bx, by = edges[e, 0], edges[e, 1], edges[e, 2], edges[e, 3]
+            side_a = (qx - px) * (ay - py) - (qy - py) * (ax - px)
+            side_b = (qx - px) * (by - py) - (qy - py) * (bx - px)
+            side_p = (bx - ax) * (py - ay) - (by - ay) * (px - ax)
+            side_q = (bx - ax) * (qy - ay) - (by - ay) * (qx - ax)
+            if side_a * side_b < 0.0 and side_p * side_q < 0.0:
+                return False
+            d2 = min(
+                _point_segment_d2(px, py, ax, ay, bx, by),
+                _point_segment_d2(qx, qy, ax, ay, bx, by),
+                _point_segment_d2(ax, ay, px, py, qx, qy),
+                _point_segment_d2(bx, by, px, py, qx, qy),
+            )
+            if d2 <= reach2:
+                return False
+            if (ay > py) != (by > py) and px < ax + (py - ay) * (bx - ax) / (by - ay):
+                inside = not inside
+        if inside:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _segments_clear(
+    starts: np.ndarray,
+    ends: np.ndarray,
+    edges: np.ndarray,
+    offsets: np.ndarray,
+    bboxes: np.ndarray,
+    clearance_m: float,
+) -> np.ndarray:
+    """(M,) bool :func:`_segment_clear` of the segments ``starts[m] -> ends[m]`` ((M, 2) each)."""
+    out = np.empty(starts.shape[0], dtype=np.bool_)
+    for m in range(starts.shape[0]):
+        out[m] = _segment_clear(
+            starts[m, 0], starts[m, 1], ends[m, 0], ends[m, 1], edges, offsets, bboxes, clearance_m
+        )
+    return out
+
+
+@njit(cache=True)
+def _move_masks(
+    positions: np.ndarray,
+    moves: np.ndarray,
+    half_north: float,
+    half_east: float,
+    edges: np.ndarray,
+    offsets: np.ndarray,
+    bboxes: np.ndarray,
+    clearance_m: float,
+) -> np.ndarray:
+    """(M, A) bool legality of the (A, 2) displacement ``moves`` (m) from (M, 2) ``positions``:
+    the end inside the area and the segment clear (:func:`_segment_clear`); a zero move is
+    always legal."""
+    out = np.empty((positions.shape[0], moves.shape[0]), dtype=np.bool_)
+    for m in range(positions.shape[0]):
+        px, py = positions[m, 0], positions[m, 1]
+        for a in range(moves.shape[0]):
+            qx, qy = px + moves[a, 0], py + moves[a, 1]
+            if moves[a, 0] == 0.0 and moves[a, 1] == 0.0:
+                out[m, a] = True
+            else:
+                out[m, a] = (
+                    abs(qx) <= half_north
+                    and abs(qy) <= half_east
+                    and _segment_clear(px, py, qx, qy, edges, offsets, bboxes, clearance_m)
+                )
+    return out
 
 
 def make_dynamics(kind: Literal["uav", "ugv"], config: Config, city: City) -> Dynamics:

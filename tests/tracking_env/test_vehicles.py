@@ -7,9 +7,17 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from tracking_env.city import build_city
+from tracking_env.city import EXAMPLE_GEOJSON, build_city
 from tracking_env.config import make_config
-from tracking_env.vehicles import Dynamics, UAVDynamics, UGVDynamics, make_dynamics, wrap_angle
+from tracking_env.vehicles import (
+    Dynamics,
+    UAVDynamics,
+    UGVDynamics,
+    _segments_clear,
+    make_dynamics,
+    wrap_angle,
+)
+from tracking_env.visibility import Occluders
 
 CONFIG = make_config("fig6")
 CITY = build_city(CONFIG)
@@ -305,3 +313,23 @@ def test_ugv_batched_step_and_masks_equal_single_ones(rows: list) -> None:
     single = np.array([dyn.step(s, int(a), 2.0) for s, a in zip(states, actions, strict=True)])
     assert np.array_equal(batch, single)
     assert np.array_equal(dyn.action_mask(states), np.array([dyn.action_mask(s) for s in states]))
+
+
+@pytest.mark.parametrize("layout", ["blocks", "geojson"])
+def test_ugv_clearance_kernel_equals_shapely_distances(layout: str) -> None:
+    # The GeoJSON district has courtyards (holes) and multi-part buildings.
+    config = (
+        CONFIG
+        if layout == "blocks"
+        else make_config(None, city={"layout": "geojson", "geojson_path": str(EXAMPLE_GEOJSON)})
+    )
+    city = build_city(config)
+    occ = Occluders.from_city(city)
+    rng = np.random.default_rng(3)
+    starts = rng.uniform(-125, 125, (2000, 2))
+    ends = starts + rng.uniform(-12, 12, (2000, 2))
+    for clearance in (0.0, 1.0, 2.5):
+        got = _segments_clear(starts, ends, occ.edges, occ.edge_offsets, occ.bboxes, clearance)
+        want = [city.segment_free(a, b, clearance) for a, b in zip(starts, ends, strict=True)]
+        assert got.tolist() == want
+        assert 0.05 < got.mean() < 0.95
