@@ -28,9 +28,11 @@ product over sensors) shared by the 8 directions.
 
 After every prediction (once per env step, after all its sub-steps) and every update,
 entries below ``floor`` are set to 0 and the belief renormalized, so no subnormal number
-(which makes arithmetic several times slower) ever appears: within one env step the
-sub-steps shrink an entry by a few orders of magnitude at most. If every entry lies below
-``floor``, the floor is skipped for that step.
+(which makes arithmetic several times slower) ever appears: within one env step an entry
+shrinks at most by the smallest move weight ``(1 - P_c) / 7`` per sub-step, and from 1e-12
+that stays far above 1e-308 for any practical P_c and move count. If every entry lies below
+``floor``, the floor is skipped for that step. :meth:`BeliefFilter.predict_update`, the
+environment's step, predicts and updates in one pass and floors only after the update.
 
 Recovery: when an update rules every cell out (the total posterior mass is 0 or not finite,
 a mismatch between the model and the world), the posterior falls back to the predicted
@@ -191,10 +193,18 @@ def _one_step(
     ``n_sub`` whole moves and, when ``fraction > 0``, a fractional one that mixes ``(1 -
     fraction)`` of the belief before it with ``fraction`` of the belief after it. The moves
     alternate between ``work[0]`` and ``work[1]``; the last one writes ``dst``, which must
-    not overlap ``src`` or those planes. Returns the total mass of ``dst``.
+    not overlap ``src`` or those planes (with no move at all, ``dst`` is a copy of ``src``).
+    Returns the total mass of ``dst``.
     """
     moves = n_sub + (1 if fraction > 0.0 else 0)
     total = 0.0
+    if moves == 0:
+        flat_src = src.ravel()
+        flat_dst = dst.ravel()
+        for k in range(flat_src.size):
+            flat_dst[k] = flat_src[k]
+            total += flat_src[k]
+        return total
     for k in range(moves):
         target = dst if k == moves - 1 else work[k % 2]
         keep, gain = (1.0 - fraction, fraction) if k == n_sub else (0.0, 1.0)
@@ -333,14 +343,15 @@ def _update_batch(
     """Posterior of each item of ``belief`` (B, 8, R, C) under ``likelihood`` (1 or B, R, C).
 
     Writes ``out`` (which may be ``belief``) and the (B,) flags ``recovered``. Returns -1 when
-    a likelihood entry is negative (nothing is written), else the number of recovered items.
+    a likelihood entry is negative or NaN (nothing is written), else the number of recovered
+    items.
     """
     n_cells = likelihood.shape[1] * likelihood.shape[2]
     flat = likelihood.ravel()
-    n_negative = 0.0
+    n_bad = 0.0
     for k in range(flat.size):
-        n_negative += 1.0 if flat[np.uint64(k)] < 0.0 else 0.0
-    if n_negative > 0.0:
+        n_bad += 0.0 if flat[np.uint64(k)] >= 0.0 else 1.0
+    if n_bad > 0.0:
         return -1
     n_recovered = 0
     for b in range(belief.shape[0]):
@@ -539,7 +550,7 @@ class BeliefFilter:
 
     @property
     def floor(self) -> float:
-        """Entries below this are set to 0 after every prediction and update."""
+        """Entries below this are set to 0 after every prediction and update (see the module docstring)."""
         return self._floor
 
     def uniform(self) -> np.ndarray:
@@ -646,7 +657,7 @@ class BeliefFilter:
             cell out and the fallback was used; a (B,) bool array for a batch.
 
         Raises:
-            ValueError: bad shapes, or a negative likelihood entry.
+            ValueError: bad shapes, or a negative or NaN likelihood entry.
         """
         b4 = self._as_batch(belief)
         if out is not belief:
@@ -660,7 +671,7 @@ class BeliefFilter:
         flags = self._flag if belief.ndim == 3 else np.zeros(b4.shape[0], dtype=bool)
         status = _update_batch(b4, lik, out.reshape(b4.shape), self._uniform, self._floor, flags)
         if status < 0:
-            raise ValueError("the likelihood has a negative entry: likelihoods must be >= 0")
+            raise ValueError("the likelihood has a negative or NaN entry: likelihoods must be >= 0")
         if belief.ndim == 3:
             return out, bool(status)
         return out, flags
@@ -672,6 +683,9 @@ class BeliefFilter:
 
         The same as ``update(predict(belief), likelihood)`` except that the floor applies once,
         after the update, and in fewer passes over the belief (the environment's hot path).
+        The prediction is therefore not floored: ``predicted_marginal`` may differ from the
+        marginal of :meth:`predict` by the mass below the floor (at most size x ``floor``). On
+        recovery the fallback is :meth:`update` of :meth:`predict`, floored as they are.
 
         Args:
             belief: (8, rows, cols) float64 C-contiguous.
@@ -682,7 +696,7 @@ class BeliefFilter:
             the marginal of ``predict(belief)``; ``recovered`` as in :meth:`update`.
 
         Raises:
-            ValueError: bad shapes, a negative likelihood entry, or a belief with no positive
+            ValueError: bad shapes, a negative or NaN likelihood entry, or a belief with no positive
                 finite mass on free cells.
         """
         self._as_batch(belief)

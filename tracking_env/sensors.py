@@ -20,6 +20,8 @@ P_D of one camera is non-zero only inside a square window of target cells, rows
 ``r0 .. r0 + 2R`` and cols ``c0 .. c0 + 2R`` around the camera's cell, with
 ``R = ceil(reach / cell_size_m)`` (reach: the UAV footprint radius, half the UGV square side).
 Functions exchange P_D as the triple ``(r0, c0, window)``; window entries off the grid are 0.
+:meth:`SensorModel.pd_windows` computes the windows of a whole team in one call, as
+``(corners, windows)``: (N, 2) corners and (N, S, S) windows padded to the larger side S.
 
 Likelihoods for the belief update over target cells (the belief multiplies a full
 ``(rows, cols)`` likelihood):
@@ -140,10 +142,14 @@ def _pd_windows_kernel(
     its padding untouched) and ``off_grid`` (N,) bool. A camera off
     the grid whose window reaches the grid is flagged in ``off_grid`` and gets its window with
     every line of sight on the grid taken as clear (for the caller to compute directly).
-    Returns the number of flagged cameras.
+    Returns the number of flagged cameras, or -1 (nothing written) for a kind code other than
+    0 or 1.
     """
     half_rows = (rows - 1) / 2.0
     half_cols = (cols - 1) / 2.0
+    for v in range(kinds.size):
+        if kinds[v] != 0 and kinds[v] != 1:
+            return -1
     n_off = 0
     for v in range(positions.shape[0]):
         north = positions[v, 0]
@@ -264,7 +270,7 @@ class SensorModel:
         corners, windows = self.pd_windows(
             np.array([KINDS.index(kind)]), np.array([[north, east]], dtype=np.float64)
         )
-        return int(corners[0, 0]), int(corners[0, 1]), windows[0, :size, :size]
+        return int(corners[0, 0]), int(corners[0, 1]), np.ascontiguousarray(windows[0, :size, :size])
 
     def pd_windows(self, kinds: np.ndarray, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`pd_window` of N cameras in one call.
@@ -277,12 +283,29 @@ class SensorModel:
             ``(corners, windows)``: corners (N, 2) int64 ``(r0, c0)``; windows (N, S, S) float64
             with S the larger window side, camera ``i``'s window in ``windows[i, :S_i, :S_i]``
             (S_i its kind's side, :meth:`window_size`) and zeros beyond.
+
+        Raises:
+            ValueError: arrays of the wrong shape or type, or a kind code other than 0 or 1.
         """
         n = len(positions)
+        if not (
+            isinstance(positions, np.ndarray)
+            and positions.shape == (n, 2)
+            and positions.dtype == np.float64
+            and isinstance(kinds, np.ndarray)
+            and kinds.shape == (n,)
+            and kinds.dtype.kind in "iu"
+        ):
+            raise ValueError(
+                "pd_windows takes positions as a (N, 2) float64 array and kinds as (N,) integers"
+            )
         corners = np.empty((n, 2), dtype=np.int64)
         windows = np.zeros((n, self._max_size, self._max_size))
         off_grid = np.empty(n, dtype=bool)
-        if not _pd_windows_kernel(positions, kinds, *self._kernel_args, corners, windows, off_grid):
+        n_off = _pd_windows_kernel(positions, kinds, *self._kernel_args, corners, windows, off_grid)
+        if n_off < 0:
+            raise ValueError(f"kind codes must be 0 (UAV) or 1 (UGV), got {sorted(set(kinds.tolist()))}")
+        if not n_off:
             return corners, windows
         for i in np.flatnonzero(off_grid):
             cam = self.cameras[KINDS[kinds[i]]]

@@ -6,11 +6,17 @@ motion models); :class:`WorldState` holds what changes (vehicles, target, belief
 returns the next state and the :class:`StepEvents` of the step. It knows nothing of
 PettingZoo; the environment, the planners and the tests all use it directly.
 
-One step, in order: every vehicle applies its action for ``dt_s``; the target moves; the
-belief is predicted by the motion model; every camera senses (P_D at the true target cell,
-a drawn detection, the "observed" flag); the belief is updated with the product of the
-vehicles' likelihoods. The team reward is the joint probability of detection under the
-predicted belief (paper Eqs. 10-11), computed from the same miss likelihoods.
+One step, in order: every vehicle applies its action for ``dt_s``; the target moves; every
+camera senses (P_D at the true target cell, a drawn detection, the "observed" flag); the
+belief is predicted by the motion model and updated with the product of the vehicles'
+likelihoods. The detections depend only on the poses and the target, not on the belief, so
+they are drawn before the filter runs its prediction and update in one pass
+(:meth:`~tracking_env.belief.BeliefFilter.predict_update`). The team reward is the joint
+probability of detection under the predicted belief (paper Eqs. 10-11), computed from the
+same miss likelihoods.
+
+Vehicle states keep (north, east) in their first two columns (see
+:class:`~tracking_env.vehicles.Dynamics`); the step reads positions from them directly.
 """
 
 from __future__ import annotations
@@ -225,7 +231,13 @@ class World:
         blocked = np.array([masked for _, masked in moved], dtype=bool)
         positions = np.array([vehicle[:2] for vehicle in vehicles])
         target = self.target_motion.step(state.target, streams.target, dt, positions)
-        moved = WorldState(state.step + 1, vehicles, target, state.belief, state.first_detection_step)
+        moved = WorldState(
+            step=state.step + 1,
+            vehicles=vehicles,
+            target=target,
+            belief=state.belief,
+            first_detection_step=state.first_detection_step,
+        )
         return self._sense(moved, positions, streams, blocked, predict=True)
 
     def knowledge(self, state: WorldState) -> TeamKnowledge:
@@ -293,7 +305,14 @@ class World:
             blocked=blocked,
             recovered=recovered,
         )
-        return WorldState(state.step, state.vehicles, state.target, posterior, first), events
+        next_state = WorldState(
+            step=state.step,
+            vehicles=state.vehicles,
+            target=state.target,
+            belief=posterior,
+            first_detection_step=first,
+        )
+        return next_state, events
 
     def _hit_likelihood(
         self,

@@ -234,10 +234,12 @@ def test_all_zero_likelihood_recovers_to_the_predicted_belief(paper_map) -> None
     posterior, recovered = filt.update(predicted, away)
     assert recovered is True
     np.testing.assert_allclose(posterior, predicted, rtol=1e-14)
-    nan = np.full(free.shape, np.nan)
-    posterior, recovered = filt.update(predicted, nan)
+    # An infinite likelihood is a mismatch too; a NaN one is a caller's bug and is refused.
+    posterior, recovered = filt.update(predicted, np.full(free.shape, np.inf))
     assert recovered is True
     np.testing.assert_allclose(posterior, predicted, rtol=1e-14)
+    with pytest.raises(ValueError, match="negative or NaN"):
+        filt.update(predicted, np.full(free.shape, np.nan))
 
 
 def test_predict_update_equals_update_of_predict(paper_map) -> None:
@@ -266,6 +268,55 @@ def test_predict_update_equals_update_of_predict(paper_map) -> None:
         filt.predict_update(belief, np.ones((3, 3)))
     with pytest.raises(ValueError, match="no positive finite mass"):
         filt.predict_update(np.zeros(filt.shape), np.ones(free.shape))
+
+
+@pytest.mark.parametrize("moves_per_step", [0.5, 1.0, 2.0, 2.4, 3.0, 3.4])
+def test_predict_and_predict_update_match_the_reference_for_any_move_count(moves_per_step: float) -> None:
+    # Whole reference moves, then (1 - f) b + f T(b) for the fraction f; floor 0 so nothing is
+    # dropped. Steps 1-3 on a batch of two exercise the scratch planes' rotation.
+    rng = np.random.default_rng(int(moves_per_step * 10))
+    free = rng.random((11, 13)) < 0.75
+    filt = make_filter(free, moves_per_step=moves_per_step, floor=0.0)
+    whole, fraction = int(moves_per_step), moves_per_step - int(moves_per_step)
+
+    def reference(belief: np.ndarray) -> np.ndarray:
+        for _ in range(whole):
+            belief = reference_substep(free, belief, PC)
+        if fraction > 0:
+            belief = (1 - fraction) * belief + fraction * reference_substep(free, belief, PC)
+        return belief / belief.sum()
+
+    batch = random_belief(rng, free, (2,))
+    for steps in (1, 2, 3):
+        want = batch.copy()
+        for _ in range(steps):
+            want = np.stack([reference(item) for item in want])
+        np.testing.assert_allclose(filt.predict(batch, steps), want, rtol=1e-11, atol=1e-16)
+    likelihood = np.where(rng.random(free.shape) < 0.4, 0.2, 1.0)
+    posterior, marginal, recovered = filt.predict_update(batch[0], likelihood)
+    expected = reference(batch[0]) * likelihood
+    assert recovered is False
+    np.testing.assert_allclose(posterior, expected / expected.sum(), rtol=1e-11, atol=1e-16)
+    np.testing.assert_allclose(marginal, reference(batch[0]).sum(axis=0), rtol=1e-11, atol=1e-16)
+
+
+def test_a_vanishing_move_count_keeps_the_belief() -> None:
+    free = np.ones((5, 5), dtype=bool)
+    filt = make_filter(free, moves_per_step=1e-13)
+    belief = random_belief(np.random.default_rng(0), free)
+    np.testing.assert_allclose(filt.predict(belief), belief, rtol=1e-14)
+    posterior, marginal, _ = filt.predict_update(belief, np.ones((5, 5)))
+    np.testing.assert_allclose(posterior, belief, rtol=1e-14)
+    np.testing.assert_allclose(marginal, belief.sum(axis=0), rtol=1e-14)
+
+
+def test_predict_update_refuses_beliefs_without_mass_on_free_cells(paper_map) -> None:
+    filt, free = paper_map
+    on_buildings = np.zeros(filt.shape)
+    on_buildings[:, ~free] = 1.0 / (8 * (~free).sum())
+    for belief in (on_buildings, np.full(filt.shape, np.nan)):
+        with pytest.raises(ValueError, match="no positive finite mass"):
+            filt.predict_update(belief, np.ones(free.shape))
 
 
 def test_recovery_from_an_empty_belief_is_uniform_over_free_cells(paper_map) -> None:

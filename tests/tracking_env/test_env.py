@@ -119,61 +119,71 @@ def test_observations_stay_in_their_space_and_the_belief_sums_to_one() -> None:
             steps += 1
 
 
-def test_observations_and_rewards_equal_a_plain_numpy_recomputation() -> None:
-    # Every map channel, the vector and the reward, recomputed from the world state, the step's
-    # P_D maps and the filter's own predict with numpy: a UAV-heavy mixed team of four.
-    env = tracking_env.parallel_env(scenario="fig12", n_uav=3, n_ugv=1)
-    observations, _ = env.reset(seed=4)
-    rng = np.random.default_rng(4)
+def _check_against_numpy(env: Any, observations: dict, step: int, predicted: np.ndarray) -> float:
+    """Every map channel, the vector and the step's detection terms recomputed with numpy from
+    the world state, the step's P_D maps and the predicted marginal; returns the joint P_D."""
     config, world = env.config, env.world
     half = np.array(world.city.grid.half_extent_m)
+    state, events = env.world_state, env.last_events
+    pd = events.pd_maps
+    # predict() floors the predicted belief, the step does not: relative differences < 1e-6.
+    np.testing.assert_allclose(events.expected_pd, (pd * predicted).sum(axis=(1, 2)), rtol=1e-6, atol=1e-10)
+    joint = float(((1.0 - np.prod(1.0 - pd, axis=0)) * predicted).sum())
+    assert events.joint_pd == pytest.approx(joint, rel=1e-6, abs=1e-10)
+    marginal = state.belief.sum(axis=0)
+    cells = [world.city.grid.cell_of(v[0], v[1]) for v in state.vehicles]
+    for i, agent in enumerate(env.possible_agents):
+        want = np.zeros((8, 49, 49))
+        want[0], want[1] = marginal, marginal / marginal.max()
+        want[2] = np.clip(world.city.heights_m / config.uav.altitude_m, 0.0, 1.0)
+        for j, (r, c) in enumerate(cells):
+            channel = 3 if j == i else (4 if world.kinds[j] == "uav" else 5)
+            if 0 <= r < 49 and 0 <= c < 49:
+                want[channel, r, c] = 1.0
+        want[6] = pd[i]
+        want[7] = 1.0 - np.prod(np.delete(1.0 - pd, i, axis=0), axis=0)
+        np.testing.assert_allclose(observations[agent]["map"], want, rtol=1e-6, atol=1e-7)
+        vehicle = state.vehicles[i]
+        heading, speed, roll = (
+            (vehicle[3], vehicle[4] / config.uav.speed_mps, vehicle[5] / np.radians(30.0))
+            if world.kinds[i] == "uav"
+            else (vehicle[2], vehicle[3] / config.ugv.speed_mps, 0.0)
+        )
+        is_uav = float(world.kinds[i] == "uav")
+        vector = [
+            *np.clip(vehicle[:2] / half, -4, 4),
+            np.cos(heading),
+            np.sin(heading),
+            speed,
+            roll,
+            is_uav,
+            1.0 - is_uav,
+            step / config.max_steps,
+            float(events.detected.any()),
+            float(events.detected[i]),
+        ]
+        np.testing.assert_allclose(observations[agent]["vector"], vector, rtol=1e-6, atol=1e-7)
+    return joint
+
+
+@pytest.mark.parametrize(("n_uav", "n_ugv"), [(3, 1), (1, 0), (0, 1)])
+def test_observations_and_rewards_equal_a_plain_numpy_recomputation(n_uav: int, n_ugv: int) -> None:
+    env = tracking_env.parallel_env(scenario="fig12", n_uav=n_uav, n_ugv=n_ugv)
+    observations, _ = env.reset(seed=4)
+    world = env.world
+    # At reset the prior is sensed without a prediction.
+    _check_against_numpy(env, observations, 0, world.belief.marginal(world.belief.prior()))
+    rng = np.random.default_rng(4)
     saw_expected = False
     for step in range(1, 41):
         before = env.world_state.belief
         observations, rewards, *_ = env.step(_random_actions(env, observations, rng))
-        state, events = env.world_state, env.last_events
-        predicted = world.belief.marginal(world.belief.predict(before))
-        pd = events.pd_maps
-        # predict() floors the predicted belief, the step does not: relative differences < 1e-6.
-        np.testing.assert_allclose(
-            events.expected_pd, (pd * predicted).sum(axis=(1, 2)), rtol=1e-6, atol=1e-10
+        joint = _check_against_numpy(
+            env, observations, step, world.belief.marginal(world.belief.predict(before))
         )
-        joint = float(((1.0 - np.prod(1.0 - pd, axis=0)) * predicted).sum())
-        assert rewards["uav_0"] == pytest.approx(joint, rel=1e-6, abs=1e-10)
-        marginal = state.belief.sum(axis=0)
-        cells = [world.city.grid.cell_of(v[0], v[1]) for v in state.vehicles]
-        for i, agent in enumerate(env.possible_agents):
-            want = np.zeros((8, 49, 49))
-            want[0], want[1] = marginal, marginal / marginal.max()
-            want[2] = np.clip(world.city.heights_m / config.uav.altitude_m, 0.0, 1.0)
-            for j, (r, c) in enumerate(cells):
-                channel = 3 if j == i else (4 if world.kinds[j] == "uav" else 5)
-                if 0 <= r < 49 and 0 <= c < 49:
-                    want[channel, r, c] = 1.0
-            want[6] = pd[i]
-            want[7] = 1.0 - np.prod(np.delete(1.0 - pd, i, axis=0), axis=0)
-            np.testing.assert_allclose(observations[agent]["map"], want, rtol=1e-6, atol=1e-7)
-            vehicle = state.vehicles[i]
-            heading, speed, roll = (
-                (vehicle[3], vehicle[4] / config.uav.speed_mps, vehicle[5] / np.radians(30.0))
-                if world.kinds[i] == "uav"
-                else (vehicle[2], vehicle[3] / config.ugv.speed_mps, 0.0)
-            )
-            is_uav = float(world.kinds[i] == "uav")
-            vector = [
-                *np.clip(vehicle[:2] / half, -4, 4),
-                np.cos(heading),
-                np.sin(heading),
-                speed,
-                roll,
-                is_uav,
-                1.0 - is_uav,
-                step / config.max_steps,
-                float(events.detected.any()),
-                float(events.detected[i]),
-            ]
-            np.testing.assert_allclose(observations[agent]["vector"], vector, rtol=1e-6, atol=1e-7)
-        saw_expected |= bool(events.expected_pd.max() > 1e-3)
+        assert set(rewards.values()) == {env.last_events.joint_pd}
+        assert env.last_events.joint_pd == pytest.approx(joint, rel=1e-6, abs=1e-10)
+        saw_expected |= bool(env.last_events.expected_pd.max() > 1e-3)
     assert saw_expected  # the reward comparisons were not all of zeros
 
 

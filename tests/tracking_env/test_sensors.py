@@ -234,3 +234,22 @@ def test_pd_windows_of_a_mixed_team_equal_the_brute_force_maps(city: City) -> No
         rows_on = (r0 + np.arange(size) >= 0) & (r0 + np.arange(size) < 49)
         cols_on = (c0 + np.arange(size) >= 0) & (c0 + np.arange(size) < 49)
         assert not window[:size, :size][~(rows_on[:, None] & cols_on[None, :])].any()
+
+
+def test_pd_windows_edge_cases_and_bad_input(city: City) -> None:
+    model = _model(city)
+    corners, windows = model.pd_windows(np.zeros(0, dtype=np.int64), np.zeros((0, 2)))
+    assert corners.shape == (0, 2) and windows.shape == (0, 19, 19)
+    # On the grid's north edge the camera's cell is off the grid (row 49): direct line of sight.
+    edge = np.array([[122.5, 0.0]])
+    corners, windows = model.pd_windows(np.array([0]), edge)
+    full = np.zeros((49, 49))
+    add_window(full, corners[0, 0], corners[0, 1], windows[0])
+    np.testing.assert_allclose(full, _brute_pd_map(city, "uav", 122.5, 0.0), rtol=1e-12, atol=0)
+    assert full.any()
+    with pytest.raises(ValueError, match="kind codes must be 0"):
+        model.pd_windows(np.array([0, 2]), np.zeros((2, 2)))
+    with pytest.raises(ValueError, match=r"\(N, 2\) float64"):
+        model.pd_windows(np.array([0, 1]), np.zeros((3, 2)))
+    with pytest.raises(ValueError, match=r"\(N, 2\) float64"):
+        model.pd_windows(np.array([0.0]), np.zeros((1, 2)))
