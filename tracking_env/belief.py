@@ -192,9 +192,10 @@ def _one_step(
 
     ``n_sub`` whole moves and, when ``fraction > 0``, a fractional one that mixes ``(1 -
     fraction)`` of the belief before it with ``fraction`` of the belief after it. The moves
-    alternate between ``work[0]`` and ``work[1]``; the last one writes ``dst``, which must
-    not overlap ``src`` or those planes (with no move at all, ``dst`` is a copy of ``src``).
-    Returns the total mass of ``dst``.
+    alternate between ``dst`` and the scratch plane ``work`` (8, R, C), timed so that the
+    last one writes ``dst``: three buffers in all, which keeps the step's memory in cache.
+    ``dst`` and ``work`` must not overlap ``src`` (with no move at all, ``dst`` is a copy of
+    ``src``). Returns the total mass of ``dst``.
     """
     moves = n_sub + (1 if fraction > 0.0 else 0)
     total = 0.0
@@ -206,7 +207,7 @@ def _one_step(
             total += flat_src[k]
         return total
     for k in range(moves):
-        target = dst if k == moves - 1 else work[k % 2]
+        target = dst if (moves - 1 - k) % 2 == 0 else work
         keep, gain = (1.0 - fraction, fraction) if k == n_sub else (0.0, 1.0)
         total = _substep(src, target, keep, gain, scaled, admissible, coef, stay)
         src = target
@@ -229,18 +230,19 @@ def _predict_batch(
 ) -> int:
     """``steps`` env steps of each (8, R, C) item of ``belief`` (B, 8, R, C) into ``out``.
 
-    Each env step is :func:`_one_step`, then normalized and floored; after the first, a
-    step starts from a copy of ``out`` in ``work[2]``. Returns the number of items that held
-    no positive finite mass on free cells (their ``out`` is left undefined).
+    Each env step is :func:`_one_step` with the scratch ``work[0]``, then normalized and
+    floored; after the first, a step starts from a copy of ``out`` in ``work[1]``. Returns the
+    number of items that held no positive finite mass on free cells (their ``out`` is left
+    undefined).
     """
     n_bad = 0
     for b in range(belief.shape[0]):
         src = belief[b]
         for step in range(steps):
             if step > 0:
-                work[2] = out[b]
-                src = work[2]
-            total = _one_step(src, out[b], n_sub, fraction, work, scaled, admissible, coef, stay)
+                work[1] = out[b]
+                src = work[1]
+            total = _one_step(src, out[b], n_sub, fraction, work[0], scaled, admissible, coef, stay)
             if not (total > 0.0 and total < math.inf):
                 n_bad += 1
                 break
@@ -296,7 +298,7 @@ def _predict_update(
     for k in range(lik.size):
         if not lik[k] >= 0.0:
             return 3
-    predicted = _one_step(belief, out, n_sub, fraction, work, scaled, admissible, coef, stay)
+    predicted = _one_step(belief, out, n_sub, fraction, work[0], scaled, admissible, coef, stay)
     if not (predicted > 0.0 and predicted < math.inf):
         return 2
     total = _apply_likelihood(out, likelihood, marginal)
@@ -488,7 +490,7 @@ class BeliefFilter:
 
         uniform = np.where(free_mask, 1.0 / (N_DIRECTIONS * free_mask.sum()), 0.0)
         self._uniform = np.ascontiguousarray(np.broadcast_to(uniform, (N_DIRECTIONS, rows, cols)))
-        self._tmp = np.zeros((3, N_DIRECTIONS, rows, cols))
+        self._tmp = np.zeros((2, N_DIRECTIONS, rows, cols))
         self._scaled = np.zeros((rows, cols))
         self._flag = np.zeros(1, dtype=bool)
         #: The motion model's arguments of the prediction kernels, in their order.
