@@ -234,6 +234,7 @@ class SensorModel:
         self._pd_tables: dict[str, np.ndarray] = {}
         cams = [self.cameras[kind] for kind in KINDS]
         self._max_size = max(cam.size for cam in cams)
+        self._kind_code = {kind: np.array([code]) for code, kind in enumerate(KINDS)}
         #: The per-kind arguments of :func:`_pd_windows_kernel`, in its order.
         self._kernel_args = (
             np.array([cam.radius_cells for cam in cams], dtype=np.int64),
@@ -266,11 +267,10 @@ class SensorModel:
             ``r0 .. r0 + 2R`` and cols ``c0 .. c0 + 2R``, centred on the camera's cell; entries
             off the grid are 0.
         """
-        size = self.camera(kind).size
-        corners, windows = self.pd_windows(
-            np.array([KINDS.index(kind)]), np.array([[north, east]], dtype=np.float64)
-        )
-        return int(corners[0, 0]), int(corners[0, 1]), np.ascontiguousarray(windows[0, :size, :size])
+        cam = self.camera(kind)
+        position = np.array([[north, east]], dtype=np.float64)
+        corners, windows = self._windows(self._kind_code[kind], position, cam.size)
+        return int(corners[0, 0]), int(corners[0, 1]), windows[0]
 
     def pd_windows(self, kinds: np.ndarray, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`pd_window` of N cameras in one call.
@@ -299,8 +299,14 @@ class SensorModel:
             raise ValueError(
                 "pd_windows takes positions as a (N, 2) float64 array and kinds as (N,) integers"
             )
+        return self._windows(kinds, positions, self._max_size)
+
+    def _windows(self, kinds: np.ndarray, positions: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`pd_windows` of checked arrays, its windows padded to ``size``, at least the
+        largest side among ``kinds``."""
+        n = len(positions)
         corners = np.empty((n, 2), dtype=np.int64)
-        windows = np.zeros((n, self._max_size, self._max_size))
+        windows = np.zeros((n, size, size))
         off_grid = np.empty(n, dtype=bool)
         n_off = _pd_windows_kernel(positions, kinds, *self._kernel_args, corners, windows, off_grid)
         if n_off < 0:
