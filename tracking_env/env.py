@@ -214,6 +214,7 @@ class UrbanTrackingEnv(ParallelEnv):
         self._heights = np.clip(self.world.city.heights_m / config.uav.altitude_m, 0.0, 1.0).astype(
             np.float32
         )
+        self._max_steps = config.max_steps
         self._seed_root = np.random.SeedSequence()
         self._streams: Streams | None = None
         self._state: WorldState | None = None
@@ -260,7 +261,7 @@ class UrbanTrackingEnv(ParallelEnv):
         self._state, self._events = state, events
         reward = events.joint_pd if self.config.reward == "joint_pd" else float(events.detected.any())
         captured = self._captured()
-        truncated = state.step >= self.config.max_steps and not captured
+        truncated = state.step >= self._max_steps and not captured
         observations = self._observations()
         infos = self._infos()
         agents = self.agents
@@ -294,7 +295,11 @@ class UrbanTrackingEnv(ParallelEnv):
             if isinstance(action, np.ndarray) and action.shape == ():
                 action = action.item()
             n = self._n_actions[agent]
-            if isinstance(action, bool) or not isinstance(action, numbers.Integral):
+            # A plain int is the common case; the abstract Integral test is slower.
+            is_integer = type(action) is int or (
+                not isinstance(action, bool) and isinstance(action, numbers.Integral)
+            )
+            if not is_integer:
                 raise ValueError(
                     f"action for {agent!r} must be an integer in [0, {n - 1}], got {action!r} of type {type(action).__name__}"
                 )
@@ -330,7 +335,7 @@ class UrbanTrackingEnv(ParallelEnv):
         )
         own_detected = events.detected.tolist()
         team_detected = float(any(own_detected))
-        time_fraction = state.step / self.config.max_steps
+        time_fraction = state.step / self._max_steps
         vectors = np.array(
             [
                 self._vector(kind, vehicle, time_fraction, team_detected, own)

@@ -162,7 +162,7 @@ class UAVDynamics:
         """:meth:`step` of one ``(6,)`` state by one action, and False: no UAV action is masked."""
         if not 0 <= action < self.n_actions:
             raise ValueError(f"actions must lie in [0, {self.n_actions}), got {action}")
-        north, east, altitude, heading, speed, _ = (float(v) for v in state)
+        north, east, altitude, heading, speed, _ = state.tolist()
         turn = self.gravity_mps2 * float(self._tan_roll[action]) / speed * dt
         half = 0.5 * turn
         chord = speed * dt * (math.sin(half) / half if half != 0.0 else 1.0)

@@ -27,6 +27,7 @@ kept in memory, and stored on disk (``.npz`` under ``$TRACKING_ENV_CACHE_DIR``, 
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import math
 import os
@@ -88,7 +89,7 @@ class Occluders:
             _OCCLUDERS[city.fingerprint] = cls.from_buildings(city.buildings)
         return _OCCLUDERS[city.fingerprint]
 
-    @property
+    @functools.cached_property
     def max_edges(self) -> int:
         """Most edges of any one building."""
         return int(np.diff(self.edge_offsets).max(initial=0))
