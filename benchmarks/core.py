@@ -46,6 +46,8 @@ def main() -> None:
     print(row("belief predict, one env step", predict, "µs"))
     print(row("belief update, two sensors' likelihood", update, "µs"))
     print(row("belief predict + update", predict + update, "µs"))
+    fused = per_call_us(lambda: belief_filter.predict_update(belief, likelihood))
+    print(row("belief predict_update (the env's step, one pass)", fused, "µs"))
     print(row("P_D window lookup, UAV", per_call_us(lambda: sensors.pd_window("uav", *uav)), "µs"))
     print(row("P_D window lookup, UGV", per_call_us(lambda: sensors.pd_window("ugv", *ugv)), "µs"))
     print(row("two sensors' miss likelihood", per_call_us(two_sensor_likelihood), "µs"))
