@@ -6,6 +6,7 @@ Run: ``python benchmarks/core.py``. Prints one figure per line; nothing is asser
 from __future__ import annotations
 
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -19,7 +20,13 @@ from tracking_env.city import build_city
 from tracking_env.config import make_config
 from tracking_env.grid import multiply_window
 from tracking_env.sensors import SensorModel
-from tracking_env.visibility import build_clear_table, window_radius_cells
+from tracking_env.vehicles import UGVDynamics
+from tracking_env.visibility import (
+    build_clear_table,
+    clear_memory_cache,
+    load_clear_table,
+    window_radius_cells,
+)
 
 
 def main() -> None:
@@ -60,6 +67,24 @@ def main() -> None:
         build_clear_table(city, height, config.sensor.target_height_m, radius)
         millis = 1e3 * (time.perf_counter() - start)
         print(row(f"line-of-sight table build, {kind} (window radius {radius} cells)", millis, "ms"))
+    with tempfile.TemporaryDirectory() as cache:
+        clear_memory_cache()  # so that the first load builds the table and writes it to disk
+        load_clear_table(city, config.uav.altitude_m, config.sensor.target_height_m, 9, cache_dir=cache)
+        clear_memory_cache()
+        start = time.perf_counter()
+        load_clear_table(city, config.uav.altitude_m, config.sensor.target_height_m, 9, cache_dir=cache)
+        millis = 1e3 * (time.perf_counter() - start)
+        print(row("line-of-sight table load from the disk cache, UAV", millis, "ms"))
+    ugv_dynamics = UGVDynamics(config, city)
+    starts = np.array([ugv_dynamics.sample_start(np.random.default_rng(k))[:2] for k in range(200)])
+    masks = iter(range(10**9))
+
+    def fresh_mask() -> None:
+        # A new position each call, so the cache never answers.
+        k = next(masks)
+        ugv_dynamics.action_mask(np.array([*(starts[k % 200] + (0.0, 1e-3 * (k // 200 + 1))), 0.0, 0.0]))
+
+    print(row("UGV move mask at a new position (uncached)", per_call_us(fresh_mask), "µs"))
 
 
 if __name__ == "__main__":

@@ -121,14 +121,19 @@ class City:
         from every footprint (exact distance; with 0, outside every footprint and off its walls)."""
         pts = shapely.points(np.asarray(points, dtype=float).reshape(-1, 2))
         union = self.footprint_union()
-        return np.ones(len(pts), dtype=bool) if union is None else ~shapely.dwithin(union, pts, clearance_m)
+        if union is None:
+            return np.ones(len(pts), dtype=bool)
+        # dwithin(..., 0) can miss a touch at a vertex: intersects settles the distance-0 case.
+        return ~(shapely.intersects(union, pts) | shapely.dwithin(union, pts, clearance_m))
 
     def segment_free(self, start: Sequence[float], end: Sequence[float], clearance_m: float = 0.0) -> bool:
         """True when every point of the segment from ``start`` to ``end`` lies farther than
         ``clearance_m`` (m) from every footprint (exact distance)."""
         union = self.footprint_union()
         segment = LineString([tuple(start), tuple(end)])
-        return union is None or not bool(shapely.dwithin(union, segment, clearance_m))
+        return union is None or not (
+            union.intersects(segment) or shapely.dwithin(union, segment, clearance_m)
+        )
 
     def footprint_union(self) -> shapely.Geometry | None:
         """The union of the footprints, prepared for fast distance tests and built once; None

@@ -144,7 +144,7 @@ class UAVDynamics:
             A new array of the shape of ``state``.
         """
         if isinstance(action, (int, np.integer)) and np.shape(state) == (6,):
-            return self.advance(state, int(action), dt)[0]
+            return self.advance(np.asarray(state, dtype=np.float64), int(action), dt)[0]
         rows, single = _as_batch(state, 6)
         actions = _as_actions(action, len(rows), self.n_actions)
         heading, speed = rows[:, 3], rows[:, 4]
@@ -285,7 +285,7 @@ class UGVDynamics:
             position and heading and get speed 0.
         """
         if isinstance(action, (int, np.integer)) and np.shape(state) == (4,):
-            return self.advance(state, int(action), dt)[0]
+            return self.advance(np.asarray(state, dtype=np.float64), int(action), dt)[0]
         rows, single = _as_batch(state, 4)
         actions = _as_actions(action, len(rows), self.n_actions)
         legal = np.stack(self._lookup(rows[:, :2], dt))[np.arange(len(rows)), actions]
@@ -383,13 +383,19 @@ class UGVDynamics:
 
 
 @njit(cache=True)
-def _point_segment_d2(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
-    """Squared distance from point p to the segment ab."""
-    dx, dy = bx - ax, by - ay
-    length2 = dx * dx + dy * dy
-    t = 0.0 if length2 == 0.0 else min(max(((px - ax) * dx + (py - ay) * dy) / length2, 0.0), 1.0)
-    ex, ey = ax + t * dx - px, ay + t * dy - py
-    return ex * ex + ey * ey
+def _point_segment_distance(px: float, py: float, ax: float, ay: float, bx: float, by: float) -> float:
+    """Distance from point p to the segment ab, in the arithmetic of GEOS (shapely's engine),
+    so that the kernel and :meth:`City.segment_free` agree even on exact ties."""
+    if ax == bx and ay == by:
+        return math.hypot(px - ax, py - ay)
+    length2 = (bx - ax) * (bx - ax) + (by - ay) * (by - ay)
+    r = ((px - ax) * (bx - ax) + (py - ay) * (by - ay)) / length2
+    if r <= 0.0:
+        return math.hypot(px - ax, py - ay)
+    if r >= 1.0:
+        return math.hypot(px - bx, py - by)
+    s = ((ay - py) * (bx - ax) - (ax - px) * (by - ay)) / length2
+    return abs(s) * math.sqrt(length2)
 
 
 @njit(cache=True)
@@ -410,7 +416,6 @@ def _segment_clear(
     at an endpoint of one of them; a segment clear of every edge of a footprint is inside it
     when its start is (even-odd rule over every ring, holes included).
     """
-    reach2 = clearance_m * clearance_m
     for b in range(bboxes.shape[0]):
         if (
             max(px, qx) < bboxes[b, 0] - clearance_m
@@ -428,13 +433,13 @@ def _segment_clear(
             side_q = (bx - ax) * (qy - ay) - (by - ay) * (qx - ax)
             if side_a * side_b < 0.0 and side_p * side_q < 0.0:
                 return False
-            d2 = min(
-                _point_segment_d2(px, py, ax, ay, bx, by),
-                _point_segment_d2(qx, qy, ax, ay, bx, by),
-                _point_segment_d2(ax, ay, px, py, qx, qy),
-                _point_segment_d2(bx, by, px, py, qx, qy),
+            distance = min(
+                _point_segment_distance(px, py, ax, ay, bx, by),
+                _point_segment_distance(qx, qy, ax, ay, bx, by),
+                _point_segment_distance(ax, ay, px, py, qx, qy),
+                _point_segment_distance(bx, by, px, py, qx, qy),
             )
-            if d2 <= reach2:
+            if distance <= clearance_m:
                 return False
             if (ay > py) != (by > py) and px < ax + (py - ay) * (bx - ax) / (by - ay):
                 inside = not inside

@@ -4,10 +4,12 @@ import math
 
 import numpy as np
 import pytest
+import shapely
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from shapely.geometry import Polygon, box
 
-from tracking_env.city import EXAMPLE_GEOJSON, build_city
+from tracking_env.city import EXAMPLE_GEOJSON, Building, build_city
 from tracking_env.config import make_config
 from tracking_env.vehicles import (
     Dynamics,
@@ -333,3 +335,35 @@ def test_ugv_clearance_kernel_equals_shapely_distances(layout: str) -> None:
         want = [city.segment_free(a, b, clearance) for a, b in zip(starts, ends, strict=True)]
         assert got.tolist() == want
         assert 0.05 < got.mean() < 0.95
+
+
+def test_ugv_clearance_kernel_agrees_with_shapely_on_ties_and_touches() -> None:
+    # Segments on a half-metre lattice around three squares (two share a corner), and the
+    # hand-made ties at exactly the clearance: the kernel must decide them as shapely does.
+    squares = [box(0, 0, 4, 4), box(4, 4, 8, 8), box(8, 0, 12, 4)]
+    occ = Occluders.from_buildings([Building(square, 10.0) for square in squares])
+    union = shapely.union_all(squares)
+    rng = np.random.default_rng(0)
+    values = np.array([-2, -1, 0, 0.5, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12], dtype=float)
+    starts, ends = rng.choice(values, (4000, 2)), rng.choice(values, (4000, 2))
+    moving = ~(starts == ends).all(axis=1)
+    starts, ends = starts[moving], ends[moving]
+    lines = shapely.linestrings(np.stack([starts, ends], axis=1))
+    for clearance in (0.0, 1.0, 2.0):
+        want = ~(shapely.intersects(union, lines) | shapely.dwithin(union, lines, clearance))
+        got = _segments_clear(starts, ends, occ.edges, occ.edge_offsets, occ.bboxes, clearance)
+        assert got.tolist() == want.tolist()
+    # Exactly 1 m from a corner or a wall: blocked with 1 m of clearance, as "more than" demands.
+    for square, start, end in (
+        (box(4, 4, 8, 8), (1.0, 7.0), (5.0, 10.0)),
+        (box(0, 0, 4, 4), (5.0, 2.0), (5.0, 3.0)),
+    ):
+        single = Occluders.from_buildings([Building(square, 10.0)])
+        args = (single.edges, single.edge_offsets, single.bboxes)
+        assert not _segments_clear(np.array([start]), np.array([end]), *args, 1.0)[0]
+        assert _segments_clear(np.array([start]), np.array([end]), *args, 0.999)[0]
+    # Touching a vertex with no clearance is blocked.
+    kite = Polygon([(0, 0), (7, 3), (4, 10), (-3, 7)])
+    single = Occluders.from_buildings([Building(kite, 10.0)])
+    args = (single.edges, single.edge_offsets, single.bboxes)
+    assert not _segments_clear(np.array([(7.3, -6.0)]), np.array([(7.0, 3.0)]), *args, 0.0)[0]
