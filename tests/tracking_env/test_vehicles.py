@@ -115,6 +115,9 @@ def test_uav_zero_roll_flies_20_m_straight_along_the_heading() -> None:
     assert out[3] == pytest.approx(math.radians(60.0)) and out[5] == 0.0
     moved, masked = dyn.advance(dyn.make_state(5.0, 5.0, math.radians(60.0)), 2, 2.0)
     assert masked is False and np.array_equal(moved, out)
+    # A state given as a list steps the same (both vehicle types).
+    assert np.array_equal(dyn.step(dyn.make_state(5.0, 5.0, math.radians(60.0)).tolist(), 2, 2.0), out)
+    assert np.array_equal(ugv().step([0.0, 0.0, 0.0, 0.0], 1, 2.0), (8.0, 0.0, 0.0, 4.0))
 
 
 def test_uav_positive_roll_turns_right_clockwise() -> None:
