@@ -61,7 +61,7 @@ def main(steps: int = 2000, repeats: int = 5) -> None:
             False,
         ),
         (
-            "urban_tracking_v0 4 UAV + 4 UGV",
+            "urban_tracking_v0 fig9 with 4 UAV + 4 UGV",
             lambda: tracking_env.parallel_env(scenario="fig9", n_uav=4, n_ugv=4),
             False,
         ),

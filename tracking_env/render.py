@@ -33,6 +33,7 @@ episode of an ``rgb_array`` environment under a policy and saves it::
 
 from __future__ import annotations
 
+import itertools
 import math
 import os
 import sys
@@ -82,6 +83,8 @@ _BELIEF_STOPS: tuple[tuple[float, Colour], ...] = (
     (1.0, (255, 196, 40)),
 )
 _BELIEF_ALPHA = (40.0, 170.0)
+#: Shades a trail fades through, oldest to newest.
+TRAIL_SHADES = 8
 _OUTLINE: Colour = (16, 16, 16)
 _WHITE: Colour = (255, 255, 255)
 
@@ -155,8 +158,8 @@ class Renderer:
         )
         self._lut = _belief_lut()
         self._lut_bgra = np.ascontiguousarray(self._lut[:, [2, 1, 0, 3]])
-        #: Fading colours of a trail's segments, oldest first, by (colour, segment count).
-        self._trail_shades: dict[tuple[Colour, int], list[Colour]] = {}
+        #: A trail's bands (shade, first segment, end segment), oldest first, by (colour, segments).
+        self._trail_bands: dict[tuple[Colour, int], list[tuple[Colour, int, int]]] = {}
         self._free_image = np.ascontiguousarray(world.city.free[::-1])
         rows, cols = world.city.grid.shape
         self._bgra = np.zeros((rows, cols, 4), dtype=np.uint8)
@@ -393,17 +396,24 @@ class Renderer:
         self._frame.blit(self._overlay, self._map_rect.topleft)
 
     def _draw_trail(self, trail: deque[tuple[float, float]], colour: Colour) -> None:
+        """The trail as a polyline fading from the ground colour (oldest) to ``colour`` (newest),
+        in at most :data:`TRAIL_SHADES` bands of one shade each: one draw call per band."""
         if len(trail) < 2:
             return
         points = self.to_pixels(np.array(trail)).tolist()
         n = len(points) - 1
-        shades = self._trail_shades.get((colour, n))
-        if shades is None:
-            shades = [_blend(GROUND_COLOUR, colour, 0.25 + 0.75 * (k + 1) / n) for k in range(n)]
-            self._trail_shades[colour, n] = shades
+        bands = self._trail_bands.get((colour, n))
+        if bands is None:
+            count = min(n, TRAIL_SHADES)
+            edges = [round(k * n / count) for k in range(count + 1)]
+            bands = [
+                (_blend(GROUND_COLOUR, colour, 0.25 + 0.75 * end / n), start, end)
+                for start, end in itertools.pairwise(edges)
+            ]
+            self._trail_bands[colour, n] = bands
         width = max(1, round(2 * self._unit))
-        for k, shade in enumerate(shades):
-            pygame.draw.line(self._frame, shade, points[k], points[k + 1], width)
+        for shade, start, end in bands:
+            pygame.draw.lines(self._frame, shade, False, points[start : end + 1], width)
 
     def _draw_target(self, centre: tuple[float, float]) -> None:
         radius = 10.0 * self._unit
