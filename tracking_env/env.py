@@ -245,8 +245,9 @@ class UrbanTrackingEnv(ParallelEnv):
         state, events = self.world.reset(streams, starts)
         self._streams, self._state, self._events = streams, state, events
         self.agents = list(self.possible_agents)
-        if self._renderer is not None:
-            self._renderer.reset(state, events)
+        if self.render_mode is not None:
+            # Built at reset, not at the first render(), so the trails cover the whole episode.
+            self._make_renderer().reset(state, events)
         if self.render_mode == "human":
             self.render()
         return self._observations(), self._infos()
@@ -450,12 +451,18 @@ class UrbanTrackingEnv(ParallelEnv):
             return None
         if self._state is None or self._events is None:
             raise RuntimeError("call reset() before render()")
+        return self._make_renderer().render(self._state, self._events)
+
+    def _make_renderer(self) -> Any:
+        """The renderer, built (and pygame imported) on first use; after close() a new one
+        starts its trails at the current state."""
         if self._renderer is None:
             from tracking_env.render import Renderer
 
             self._renderer = Renderer(self.world, self.render_mode)
-            self._renderer.reset(self._state, self._events)
-        return self._renderer.render(self._state, self._events)
+            if self._state is not None and self._events is not None:
+                self._renderer.reset(self._state, self._events)
+        return self._renderer
 
     def close(self) -> None:
         if self._renderer is not None:

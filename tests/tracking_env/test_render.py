@@ -194,6 +194,24 @@ def test_rendering_does_not_change_the_simulation() -> None:
     assert np.array_equal(rendered.state(), plain.state())
 
 
+def test_trails_cover_the_episode_when_rendering_only_at_its_end() -> None:
+    # A frame drawn once after 20 steps equals the one of an env that drew every step, and its
+    # trails differ from a renderer that only saw the last state.
+    every, once = (tracking_env.parallel_env(render_mode="rgb_array") for _ in range(2))
+    obs, _ = every.reset(seed=5)
+    once.reset(seed=5)
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        every.render()
+        actions = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
+        obs, *_ = every.step(actions)
+        once.step(actions)
+    frame = once.render()
+    assert np.array_equal(frame, every.render())
+    once.close()  # a new renderer starts its trails at the current state
+    assert not np.array_equal(once.render(), frame)
+
+
 def test_human_mode_runs_headless_and_closes_twice() -> None:
     env = tracking_env.parallel_env(render_mode="human", render={"fps": 240})
     observations, _ = env.reset(seed=0)
