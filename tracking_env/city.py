@@ -135,6 +135,21 @@ class City:
             union.intersects(segment) or shapely.dwithin(union, segment, clearance_m)
         )
 
+    def in_courtyard(self, points: np.ndarray) -> np.ndarray:
+        """(M,) bool: each of (M, 2) (north, east) points lies in free space that buildings
+        enclose (a hole of the footprints' union), which no street reaches."""
+        pts = shapely.points(np.asarray(points, dtype=float).reshape(-1, 2))
+        union = self.footprint_union()
+        if union is None:
+            return np.zeros(len(pts), dtype=bool)
+        cache: dict[str, shapely.Geometry] = self._obstacles  # type: ignore[assignment]
+        if "filled" not in cache:
+            parts = shapely.get_parts(union)
+            filled = shapely.union_all(shapely.polygons(shapely.get_exterior_ring(parts)))
+            shapely.prepare(filled)
+            cache["filled"] = filled
+        return shapely.intersects(cache["filled"], pts) & ~shapely.intersects(union, pts)
+
     def footprint_union(self) -> shapely.Geometry | None:
         """The union of the footprints, prepared for fast distance tests and built once; None
         when the map has no building."""

@@ -116,10 +116,13 @@ class UrbanTrackingEnv(ParallelEnv):
 
     ## Starting state
 
-    Vehicles start where the scenario fixes them (fig6, fig10: at the origin) or at random uniform
-    legal poses; ``reset(options={"starts": {"ugv_0": (north, east), "uav_0": (north, east,
-    heading_deg)}})`` places them (other option keys are ignored, as PettingZoo's API expects). The target starts per its motion model; the belief starts from
-    the scenario's prior and takes a first measurement at t = 0.
+    Vehicles start where the scenario fixes them (fig6, fig10: the UAV at (-75, 0) m heading
+    north, the UGV at (-37.5, 0) m) or at random uniform legal poses (a UGV on free space, 1 m
+    from every wall and outside walled-in courtyards).
+    ``reset(options={"starts": {"ugv_0": (north, east), "uav_0": (north, east, heading_deg)}})``
+    places them (other option keys are ignored, as PettingZoo's API expects). The target starts
+    per its motion model; the belief starts from the scenario's prior and takes a first
+    measurement at t = 0.
 
     ## Episode end
 

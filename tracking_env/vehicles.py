@@ -360,8 +360,9 @@ class UGVDynamics:
 
     def sample_start(self, rng: np.random.Generator, city: City | None = None) -> np.ndarray:
         """A ``(4,)`` start: position uniform over the free space of ``city`` (default: this
-        dynamics' city) keeping ``clearance_m`` from buildings, by rejection sampling of
-        uniform points of the grid area; heading 0, speed 0.
+        dynamics' city) keeping ``clearance_m`` from buildings and outside the courtyards that
+        buildings enclose (a UGV there could never leave), by rejection sampling of uniform
+        points of the grid area; heading 0, speed 0.
 
         Raises:
             RuntimeError: no free point found in 100 batches of 64 draws.
@@ -370,7 +371,7 @@ class UGVDynamics:
         half_n, half_e = city.grid.half_extent_m
         for _ in range(100):
             points = rng.uniform((-half_n, -half_e), (half_n, half_e), size=(64, 2))
-            free = np.flatnonzero(city.points_free(points, self.clearance_m))
+            free = np.flatnonzero(city.points_free(points, self.clearance_m) & ~city.in_courtyard(points))
             if free.size:
                 north, east = points[free[0]]
                 return self.make_state(north, east)

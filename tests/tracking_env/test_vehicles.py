@@ -370,3 +370,18 @@ def test_ugv_clearance_kernel_agrees_with_shapely_on_ties_and_touches() -> None:
     single = Occluders.from_buildings([Building(kite, 10.0)])
     args = (single.edges, single.edge_offsets, single.bboxes)
     assert not _segments_clear(np.array([(7.3, -6.0)]), np.array([(7.0, 3.0)]), *args, 0.0)[0]
+
+
+def test_ugv_starts_avoid_enclosed_courtyards() -> None:
+    # The example district has one 20 m x 20 m courtyard around (-35, -35): free, but walled in.
+    config = make_config(None, city={"layout": "geojson", "geojson_path": str(EXAMPLE_GEOJSON)})
+    city = build_city(config)
+    courtyard = np.array([[-35.0, -35.0]])
+    assert city.points_free(courtyard, 1.0)[0] and city.in_courtyard(courtyard)[0]
+    assert not city.in_courtyard(np.array([[0.0, 0.0]]))[0]
+    assert not CITY.in_courtyard(np.array([[0.0, 0.0], [18.75, 18.75]])).any()  # street, building
+    dyn = UGVDynamics(config, city)
+    rng = np.random.default_rng(0)
+    starts = np.array([dyn.sample_start(rng)[:2] for _ in range(2000)])
+    assert not city.in_courtyard(starts).any()
+    assert city.points_free(starts, 1.0).all()
