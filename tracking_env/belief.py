@@ -8,7 +8,11 @@ chain (paper Eq. 1). Every array function also takes a leading batch axis,
 ``(B, 8, rows, cols)``.
 
 Prediction, one sub-step (one cell move): from ``(d, cell)`` the target moves in direction
-``d'`` with weight ``P_c`` when ``d' == d`` and ``(1 - P_c) / 7`` otherwise. Weights of
+``d'`` with weight ``P_c`` when ``d' == d`` and ``(1 - P_c) / 7`` otherwise (``turn_split="all"``,
+the default: the paper's Fig. 2 splits ``1 - P_c`` equally between the neighbouring cells, the
+one behind included). With ``turn_split="no_reverse"`` the reverse of ``d`` weighs 0 and the
+other six ``(1 - P_c) / 6``; a ``(d, cell)`` whose only admissible move is the reverse (a dead
+end) then reverses. Weights of
 inadmissible moves (into a building or off the grid) are dropped and the rest renormalized
 per ``(d, cell)``, so no mass enters a building or leaves the grid; the mass arriving at the
 neighbour is stored under ``d'``. A ``(d, cell)`` with no admissible move of positive weight
@@ -67,6 +71,8 @@ from tracking_env.parallel import over_worlds
 N_DIRECTIONS: int = 8
 #: What an update that rules out every free cell may fall back to (``BeliefFilter(recovery=...)``).
 RECOVERY_RULES: tuple[str, ...] = ("prediction", "uniform", "error")
+#: Who shares the probability ``1 - P_c`` of turning (``BeliefFilter(turn_split=...)``).
+TURN_SPLITS: tuple[str, ...] = ("all", "no_reverse")
 
 
 class BeliefRecoveryError(ValueError):
@@ -117,23 +123,34 @@ def _substep(
     gain: float,
     scaled: np.ndarray,
     admissible: np.ndarray,
-    coef: np.ndarray,
+    coef: tuple[np.ndarray, np.ndarray],
     stay: np.ndarray,
 ) -> float:
     """``dst <- keep src + gain T(src)`` for one cell move ``T`` of the (8, R, C) ``src``.
 
     Returns the total mass of ``dst``. A whole move is ``keep = 0, gain = 1``; the fractional
-    move ``f`` is ``keep = 1 - f, gain = f``.
+    move ``f`` is ``keep = 1 - f, gain = f``. ``coef`` is the pair of :func:`_split_coefficients`:
+    the (3, R, C) per-cell coefficients of the split over all 7 other directions and, for the
+    split that never reverses, the (3, 8, R, C) per-direction ones (empty, (0, 8, R, C), for
+    the first split).
 
-    From ``(d, s)`` the move ``d'`` has weight ``w(d, d') = q + g [d == d']`` (``q = (1 - P_c)
-    / 7``, ``g = P_c - q``) over ``Z[d, s]``, the sum of the admissible weights:
+    Split over all 7: from ``(d, s)`` the move ``d'`` has weight ``w(d, d') = q + g [d == d']``
+    (``q = (1 - P_c) / 7``, ``g = P_c - q``) over ``Z[d, s]``, the sum of the admissible weights:
     ``Z = q (n(s) - 1) + P_c`` when ``d`` is admissible at ``s`` and ``q n(s)`` when not, with ``n(s)``
     the number of admissible moves. Summed over ``d``, the mass leaving ``s`` in an admissible
-    direction ``d'`` is ``scaled[s] + coef[2, s] src[d', s]`` with
+    direction ``d'`` is ``scaled[s] + coef[0][2, s] src[d', s]`` with
     ``scaled[s] = sum_d src[d, s] q / Z[d, s]``, computed once per cell into the (R, C)
-    scratch: ``coef`` (3, R, C) holds ``q / Z`` for admissible and for inadmissible ``d`` and
-    ``g / Z`` (0 where ``Z = 0``). ``stay`` (K,) lists the flat indices of the (d, r, c) with
-    ``Z = 0`` on free cells, which keep their mass.
+    scratch: ``coef[0]`` (3, R, C) holds ``q / Z`` for admissible and for inadmissible ``d`` and
+    ``g / Z`` (0 where ``Z = 0``).
+
+    Split that never reverses: ``Z`` also depends on whether the reverse of ``d`` is
+    admissible, so the coefficients are per direction: ``coef[1]`` holds the share of every
+    admissible move, the forward move's extra and the reverse move's extra (which cancels the
+    share), and the mass leaving ``s`` in direction ``d'`` is ``scaled[s] + forward[d', s]
+    src[d', s] + reverse[d'', s] src[d'', s]``, ``d''`` the reverse of ``d'``.
+
+    ``stay`` (K,) lists the flat indices of the (d, r, c) with no move on free cells, which
+    keep their mass.
     """
     n_dir, rows, cols = src.shape
     n_cells = rows * cols
@@ -141,18 +158,32 @@ def _substep(
     o = dst.ravel()
     sc = scaled.ravel()
     m = admissible.ravel()
-    turn_a = coef[0].ravel()
-    turn_b = coef[1].ravel()
-    forward = coef[2].ravel()
-    for k in range(n_cells):
-        cell = np.uint64(k)
-        a = turn_a[cell]
-        b = turn_b[cell]
-        acc = 0.0
-        for d in range(N_DIRECTIONS):
-            i = np.uint64(d * n_cells + k)
-            acc += s[i] * (a if m[i] else b)
-        sc[cell] = acc
+    per_cell, per_direction = coef
+    turn_a = per_cell[0].ravel()
+    turn_b = per_cell[1].ravel()
+    forward = per_cell[2].ravel()
+    never_reverse = per_direction.shape[0] > 0
+    # Empty (size 0) for the split over all 7, whose loops never read them.
+    share = per_direction[0:1].ravel()
+    ahead = per_direction[1:2].ravel()
+    back = per_direction[2:3].ravel()
+    if never_reverse:
+        for k in range(n_cells):
+            acc = 0.0
+            for d in range(N_DIRECTIONS):
+                i = np.uint64(d * n_cells + k)
+                acc += s[i] * share[i]
+            sc[np.uint64(k)] = acc
+    else:
+        for k in range(n_cells):
+            cell = np.uint64(k)
+            a = turn_a[cell]
+            b = turn_b[cell]
+            acc = 0.0
+            for d in range(N_DIRECTIONS):
+                i = np.uint64(d * n_cells + k)
+                acc += s[i] * (a if m[i] else b)
+            sc[cell] = acc
     total = 0.0
     for d in range(n_dir):
         # In flat cell indices a move is a constant offset. A destination whose source wraps
@@ -162,6 +193,7 @@ def _substep(
         lo = max(0, offset)
         hi = min(n_cells, n_cells + offset)
         plane = d * n_cells
+        reverse_plane = ((d + N_DIRECTIONS // 2) % N_DIRECTIONS) * n_cells
         for j in range(lo):
             v = keep * s[np.uint64(plane + j)]
             o[np.uint64(plane + j)] = v
@@ -170,14 +202,25 @@ def _substep(
             v = keep * s[np.uint64(plane + j)]
             o[np.uint64(plane + j)] = v
             total += v
-        for j in range(lo, hi):
-            cell = np.uint64(j - offset)
-            i = np.uint64(plane + j - offset)
-            # g < 0 when P_c < q: clip the rounding error of the cancellation at 0.
-            moved = max(sc[cell] + forward[cell] * s[i], 0.0) if m[i] else 0.0
-            v = keep * s[np.uint64(plane + j)] + gain * moved
-            o[np.uint64(plane + j)] = v
-            total += v
+        if never_reverse:
+            for j in range(lo, hi):
+                cell = np.uint64(j - offset)
+                i = np.uint64(plane + j - offset)
+                r = np.uint64(reverse_plane + j - offset)
+                # The reverse's extra cancels its share: clip the rounding error at 0.
+                moved = max(sc[cell] + ahead[i] * s[i] + back[r] * s[r], 0.0) if m[i] else 0.0
+                v = keep * s[np.uint64(plane + j)] + gain * moved
+                o[np.uint64(plane + j)] = v
+                total += v
+        else:
+            for j in range(lo, hi):
+                cell = np.uint64(j - offset)
+                i = np.uint64(plane + j - offset)
+                # g < 0 when P_c < q: clip the rounding error of the cancellation at 0.
+                moved = max(sc[cell] + forward[cell] * s[i], 0.0) if m[i] else 0.0
+                v = keep * s[np.uint64(plane + j)] + gain * moved
+                o[np.uint64(plane + j)] = v
+                total += v
     for k in range(stay.size):
         i = np.uint64(stay[k])
         o[i] += gain * s[i]
@@ -194,7 +237,7 @@ def _one_step(
     work: np.ndarray,
     scaled: np.ndarray,
     admissible: np.ndarray,
-    coef: np.ndarray,
+    coef: tuple[np.ndarray, np.ndarray],
     stay: np.ndarray,
 ) -> float:
     """One env step of the motion model from the (8, R, C) ``src`` into ``dst``, unnormalized.
@@ -233,7 +276,7 @@ def _predict_batch(
     work: np.ndarray,
     scaled: np.ndarray,
     admissible: np.ndarray,
-    coef: np.ndarray,
+    coef: tuple[np.ndarray, np.ndarray],
     stay: np.ndarray,
     floor: float,
     free: np.ndarray,
@@ -294,7 +337,7 @@ def _predict_update(
     work: np.ndarray,
     scaled: np.ndarray,
     admissible: np.ndarray,
-    coef: np.ndarray,
+    coef: tuple[np.ndarray, np.ndarray],
     stay: np.ndarray,
     floor: float,
     free: np.ndarray,
@@ -331,7 +374,7 @@ def _predict_stack(
     work: np.ndarray,
     scaled: np.ndarray,
     admissible: np.ndarray,
-    coef: np.ndarray,
+    coef: tuple[np.ndarray, np.ndarray],
     stay: np.ndarray,
     floor: float,
     free: np.ndarray,
@@ -410,6 +453,58 @@ def _marginal(belief: np.ndarray, out: np.ndarray, n_cells: int) -> None:
             out[np.uint64(b * n_cells + k)] = acc
 
 
+def _split_coefficients(
+    adm: np.ndarray, p_continue: float, turn_split: str
+) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
+    """The motion model's coefficients for :func:`_substep` and which (d, cell) move at all.
+
+    Args:
+        adm: (8, R, C) bool admissible moves.
+        p_continue: P_c in [0, 1].
+        turn_split: one of :data:`TURN_SPLITS`.
+
+    Returns:
+        ``((per_cell (3, R, C), per_direction (3 or 0, 8, R, C)), moving (8, R, C) bool)``:
+        the coefficients described in :func:`_substep` (``per_direction`` empty for "all"),
+        and False where a (d, cell) has no move (its mass stays).
+    """
+    rows, cols = adm.shape[1:]
+    n_moves = adm.sum(axis=0).astype(np.float64)
+    q = (1.0 - p_continue) / (N_DIRECTIONS - 1)
+    g = p_continue - q
+    z_adm = np.where(n_moves > 0, q * (n_moves - 1) + p_continue, 0.0)
+    z_not = q * n_moves
+    # A cell with one admissible move sends it everything: its forward weight P_c / Z = 1
+    # is written whole, as q / Z and g / Z would cancel (and overflow) when P_c << q.
+    single = (n_moves == 1) & (z_adm > 0.0)
+    many = n_moves > 1
+    per_cell = np.zeros((3, rows, cols))
+    if turn_split == "all":
+        np.divide(q, z_adm, out=per_cell[0], where=many)
+        np.divide(q, z_not, out=per_cell[1], where=z_not > 0.0)
+        np.divide(g, z_adm, out=per_cell[2], where=many)
+        per_cell[2][single] = 1.0
+        moving = np.where(adm, z_adm[None] > 0.0, z_not[None] > 0.0)
+        return (per_cell, np.zeros((0, N_DIRECTIONS, rows, cols))), moving
+    # Never reversing: from (d, s) the forward move weighs P_c, each side move (neither forward
+    # nor reverse) q = (1 - P_c) / 6, the reverse 0; when no move of positive weight is
+    # admissible but the reverse is (a dead end), the reverse takes everything.
+    q = (1.0 - p_continue) / (N_DIRECTIONS - 2)
+    reverse_adm = np.roll(adm, N_DIRECTIONS // 2, axis=0)
+    sides = n_moves[None] - adm - reverse_adm
+    z = q * sides + p_continue * adm
+    forward_only = adm & (sides == 0) & (p_continue > 0.0)
+    dead_end = (z == 0.0) & reverse_adm
+    spread = (z > 0.0) & ~forward_only
+    per_direction = np.zeros((3, N_DIRECTIONS, rows, cols))
+    np.divide(q, z, out=per_direction[0], where=spread)
+    np.divide(p_continue - q, z, out=per_direction[1], where=spread)
+    np.divide(-q, z, out=per_direction[2], where=spread)
+    per_direction[1][forward_only] = 1.0
+    per_direction[2][dead_end] = 1.0
+    return (per_cell, per_direction), (z > 0.0) | dead_end
+
+
 class BeliefFilter:
     """The Bayes filter of the target belief on one map: motion model, update and priors.
 
@@ -432,6 +527,9 @@ class BeliefFilter:
         recovery: what an update that rules out every free cell does (see the module
             docstring): "prediction" falls back to the predicted belief, "uniform" to the
             uniform belief, "error" raises :class:`BeliefRecoveryError`.
+        turn_split: who shares ``1 - P_c`` (see the module docstring): "all" the 7 other
+            directions, the reverse included (the paper's Fig. 2 as we read it); "no_reverse"
+            the 6 that do not turn back.
 
     Raises:
         ValueError: inconsistent shapes, an admissible move leaving the grid or touching a
@@ -449,6 +547,7 @@ class BeliefFilter:
         prior_cell: tuple[int, int] | None = None,
         prior_uniform_share: float = 0.0,
         recovery: str = "prediction",
+        turn_split: str = "all",
     ) -> None:
         adm = np.asarray(admissible)
         if adm.ndim != 3 or adm.shape[0] != N_DIRECTIONS or adm.dtype != bool:
@@ -461,6 +560,8 @@ class BeliefFilter:
             raise ValueError(f"floor={floor!r} must be a finite number >= 0")
         if recovery not in RECOVERY_RULES:
             raise ValueError(f"recovery={recovery!r} must be one of {RECOVERY_RULES}")
+        if turn_split not in TURN_SPLITS:
+            raise ValueError(f"turn_split={turn_split!r} must be one of {TURN_SPLITS}")
         if not 0.0 <= prior_uniform_share <= 1.0:
             raise ValueError(f"prior_uniform_share={prior_uniform_share!r} must lie in [0, 1]")
         rows, cols = adm.shape[1:]
@@ -497,22 +598,8 @@ class BeliefFilter:
         if self._fraction < 1e-12:
             self._fraction = 0.0
         self._floor = float(floor)
-        q = (1.0 - self._p_continue) / (N_DIRECTIONS - 1)
-        g = self._p_continue - q
-        n_moves = adm.sum(axis=0).astype(np.float64)
-        z_adm = np.where(n_moves > 0, q * (n_moves - 1) + self._p_continue, 0.0)
-        z_not = q * n_moves
-        # A cell with one admissible move sends it everything: its forward weight P_c / Z = 1
-        # is written whole, as q / Z and g / Z would cancel (and overflow) when P_c << q.
-        single = (n_moves == 1) & (z_adm > 0.0)
-        many = n_moves > 1
-        coef = np.zeros((3, rows, cols))
-        np.divide(q, z_adm, out=coef[0], where=many)
-        np.divide(q, z_not, out=coef[1], where=z_not > 0.0)
-        np.divide(g, z_adm, out=coef[2], where=many)
-        coef[2][single] = 1.0
-        self._coef = coef
-        moving = np.where(adm, z_adm[None] > 0.0, z_not[None] > 0.0)
+        self._turn_split = turn_split
+        self._coef, moving = _split_coefficients(adm, self._p_continue, turn_split)
         self._stay = np.flatnonzero(~moving & free_mask[None]).astype(np.int64)
 
         uniform = np.where(free_mask, 1.0 / (N_DIRECTIONS * free_mask.sum()), 0.0)
@@ -554,6 +641,7 @@ class BeliefFilter:
         return cls(
             city.moves_admissible(),
             p_continue=config.belief.p_continue,
+            turn_split=config.belief.turn_split,
             moves_per_step=config.belief_moves_per_step,
             floor=config.belief.floor,
             free=city.free,
@@ -571,6 +659,11 @@ class BeliefFilter:
     def free(self) -> np.ndarray:
         """(rows, cols) bool free cells (a copy)."""
         return self._free.copy()
+
+    @property
+    def turn_split(self) -> str:
+        """Who shares ``1 - P_c``: "all" 7 other directions or "no_reverse" (see :data:`TURN_SPLITS`)."""
+        return self._turn_split
 
     @property
     def p_continue(self) -> float:
@@ -825,7 +918,7 @@ def _predict_update_worlds(
     work: np.ndarray,
     scaled: np.ndarray,
     admissible: np.ndarray,
-    coef: np.ndarray,
+    coef: tuple[np.ndarray, np.ndarray],
     stay: np.ndarray,
     floor: float,
     free: np.ndarray,

@@ -372,6 +372,11 @@ class BeliefConfig(_Section):
 
     _name: ClassVar[str] = "belief."
     p_continue: float = _num(0.9, 0.0, 1.0, "P_c: probability the target keeps its direction")
+    turn_split: str = _choice(
+        "all",
+        ("all", "no_reverse"),
+        "who shares 1 - P_c: the 7 other directions (reverse included, Fig. 2) or the 6 that do not reverse",
+    )
     target_speed_mps: float = _num(6.0, 0.0, 100.0, "speed the motion model assumes (m/s)")
     moves_per_step: float = _num(0.0, 0.0, 100.0, "cell moves per env step; 0 derives v*dt/cell")
     prior: str = _choice("uniform", ("uniform", "point"), "initial belief")

@@ -31,15 +31,28 @@ def admissible_of(free: np.ndarray) -> np.ndarray:
 
 
 def make_filter(
-    free: np.ndarray, p_continue: float = PC, moves_per_step: float = 1.0, floor: float = 0.0
+    free: np.ndarray,
+    p_continue: float = PC,
+    moves_per_step: float = 1.0,
+    floor: float = 0.0,
+    turn_split: str = "all",
 ) -> BeliefFilter:
-    return BeliefFilter(admissible_of(free), p_continue, moves_per_step, floor, free=free)
+    return BeliefFilter(
+        admissible_of(free), p_continue, moves_per_step, floor, free=free, turn_split=turn_split
+    )
 
 
-def reference_substep(free: np.ndarray, belief: np.ndarray, p_continue: float) -> np.ndarray:
-    """One cell move applied state by state from the model's definition, then normalized."""
+def reference_substep(
+    free: np.ndarray, belief: np.ndarray, p_continue: float, turn_split: str = "all"
+) -> np.ndarray:
+    """One cell move applied state by state from the model's definition, then normalized.
+
+    ``turn_split="no_reverse"``: the reverse weighs 0 and the other six (1 - P_c) / 6; with no
+    admissible move of positive weight, an admissible reverse takes everything.
+    """
     rows, cols = free.shape
-    q = (1.0 - p_continue) / 7.0
+    sides = 7.0 if turn_split == "all" else 6.0
+    q = (1.0 - p_continue) / sides
     out = np.zeros_like(belief)
     for d in range(8):
         for r in range(rows):
@@ -47,12 +60,17 @@ def reference_substep(free: np.ndarray, belief: np.ndarray, p_continue: float) -
                 mass = belief[d, r, c]
                 if mass == 0.0 or not free[r, c]:
                     continue
-                moves = []
+                moves, back = [], []
                 for d2, (dr, dc) in enumerate(MOVES):
                     rr, cc = r + dr, c + dc
                     weight = p_continue if d2 == d else q
-                    if 0 <= rr < rows and 0 <= cc < cols and free[rr, cc] and weight > 0.0:
+                    reverse = turn_split == "no_reverse" and d2 == (d + 4) % 8
+                    inside = 0 <= rr < rows and 0 <= cc < cols and free[rr, cc]
+                    if inside and reverse:
+                        back.append((d2, rr, cc, 1.0))
+                    elif inside and weight > 0.0:
                         moves.append((d2, rr, cc, weight))
+                moves = moves or back
                 if not moves:
                     out[d, r, c] += mass
                     continue
@@ -200,6 +218,70 @@ def test_predict_matches_the_reference_on_random_maps(
     belief = random_belief(rng, free)
     predicted = make_filter(free, p_continue=p_continue).predict(belief)
     np.testing.assert_allclose(predicted, reference_substep(free, belief, p_continue), rtol=1e-12, atol=1e-15)
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    rows=st.integers(3, 9),
+    cols=st.integers(3, 9),
+    p_continue=st.sampled_from([0.0, 0.9, 1.0]) | st.floats(0.0, 1.0),
+    moves=st.sampled_from([1.0, 2.4]),
+)
+def test_the_split_that_never_reverses_matches_the_reference_on_random_maps(
+    seed: int, rows: int, cols: int, p_continue: float, moves: float
+) -> None:
+    rng = np.random.default_rng(seed)
+    free = rng.random((rows, cols)) < 0.7
+    free[rng.integers(rows), rng.integers(cols)] = True
+    belief = random_belief(rng, free)
+    expected = belief
+    for _ in range(int(moves)):
+        expected = reference_substep(free, expected, p_continue, "no_reverse")
+    fraction = moves - int(moves)
+    if fraction:
+        expected = (1 - fraction) * expected + fraction * reference_substep(
+            free, expected, p_continue, "no_reverse"
+        )
+    predicted = make_filter(free, p_continue, moves, turn_split="no_reverse").predict(belief)
+    assert predicted.min() >= 0.0
+    np.testing.assert_allclose(predicted, expected, rtol=1e-11, atol=1e-15)
+
+
+def test_the_split_that_never_reverses_by_hand() -> None:
+    # Open space heading east: 0.9 on, 0.1 / 6 to each side move, nothing back west.
+    free = np.ones((7, 7), dtype=bool)
+    predicted = make_filter(free, turn_split="no_reverse").predict(heading((7, 7), E, 3, 3))
+    expected = np.zeros_like(predicted)
+    for d, (dr, dc) in enumerate(MOVES):
+        expected[d, 3 + dr, 3 + dc] = 0.0 if d == W else PC if d == E else (1 - PC) / 6
+    np.testing.assert_allclose(predicted, expected, rtol=1e-13, atol=1e-16)
+    assert predicted[W, 3, 2] == 0.0
+    # Facing a wall: the 4 side moves left (N, S, NW, SW) share everything, west still gets 0.
+    free[2:5, 4] = False
+    predicted = make_filter(free, turn_split="no_reverse").predict(heading((7, 7), E, 3, 3))
+    for d in (N, S, SW, NW):
+        dr, dc = MOVES[d]
+        assert predicted[d, 3 + dr, 3 + dc] == pytest.approx(0.25, rel=1e-13)
+    assert predicted[W, 3, 2] == 0.0
+    # A dead end of a one-cell corridor: heading east into it, the only way is back west.
+    corridor = np.zeros((3, 7), dtype=bool)
+    corridor[1, :] = True
+    predicted = make_filter(corridor, turn_split="no_reverse").predict(heading((3, 7), E, 1, 6))
+    assert predicted[W, 1, 5] == 1.0
+    # The split over all 7 keeps the reverse's share: (1 - P_c) / 7 back west in open space.
+    open_space = make_filter(np.ones((7, 7), dtype=bool)).predict(heading((7, 7), E, 3, 3))
+    assert open_space[W, 3, 2] == pytest.approx((1 - PC) / 7, rel=1e-13)
+
+
+def test_the_split_comes_from_the_config() -> None:
+    config = make_config("fig9", belief={"turn_split": "no_reverse"})
+    assert BeliefFilter.from_config(config, build_city(config)).turn_split == "no_reverse"
+    assert BeliefFilter.from_config(make_config("fig9"), build_city(config)).turn_split == "all"
+    with pytest.raises(ValueError, match="turn_split='back'"):
+        make_filter(np.ones((3, 3), dtype=bool), turn_split="back")
+    with pytest.raises(ValueError, match=r"belief\.turn_split"):
+        make_config("fig9", belief={"turn_split": "back"})
 
 
 def test_miss_scales_the_seen_cells_by_one_minus_pd() -> None:
