@@ -43,7 +43,8 @@ from tqdm import tqdm
 
 from baselines.metrics import DEFAULT_WINDOW_S, EpisodeRecord, episode_metrics, summarize
 from baselines.outputs import ResultsDir, ResultsDirError
-from baselines.policies import POLICIES, Policy, is_learned_spec, make_policy
+from baselines.planning import TIE_BREAKS
+from baselines.policies import POLICIES, PlannerOptions, Policy, is_learned_spec, make_policy
 from baselines.runners import BACKENDS, Terminated, require_ray, run_jobs, run_jobs_ray, sigterm_as_interrupt
 from tracking_env.config import SCENARIOS, Config, make_config, sweep_point
 from tracking_env.distributions import HELDOUT, heldout_configs
@@ -60,12 +61,12 @@ class Group:
     config: Config
 
 
-def build_policy(spec: str, env: UrbanTrackingEnv, horizon: int | None = None) -> Policy:
-    """A policy from a CLI name: a :data:`POLICIES` name, ``learned:PATH`` or ``learned+trust:PATH``."""
+def build_policy(spec: str, env: UrbanTrackingEnv, planner: PlannerOptions | None = None) -> Policy:
+    """A policy from a CLI name: a :data:`POLICIES` name, ``learned:PATH`` or ``learned+trust:PATH``;
+    planners take the ``planner`` options (default: their own)."""
     if is_learned_spec(spec):
         return make_policy(spec, env)
-    options = {"horizon": horizon} if horizon is not None and spec not in ("random", "greedy") else {}
-    return make_policy(spec, env, **options)
+    return make_policy(spec, env, **(planner or PlannerOptions()).for_policy(spec))
 
 
 def run_episode(env: UrbanTrackingEnv, policy: Policy, seed: int) -> EpisodeRecord:
@@ -94,27 +95,27 @@ def run_episode(env: UrbanTrackingEnv, policy: Policy, seed: int) -> EpisodeReco
     )
 
 
-_WORKER_CACHE: dict[tuple[Config, str, int | None], tuple[UrbanTrackingEnv, Policy]] = {}
+_WORKER_CACHE: dict[tuple[Config, str, PlannerOptions | None], tuple[UrbanTrackingEnv, Policy]] = {}
 
 
-def _worker_env(group: Group, horizon: int | None) -> tuple[UrbanTrackingEnv, Policy]:
+def _worker_env(group: Group, planner: PlannerOptions | None) -> tuple[UrbanTrackingEnv, Policy]:
     """The env and policy of a group, built once per process."""
-    key = (group.config, group.policy, horizon)
+    key = (group.config, group.policy, planner)
     if key not in _WORKER_CACHE:
         env = UrbanTrackingEnv(config=group.config)
-        _WORKER_CACHE[key] = (env, build_policy(group.policy, env, horizon))
+        _WORKER_CACHE[key] = (env, build_policy(group.policy, env, planner))
     return _WORKER_CACHE[key]
 
 
-def _run_job(job: tuple[Group, int, int | None]) -> tuple[Group, int, EpisodeRecord, float]:
-    group, seed, horizon = job
-    env, policy = _worker_env(group, horizon)
+def _run_job(job: tuple[Group, int, PlannerOptions | None]) -> tuple[Group, int, EpisodeRecord, float]:
+    group, seed, planner = job
+    env, policy = _worker_env(group, planner)
     start = time.perf_counter()
     record = run_episode(env, policy, seed)
     return group, seed, record, time.perf_counter() - start
 
 
-def warm_up(groups: Sequence[Group], seed: int, horizon: int | None = None) -> None:
+def warm_up(groups: Sequence[Group], seed: int, planner: PlannerOptions | None = None) -> None:
     """Build every group's env and policy and play one reset and one step, in this process.
 
     This compiles the kernels and builds (and caches) the line-of-sight tables before the
@@ -122,7 +123,7 @@ def warm_up(groups: Sequence[Group], seed: int, horizon: int | None = None) -> N
     workers inherit the built envs. Construction errors (a bad config or policy option) propagate.
     """
     for group in groups:
-        env, policy = _worker_env(group, horizon)
+        env, policy = _worker_env(group, planner)
         observations, _ = env.reset(seed=seed)
         policy.reset(seed)
         env.step(policy.act(observations))
@@ -208,7 +209,7 @@ def evaluate(
     episodes: int | None,
     seed: int,
     workers: int,
-    horizon: int | None = None,
+    planner: PlannerOptions | None = None,
     progress: bool = True,
     backend: str = "processes",
 ) -> list[tuple[Group, int, EpisodeRecord, float]]:
@@ -216,7 +217,7 @@ def evaluate(
     (never more than there are episodes), or as Ray tasks with ``backend="ray"``
     (:func:`baselines.runners.run_jobs_ray`); results in job order either way."""
     jobs = [
-        (group, seed + k, horizon)
+        (group, seed + k, planner)
         for group in groups
         for k in range(episodes if episodes is not None else _default_episodes(group.scenario))
     ]
@@ -237,7 +238,7 @@ def write_results(
     results: Sequence[tuple[Group, int, EpisodeRecord, float]],
     directory: Path,
     gif: bool,
-    horizon: int | None = None,
+    planner: PlannerOptions | None = None,
     window_s: float = DEFAULT_WINDOW_S,
 ) -> dict:
     """Write episodes.csv, summary.json, plots and a GIF into the existing ``directory``; return
@@ -274,7 +275,7 @@ def write_results(
     if gif:
         group, seed = results[0][0], results[0][1]
         shown = plots.episode_gif(
-            group.config, group.policy, seed, directory / "episode.gif", horizon=horizon
+            group.config, group.policy, seed, directory / "episode.gif", planner=planner
         )
         summary["shown"]["episode_gif"] = {"policy": group.policy, "seed": shown.seed}
     (directory / "summary.json").write_text(json.dumps(_finite(summary), indent=2, allow_nan=False))
@@ -299,7 +300,7 @@ def write_outputs(
     results: Sequence[tuple[Group, int, EpisodeRecord, float]],
     out: Path,
     gif: bool,
-    horizon: int | None = None,
+    planner: PlannerOptions | None = None,
     overwrite: bool = False,
     window_s: float = DEFAULT_WINDOW_S,
 ) -> dict:
@@ -311,7 +312,7 @@ def write_outputs(
     """
     results_dir = ResultsDir.prepare(out, overwrite)
     try:
-        summary = write_results(results, results_dir.staging, gif, horizon, window_s)
+        summary = write_results(results, results_dir.staging, gif, planner, window_s)
         results_dir.commit()
     except BaseException:
         results_dir.discard()
@@ -458,6 +459,19 @@ def _parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--horizon", type=int, default=None, help="planner look-ahead steps (default: 3)")
     parser.add_argument(
+        "--tie-break",
+        choices=TIE_BREAKS,
+        default="first",
+        help="how planners decide between equally good paths or bidders: first (the first leaf in action "
+        "order, the first bidder in agent order) or random (seeded by the episode seed) (default: %(default)s)",
+    )
+    parser.add_argument(
+        "--tie-tolerance",
+        type=float,
+        default=0.0,
+        help="planner returns within this of the best count as tied, >= 0 (default: %(default)s, exact ties)",
+    )
+    parser.add_argument(
         "--window-s",
         type=float,
         default=DEFAULT_WINDOW_S,
@@ -525,6 +539,8 @@ def _groups_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace)
             raise ValueError(f"--workers={args.workers} must be at least 1")
         if args.horizon is not None and args.horizon < 1:
             raise ValueError(f"--horizon={args.horizon} must be at least 1")
+        if not 0.0 <= args.tie_tolerance < math.inf:
+            raise ValueError(f"--tie-tolerance={args.tie_tolerance} must be a finite number >= 0")
         if not 0.0 < args.window_s < math.inf:
             raise ValueError(f"--window-s={args.window_s} must be a finite number of seconds > 0")
         if args.backend == "ray":
@@ -546,6 +562,11 @@ def _groups_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace)
     return groups
 
 
+def _planner_options(args: argparse.Namespace) -> PlannerOptions:
+    """The planners' options of the command line."""
+    return PlannerOptions(args.horizon, args.tie_break, args.tie_tolerance)
+
+
 def _prepare(
     parser: argparse.ArgumentParser,
     groups: Sequence[Group],
@@ -558,7 +579,7 @@ def _prepare(
             "preparing: compiling kernels and line-of-sight tables (first run only, ~1 min)", file=sys.stderr
         )
     try:
-        warm_up(groups, args.seed, args.horizon)
+        warm_up(groups, args.seed, _planner_options(args))
     except (ValueError, TypeError, AttributeError, OSError) as err:
         results_dir.discard()
         parser.error(
@@ -589,10 +610,11 @@ def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print)
             start = time.perf_counter()
             _prepare(parser, groups, args, results_dir)
             prepared = time.perf_counter()
+            planner = _planner_options(args)
             results = evaluate(
-                groups, args.episodes, args.seed, args.workers, args.horizon, not args.quiet, args.backend
+                groups, args.episodes, args.seed, args.workers, planner, not args.quiet, args.backend
             )
-            summary = write_results(results, results_dir.staging, args.gif, args.horizon, args.window_s)
+            summary = write_results(results, results_dir.staging, args.gif, planner, args.window_s)
             try:
                 notes = results_dir.commit()
             except (ResultsDirError, OSError) as err:

@@ -27,6 +27,52 @@ from numpy.lib.stride_tricks import sliding_window_view
 from tracking_env.grid import multiply_window, window_dot
 from tracking_env.world import TeamKnowledge, World
 
+#: How a planner picks among options of equal value (:class:`TieBreak`).
+TIE_BREAKS: tuple[str, ...] = ("first", "random")
+
+
+class TieBreak:
+    """How a planner picks one of several options (paths, bidders, joint plans) of equal value.
+
+    The paper does not say. Options whose value lies within ``tolerance`` of the best count as
+    tied; ``rule="first"`` takes the first of them in the order they are listed (a tree's
+    leaves in action order, the team in agent order), ``rule="random"`` one uniformly at
+    random from a stream seeded by :meth:`reset`. The default, the first at tolerance 0, is
+    ``argmax``: what the planners did before the option existed.
+
+    Args:
+        rule: one of :data:`TIE_BREAKS`.
+        tolerance: values at least ``best - tolerance`` are tied (units of the return J, a sum
+            of detection probabilities), finite and >= 0.
+    """
+
+    def __init__(self, rule: str = "first", tolerance: float = 0.0) -> None:
+        if rule not in TIE_BREAKS:
+            raise ValueError(f"tie_break={rule!r} is not allowed: expected one of {TIE_BREAKS}")
+        if (
+            isinstance(tolerance, bool)
+            or not isinstance(tolerance, (int, float))
+            or not 0.0 <= tolerance < float("inf")
+        ):
+            raise ValueError(f"tie_tolerance={tolerance!r} is not allowed: expected a finite number >= 0")
+        self.rule = rule
+        self.tolerance = float(tolerance)
+        self.rng = np.random.default_rng()
+
+    def reset(self, seed: int | None = None) -> None:
+        """Seed the stream of ``rule="random"`` (None: fresh entropy)."""
+        self.rng = np.random.default_rng(seed)
+
+    def pick(self, values: np.ndarray) -> int:
+        """Index of the chosen best of the (M,) ``values`` (-inf marks options not allowed)."""
+        best = values.max()
+        if not np.isfinite(best):
+            return int(np.argmax(values))
+        ties = np.flatnonzero(values >= best - self.tolerance)
+        if self.rule == "first" or len(ties) == 1:
+            return int(ties[0])
+        return int(ties[self.rng.integers(len(ties))])
+
 
 @dataclass(frozen=True)
 class Tree:
@@ -216,9 +262,12 @@ class ReturnModel:
         return self._extended[kind][er, ec]
 
     # ------------------------------------------------------------------ search
-    def best_path(self, kind: str, tree: Tree, weights: np.ndarray) -> PathValue:
+    def best_path(
+        self, kind: str, tree: Tree, weights: np.ndarray, tie_break: TieBreak | None = None
+    ) -> PathValue:
         """For (n+1, rows, cols) weights, the legal path maximizing Σ_j Σ_x P_D(x_j, x) w_j(x) over the tree (dynamic programming
-        over depths: the value of a leaf is the sum of its ancestors' node values)."""
+        over depths: the value of a leaf is the sum of its ancestors' node values); equal
+        paths are decided by ``tie_break`` (default: the first leaf)."""
         padded = self.padded(weights)
         total = np.zeros(1)
         for depth, (states, legal) in enumerate(zip(tree.states, tree.legal, strict=True)):
@@ -226,7 +275,7 @@ class ReturnModel:
             if depth:
                 total = np.repeat(total, tree.n_actions)
             total = np.where(legal, total + values, -np.inf)
-        leaf = int(np.argmax(total))
+        leaf = int(np.argmax(total)) if tie_break is None else tie_break.pick(total)
         return PathValue(float(total[leaf]), tree.sequence(leaf), leaf)
 
     def discount(self, kind: str, tree: Tree, leaf: int, weights: np.ndarray) -> float:

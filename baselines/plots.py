@@ -17,7 +17,7 @@ from baselines.metrics import EpisodeRecord
 from tracking_env.config import SCENARIOS, Config
 
 if TYPE_CHECKING:
-    from baselines.policies import Policy
+    from baselines.policies import PlannerOptions, Policy
     from tracking_env.env import UrbanTrackingEnv
 
 
@@ -138,12 +138,12 @@ def episode_gif(
     seed: int,
     path: Path,
     size_px: int = 480,
-    horizon: int | None = None,
+    planner: PlannerOptions | None = None,
     max_frames: int = 300,
     showcase_s: tuple[float, float] | None = (20.0, 80.0),
     showcase_tries: int = 20,
 ) -> EpisodeGif:
-    """Render one episode of a policy (planners with look-ahead ``horizon``) to a GIF at ``path``.
+    """Render one episode of a policy (planners with the options ``planner``) to a GIF at ``path``.
 
     The episode: with ``showcase_s = (low, high)`` (s), the first of the seeds ``seed``,
     ``seed + 1``, ... (at most ``showcase_tries`` of them) whose first detection comes at a time
@@ -166,7 +166,7 @@ def episode_gif(
         raise ValueError(f"showcase_s={showcase_s!r} must be (low, high) seconds with 0 <= low <= high")
     env = UrbanTrackingEnv(config=config.replace(render={"size_px": size_px}), render_mode="rgb_array")
     try:
-        policy = build_policy(policy_spec, env, horizon)
+        policy = build_policy(policy_spec, env, planner)
         shown = seed
         if showcase_s is not None:
             low, high = showcase_s

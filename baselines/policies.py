@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from baselines.planning import ReturnModel, Tree
+from baselines.planning import ReturnModel, TieBreak, Tree
 from tracking_env.env import UrbanTrackingEnv
 from tracking_env.grid import add_window, window_slices
 from tracking_env.world import TeamKnowledge
@@ -88,16 +88,26 @@ class Planner(Policy):
     Args:
         env: the environment to plan for.
         horizon: look-ahead steps n (default 3, the paper's).
+        tie_break: how equally good options are decided (:class:`~baselines.planning.TieBreak`):
+            "first" (default: the first leaf in action order, the first bidder in agent
+            order) or "random" (seeded by :meth:`reset`).
+        tie_tolerance: values within this of the best count as tied (default 0: exact ties).
     """
 
     name = "planner"
 
-    def __init__(self, env: UrbanTrackingEnv, horizon: int = 3) -> None:
+    def __init__(
+        self, env: UrbanTrackingEnv, horizon: int = 3, tie_break: str = "first", tie_tolerance: float = 0.0
+    ) -> None:
         super().__init__(env)
         self.model = ReturnModel(env.world, horizon)
         self.horizon = horizon
+        self.tie_break = TieBreak(tie_break, tie_tolerance)
         #: Single-vehicle tree optimizations run by the last ``plan`` call, per agent.
         self.optimizations: dict[str, int] = {}
+
+    def reset(self, seed: int | None = None) -> None:
+        self.tie_break.reset(seed)
 
     def act(self, observations: Observations) -> Actions:
         plans = self.plan(observations)
@@ -146,7 +156,9 @@ class LookaheadPlanner(Planner):
         plans = {}
         for agent, tree in trees.items():
             self.optimizations[agent] += 1
-            plans[agent] = self.model.best_path(self._kind(knowledge, agent), tree, weights).sequence
+            plans[agent] = self.model.best_path(
+                self._kind(knowledge, agent), tree, weights, self.tie_break
+            ).sequence
         return plans
 
 
@@ -162,15 +174,15 @@ class GreedyPolicy(LookaheadPlanner):
 
     name = "greedy"
 
-    def __init__(self, env: UrbanTrackingEnv) -> None:
-        super().__init__(env, horizon=1)
+    def __init__(self, env: UrbanTrackingEnv, tie_break: str = "first", tie_tolerance: float = 0.0) -> None:
+        super().__init__(env, 1, tie_break, tie_tolerance)
 
 
 class AuctionPlanner(Planner):
     """Algorithm 1: the decentralized auction over the team (Eqs. 10-12).
 
     In round j every unassigned vehicle maximizes J(Θ_i | Θ_K) with the assigned paths Θ_K
-    fixed and bids its value; the best bidder (ties: the first agent) is assigned its path. N
+    fixed and bids its value; the best bidder (ties: see ``tie_break``) is assigned its path. N
     rounds of at most N single-vehicle optimizations each, instead of one optimization over
     |Θ_i|^N joint paths; Theorem 1: J is at least half the joint optimum. ``rounds`` keeps the
     last decision's bids and winners.
@@ -178,8 +190,10 @@ class AuctionPlanner(Planner):
 
     name = "auction"
 
-    def __init__(self, env: UrbanTrackingEnv, horizon: int = 3) -> None:
-        super().__init__(env, horizon)
+    def __init__(
+        self, env: UrbanTrackingEnv, horizon: int = 3, tie_break: str = "first", tie_tolerance: float = 0.0
+    ) -> None:
+        super().__init__(env, horizon, tie_break, tie_tolerance)
         self.rounds: list[AuctionRound] = []
 
     def _plan(
@@ -194,8 +208,10 @@ class AuctionPlanner(Planner):
             best = {}
             for agent in unassigned:
                 self.optimizations[agent] += 1
-                best[agent] = self.model.best_path(self._kind(knowledge, agent), trees[agent], weights)
-            winner = max(unassigned, key=lambda a: best[a].value)
+                best[agent] = self.model.best_path(
+                    self._kind(knowledge, agent), trees[agent], weights, self.tie_break
+                )
+            winner = unassigned[self.tie_break.pick(np.array([best[a].value for a in unassigned]))]
             path = best[winner]
             self.rounds.append(
                 AuctionRound({a: assigned_value + best[a].value for a in unassigned}, winner, path.sequence)
@@ -217,8 +233,15 @@ class CentralizedPlanner(Planner):
 
     name = "centralized"
 
-    def __init__(self, env: UrbanTrackingEnv, horizon: int = 3, max_joint_paths: int = 200_000) -> None:
-        super().__init__(env, horizon)
+    def __init__(
+        self,
+        env: UrbanTrackingEnv,
+        horizon: int = 3,
+        max_joint_paths: int = 200_000,
+        tie_break: str = "first",
+        tie_tolerance: float = 0.0,
+    ) -> None:
+        super().__init__(env, horizon, tie_break, tie_tolerance)
         sizes = [env.action_space(agent).n ** horizon for agent in env.possible_agents]
         self.joint_paths = int(np.prod(sizes, dtype=object))
         if self.joint_paths > max_joint_paths:
@@ -259,8 +282,11 @@ class CentralizedPlanner(Planner):
             )
         beliefs = weights.reshape(n_depths, -1)[:, cells]
         leaves = [np.flatnonzero(trees[a].legal[-1]) for a in agents]
-        best_value, best_combo = -np.inf, None
+        # The joint plans within the tolerance of the best so far, in enumeration order.
+        best_value = -np.inf
+        tied_values, tied_combos = [np.zeros(0)], [np.zeros((0, len(agents)), dtype=np.int64)]
         self.evaluations = 0
+        tolerance = self.tie_break.tolerance
         for chunk in _chunks(itertools.product(*leaves), 4096):
             combos = np.array(chunk, dtype=np.int64)
             values = np.zeros(len(combos))
@@ -271,10 +297,13 @@ class CentralizedPlanner(Planner):
                     miss *= 1.0 - node_maps[i][d][nodes]
                 values += (1.0 - miss) @ beliefs[d]
             self.evaluations += len(combos)
-            k = int(np.argmax(values))
-            if values[k] > best_value:
-                best_value, best_combo = values[k], combos[k]
-        assert best_combo is not None
+            best_value = max(best_value, float(values.max()))
+            near = values >= best_value - tolerance
+            tied_values.append(values[near])
+            tied_combos.append(combos[near])
+        all_values, all_combos = np.concatenate(tied_values), np.concatenate(tied_combos)
+        assert len(all_values) > 0
+        best_combo = all_combos[self.tie_break.pick(all_values)]
         self.best_value = float(best_value)
         return {
             agent: trees[agent].sequence(int(leaf)) for agent, leaf in zip(agents, best_combo, strict=True)
@@ -319,6 +348,32 @@ POLICIES: dict[str, type[Policy]] = {
         RandomPolicy,
     )
 }
+
+
+@dataclass(frozen=True)
+class PlannerOptions:
+    """The tree planners' options of a run (the command line's ``--horizon``, ``--tie-break``,
+    ``--tie-tolerance``); other policies take none of them.
+
+    Attributes:
+        horizon: look-ahead steps n, or None for each planner's own (3; greedy's is always 1).
+        tie_break: "first" or "random" (:class:`~baselines.planning.TieBreak`).
+        tie_tolerance: values within this of the best count as tied (>= 0).
+    """
+
+    horizon: int | None = None
+    tie_break: str = "first"
+    tie_tolerance: float = 0.0
+
+    def for_policy(self, name: str) -> dict[str, Any]:
+        """The keyword options these give the policy called ``name`` (empty for non-planners)."""
+        cls = POLICIES.get(name)
+        if cls is None or not issubclass(cls, Planner):
+            return {}
+        options: dict[str, Any] = {"tie_break": self.tie_break, "tie_tolerance": self.tie_tolerance}
+        if self.horizon is not None and cls is not GreedyPolicy:
+            options["horizon"] = self.horizon
+        return options
 
 
 #: Policy-spec prefixes of learned models, and whether each trusts a stable-baselines3 zip.

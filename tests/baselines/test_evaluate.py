@@ -21,7 +21,7 @@ import tracking_env
 from baselines import evaluate, plots, runners
 from baselines.evaluate import Group, main, make_groups, run_episode, write_outputs
 from baselines.metrics import EpisodeRecord, episode_metrics, summarize
-from baselines.policies import RandomPolicy
+from baselines.policies import PlannerOptions, RandomPolicy
 from tracking_env.config import make_config
 
 COLUMNS = [
@@ -284,6 +284,9 @@ def test_an_interrupt_during_the_episodes_writes_nothing(
         (["--workers", "0"], r"--workers=0 must be at least 1"),
         (["--horizon", "0"], r"--horizon=0 must be at least 1"),
         (["--horizon", "1.5"], r"argument --horizon: invalid int value: '1.5'"),
+        (["--tie-break", "last"], r"argument --tie-break: invalid choice: 'last'"),
+        (["--tie-tolerance", "-0.1"], r"--tie-tolerance=-0.1 must be a finite number >= 0"),
+        (["--tie-tolerance", "nan"], r"--tie-tolerance=nan must be a finite number >= 0"),
         (["--set", "n_uav"], r"--set 'n_uav': expected PATH=VALUE"),
         (["--set", "nosuch=1"], r"unknown config key\(s\) \['nosuch'\]"),
         (["--set", "n_uav=99"], r"n_uav=99 is not allowed"),
@@ -328,6 +331,8 @@ def test_help_shows_every_default(capsys: pytest.CaptureFixture[str]) -> None:
         "--out",
         "--overwrite",
         "--horizon",
+        "--tie-break",
+        "--tie-tolerance",
         "--window-s",
         "--sweep",
         "--set",
@@ -492,20 +497,54 @@ def test_out_of_the_current_directory_deletes_no_unrelated_file(
     assert (cwd / "precious.txt").read_text() == "keep me"
 
 
-def test_the_gif_shows_the_evaluated_horizon(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
-    horizons: list[int | None] = []
+def test_the_gif_shows_the_evaluated_planner_options(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    options: list[PlannerOptions | None] = []
     real = evaluate.build_policy
 
-    def spy(spec: str, env: Any, horizon: int | None = None) -> Any:
-        horizons.append(horizon)
-        return real(spec, env, horizon)
+    def spy(spec: str, env: Any, planner: PlannerOptions | None = None) -> Any:
+        options.append(planner)
+        return real(spec, env, planner)
 
     monkeypatch.setattr(evaluate, "build_policy", spy)
     argv = ["--scenario", "fig6", "--policy", "auction", "--episodes", "1", "--workers", "1"]
-    run([*argv, "--horizon", "1", "--set", "duration_s=20", "--out", str(tmp_path / "out")])
+    run(
+        [
+            *argv,
+            "--horizon",
+            "1",
+            "--tie-break",
+            "random",
+            "--set",
+            "duration_s=20",
+            "--out",
+            str(tmp_path / "out"),
+        ]
+    )
     assert (tmp_path / "out" / "episode.gif").exists()
-    assert len(horizons) == 2  # the warm-up (whose policy the episode reuses), the GIF
-    assert horizons == [1, 1]
+    assert len(options) == 2  # the warm-up (whose policy the episode reuses), the GIF
+    assert options == [PlannerOptions(1, "random", 0.0)] * 2
+
+
+def test_random_tie_breaking_is_seeded_by_the_episode(tmp_path: Path) -> None:
+    argv = [
+        "--scenario",
+        "fig9",
+        "--policy",
+        "auction",
+        "greedy",
+        "--episodes",
+        "2",
+        "--set",
+        "duration_s=60",
+    ]
+    argv += ["--tie-break", "random", "--tie-tolerance", "1e-6", "--no-gif", "--quiet"]
+    frames = []
+    for workers, out in ((1, "a"), (2, "b")):
+        run([*argv, "--workers", str(workers), "--out", str(tmp_path / out)])
+        with open(tmp_path / out / "episodes.csv") as f:
+            frames.append([{k: v for k, v in row.items() if k != "wall_s"} for row in csv.DictReader(f)])
+    assert frames[0] == frames[1]
+    assert len(frames[0]) == 4
 
 
 def test_summary_json_is_strict_json_for_a_censored_group(tmp_path: Path) -> None:

@@ -33,7 +33,7 @@ from baselines import (
     make_policy,
 )
 from baselines.evaluate import run_episode
-from baselines.planning import ReturnModel
+from baselines.planning import ReturnModel, TieBreak
 from baselines.policies import Planner
 from tracking_env.env import UrbanTrackingEnv
 from tracking_env.world import TeamKnowledge, World
@@ -768,3 +768,104 @@ def test_joint_return_refuses_a_fractional_action(monkeypatch: pytest.MonkeyPatc
     use_knowledge(monkeypatch, env, random_knowledge(env.world, np.random.default_rng(1001)))
     with pytest.raises(ValueError, match="uav_0"):
         planner.joint_return({}, {"uav_0": (0, 1.5, 2)})
+
+
+# --------------------------------------------------------------------------- 8. tie-breaking
+
+
+def test_tie_break_picks_the_first_or_a_seeded_random_best() -> None:
+    values = np.array([1.0, 3.0, -math.inf, 3.0, 2.9])
+    assert TieBreak().pick(values) == 1 == int(np.argmax(values))
+    assert TieBreak("first", 0.1).pick(values) == 1
+    assert TieBreak("first", 0.5).pick(np.array([2.6, 3.0, 1.0])) == 0
+    assert TieBreak().pick(np.full(3, -math.inf)) == 0
+    rule = TieBreak("random", 0.15)
+    rule.reset(7)
+    picks = [rule.pick(values) for _ in range(300)]
+    assert set(picks) == {1, 3, 4}
+    rule.reset(7)
+    assert [rule.pick(values) for _ in range(300)] == picks
+    for bad, message in ((("last", 0.0), "tie_break='last'"), (("first", -1.0), "tie_tolerance=-1.0")):
+        with pytest.raises(ValueError, match=message):
+            TieBreak(*bad)
+    with pytest.raises(ValueError, match="tie_tolerance=inf"):
+        make_policy("auction", small_env(1, 1), tie_tolerance=math.inf)
+
+
+def _brute_force_values(env: UrbanTrackingEnv, knowledge: TeamKnowledge, horizon: int) -> dict[tuple, float]:
+    """Eq. 8 of every action sequence of the team's single vehicle."""
+    ref = Reference(env.world, horizon)
+    marginals = ref.marginals(knowledge.belief)
+    kind, state = knowledge.kinds[0], knowledge.vehicles[0]
+    return {seq: ref.single(kind, state, seq, marginals) for seq in ref.sequences(kind)}
+
+
+@pytest.mark.parametrize(("n_uav", "n_ugv"), [(1, 0), (0, 1)])
+def test_planners_break_ties_among_the_brute_force_near_best(
+    n_uav: int, n_ugv: int, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    env = small_env(n_uav, n_ugv)
+    knowledge = random_knowledge(env.world, np.random.default_rng(2000 + n_uav))
+    use_knowledge(monkeypatch, env, knowledge)
+    values = _brute_force_values(env, knowledge, 2)
+    legal = sorted(v for v in values.values() if v > -math.inf)
+    distinct = sorted({round(v, 9) for v in legal}, reverse=True)
+    assert len(distinct) >= 3
+    # A tolerance halfway between the third and fourth best distinct values (or all of them).
+    cut = (distinct[2] + distinct[3]) / 2 if len(distinct) > 3 else distinct[-1] - 1.0
+    tolerance = distinct[0] - cut
+    tied = sorted(seq for seq, v in values.items() if v >= cut)
+    assert len(tied) >= 3
+    for cls in (LookaheadPlanner, IndependentPlanner, AuctionPlanner):
+        agent = env.possible_agents[0]
+        first = cls(env, horizon=2, tie_tolerance=tolerance)
+        assert first.plan({})[agent] == tied[0]
+        exact = cls(env, horizon=2)
+        assert exact.plan({})[agent] == max(values, key=lambda s: values[s])
+        chosen = set()
+        for seed in range(40):
+            planner = cls(env, horizon=2, tie_break="random", tie_tolerance=tolerance)
+            planner.reset(seed)
+            plan = planner.plan({})[agent]
+            planner.reset(seed)
+            assert planner.plan({})[agent] == plan
+            chosen.add(plan)
+        assert chosen <= set(tied)
+        assert len(chosen) >= 2
+
+
+def test_equal_bidders_go_to_the_first_agent_or_a_seeded_random_one(monkeypatch: pytest.MonkeyPatch) -> None:
+    env = small_env(2, 0)
+    knowledge = random_knowledge(env.world, np.random.default_rng(2100))
+    # Two UAVs in the same state bid exactly the same in the first round.
+    twins = dataclasses.replace(knowledge, vehicles=(knowledge.vehicles[0], knowledge.vehicles[0].copy()))
+    use_knowledge(monkeypatch, env, twins)
+    first = AuctionPlanner(env, horizon=2)
+    first.plan({})
+    bids = first.rounds[0].bids
+    assert bids["uav_0"] == bids["uav_1"]
+    assert first.rounds[0].winner == "uav_0"
+    winners = set()
+    for seed in range(20):
+        planner = AuctionPlanner(env, horizon=2, tie_break="random")
+        planner.reset(seed)
+        planner.plan({})
+        winners.add(planner.rounds[0].winner)
+    assert winners == {"uav_0", "uav_1"}
+
+
+def test_the_centralized_optimum_breaks_ties_like_the_others(monkeypatch: pytest.MonkeyPatch) -> None:
+    env = small_env(2, 0)
+    knowledge = random_knowledge(env.world, np.random.default_rng(2200))
+    twins = dataclasses.replace(knowledge, vehicles=(knowledge.vehicles[0], knowledge.vehicles[0].copy()))
+    use_knowledge(monkeypatch, env, twins)
+    # Twins make every joint plan and its mirror image equal: (a, b) and (b, a) tie.
+    plan = CentralizedPlanner(env, horizon=1).plan({})
+    mirror = {"uav_0": plan["uav_1"], "uav_1": plan["uav_0"]}
+    assert plan != mirror
+    seen = set()
+    for seed in range(20):
+        planner = CentralizedPlanner(env, horizon=1, tie_break="random")
+        planner.reset(seed)
+        seen.add(tuple(sorted(planner.plan({}).items())))
+    assert seen == {tuple(sorted(plan.items())), tuple(sorted(mirror.items()))}
