@@ -202,34 +202,17 @@ def test_predict_matches_the_reference_on_the_paper_map(paper_map) -> None:
     np.testing.assert_allclose(one_move.predict(belief), expected, rtol=1e-12, atol=1e-24)
 
 
-@settings(max_examples=60, deadline=None)
-@given(
-    seed=st.integers(0, 2**32 - 1),
-    rows=st.integers(3, 9),
-    cols=st.integers(3, 9),
-    p_continue=st.sampled_from([0.0, 0.9, 1.0]) | st.floats(0.0, 1.0),
-)
-def test_predict_matches_the_reference_on_random_maps(
-    seed: int, rows: int, cols: int, p_continue: float
-) -> None:
-    rng = np.random.default_rng(seed)
-    free = rng.random((rows, cols)) < 0.7
-    free[rng.integers(rows), rng.integers(cols)] = True
-    belief = random_belief(rng, free)
-    predicted = make_filter(free, p_continue=p_continue).predict(belief)
-    np.testing.assert_allclose(predicted, reference_substep(free, belief, p_continue), rtol=1e-12, atol=1e-15)
-
-
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=120, deadline=None)
 @given(
     seed=st.integers(0, 2**32 - 1),
     rows=st.integers(3, 9),
     cols=st.integers(3, 9),
     p_continue=st.sampled_from([0.0, 0.9, 1.0]) | st.floats(0.0, 1.0),
     moves=st.sampled_from([1.0, 2.4]),
+    turn_split=st.sampled_from(["all", "no_reverse"]),
 )
-def test_the_split_that_never_reverses_matches_the_reference_on_random_maps(
-    seed: int, rows: int, cols: int, p_continue: float, moves: float
+def test_predict_matches_the_reference_on_random_maps(
+    seed: int, rows: int, cols: int, p_continue: float, moves: float, turn_split: str
 ) -> None:
     rng = np.random.default_rng(seed)
     free = rng.random((rows, cols)) < 0.7
@@ -237,13 +220,13 @@ def test_the_split_that_never_reverses_matches_the_reference_on_random_maps(
     belief = random_belief(rng, free)
     expected = belief
     for _ in range(int(moves)):
-        expected = reference_substep(free, expected, p_continue, "no_reverse")
+        expected = reference_substep(free, expected, p_continue, turn_split)
     fraction = moves - int(moves)
     if fraction:
         expected = (1 - fraction) * expected + fraction * reference_substep(
-            free, expected, p_continue, "no_reverse"
+            free, expected, p_continue, turn_split
         )
-    predicted = make_filter(free, p_continue, moves, turn_split="no_reverse").predict(belief)
+    predicted = make_filter(free, p_continue, moves, turn_split=turn_split).predict(belief)
     assert predicted.min() >= 0.0
     np.testing.assert_allclose(predicted, expected, rtol=1e-11, atol=1e-15)
 
