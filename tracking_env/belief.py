@@ -82,8 +82,11 @@ class BeliefRecoveryError(ValueError):
 _DR: tuple[int, ...] = tuple(int(v) for v in DIRECTIONS[:, 0])
 _DC: tuple[int, ...] = tuple(int(v) for v in DIRECTIONS[:, 1])
 # Fast math without the no-NaN and no-infinity assumptions: sums may be reordered, so they
-# vectorize, while the NaN and infinity tests stay valid.
-_FAST = {"nsz", "arcp", "contract", "afn", "reassoc"}
+# vectorize, while the NaN and infinity tests stay valid. Without "contract" too: numba fused
+# multiply-adds differently when it compiled a kernel in-process and in the object code it
+# caches, so a process that compiled the kernels and one that loaded them computed different
+# beliefs, and different episodes, from the same seed.
+_FAST = {"nsz", "arcp", "afn", "reassoc"}
 
 # The kernels work on flat views of (8, rows, cols) arrays, entry (d, r, c) at index
 # (d * rows + r) * cols + c, and index them with unsigned integers: signed indices make

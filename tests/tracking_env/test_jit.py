@@ -124,6 +124,39 @@ def test_corrupt_kernel_cache_files_are_recompiled_and_replaced(numba_dir: tuple
     assert "unreadable" not in again["stderr"]
 
 
+# Runs every belief kernel on the paper's map and reports digests of the results and whether
+# the kernels came from the cache.
+BELIEF_KERNELS = """
+import hashlib, json, numpy as np
+from tracking_env import belief
+from tracking_env.city import build_city
+from tracking_env.config import make_config
+config = make_config("fig9")
+filt = belief.BeliefFilter.from_config(config, build_city(config))
+rng = np.random.default_rng(0)
+b = rng.random(filt.shape) * filt.free[None]
+b /= b.sum()
+likelihood = rng.random(filt.shape[1:])
+digest = lambda x: hashlib.sha256(np.ascontiguousarray(x).tobytes()).hexdigest()
+print(json.dumps({"predict": digest(filt.predict(b, 2)), "many": digest(filt.predict_many(b, 3)),
+                  "update": digest(filt.update(b, likelihood)[0]),
+                  "predict_update": digest(filt.predict_update(b, likelihood)[0]),
+                  "hits": sum(belief._predict_update.stats.cache_hits.values())}))
+"""
+
+
+def test_cold_compiled_and_cached_kernels_compute_the_same_numbers(tmp_path: Path) -> None:
+    # Fused multiply-adds formed when numba compiles in-process and not in the object code it
+    # caches (or the other way round) gave different beliefs, and so different episodes, in a
+    # process that compiled the kernels and one that loaded them.
+    env = _clean_env(NUMBA_CACHE_DIR=str(tmp_path / "numba"))
+    cold = _run(BELIEF_KERNELS, env)
+    warm = _run(BELIEF_KERNELS, env)
+    assert (cold.pop("hits"), warm.pop("hits")) == (0, 1)
+    cold.pop("stderr"), warm.pop("stderr")
+    assert cold == warm
+
+
 class _Payload:
     """Unpickling this creates a file: what a planted cache file could do."""
 
