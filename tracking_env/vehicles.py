@@ -488,10 +488,6 @@ class RoadUGVDynamics:
         #: ``(n_actions,)`` heading (rad) after each move (unused for stay).
         self.move_headings = wrap_angle(np.arctan2(self.offsets[:, 1], self.offsets[:, 0]))
         self._road_cells = np.flatnonzero(self.roads.cells)
-        self._road_list: list[list[bool]] = self.roads.cells.tolist()
-        self._offset_list = [tuple(o) for o in self.offsets.tolist()]
-        self._heading_list = self.move_headings.tolist()
-        self._length_list = self.lengths_m.tolist()
         self._tables: dict[float, np.ndarray] = {}
 
     @property
@@ -523,39 +519,28 @@ class RoadUGVDynamics:
         return table
 
     def _cell(self, north: float, east: float) -> tuple[int, int]:
-        """(row, col) of the road cell at whose centre (north, east) m lies: :meth:`_cells` of one
-        position in scalar arithmetic (the environment's hot path)."""
-        grid = self.grid
-        row = round(north / grid.cell_size_m + (grid.rows - 1) / 2.0)
-        col = round(east / grid.cell_size_m + (grid.cols - 1) / 2.0)
-        if (
-            0 <= row < grid.rows
-            and 0 <= col < grid.cols
-            and abs(north - (row - (grid.rows - 1) / 2.0) * grid.cell_size_m) <= 1e-6
-            and abs(east - (col - (grid.cols - 1) / 2.0) * grid.cell_size_m) <= 1e-6
-            and self._road_list[row][col]
-        ):
-            return row, col
-        r, c = self._cells(np.array([[north, east]]))
-        return int(r[0]), int(c[0])
+        """(row, col) of the road cell at whose centre (north, east) m lies (:func:`_road_cell`).
+
+        Raises:
+            ValueError: (north, east) is not at a road cell centre.
+        """
+        flat = _road_cell(north, east, self.table(), self.grid.cell_size_m)
+        if flat < 0:
+            _off_road(north, east)
+        return divmod(flat, self.grid.cols)
 
     def _cells(self, positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(row, col) int arrays of the road cells at whose centres the ``(M, 2)`` positions lie."""
-        grid = self.grid
-        rows = np.rint(positions[:, 0] / grid.cell_size_m + (grid.rows - 1) / 2.0).astype(np.int64)
-        cols = np.rint(positions[:, 1] / grid.cell_size_m + (grid.cols - 1) / 2.0).astype(np.int64)
-        inside = grid.inside(rows, cols)
-        on_road = np.zeros(len(rows), dtype=bool)
-        on_road[inside] = self.roads.cells[rows[inside], cols[inside]]
-        centred = np.all(np.abs(positions - grid.centre_of(rows, cols)) <= 1e-6, axis=1)
-        bad = np.flatnonzero(~(on_road & centred))
+        """(row, col) int arrays of the road cells at whose centres the ``(M, 2)`` positions lie.
+
+        Raises:
+            ValueError: a position is not at a road cell centre.
+        """
+        flat = np.empty(len(positions), dtype=np.int64)
+        _road_cells(positions, self.table(), self.grid.cell_size_m, flat)
+        bad = np.flatnonzero(flat < 0)
         if bad.size:
-            north, east = positions[bad[0]].tolist()
-            raise ValueError(
-                f"a road-bound UGV must be at a road cell centre, got (north {north}, east {east}): "
-                "build its state with make_state, which snaps to the nearest road cell"
-            )
-        return rows, cols
+            _off_road(*positions[bad[0]].tolist())
+        return np.divmod(flat, self.grid.cols)
 
     def step(self, state: np.ndarray, action: int | np.ndarray, dt: float) -> np.ndarray:
         """The state(s) after one move (or a stay) lasting ``dt`` seconds.
@@ -569,39 +554,65 @@ class RoadUGVDynamics:
             A new array of the shape of ``state``; rows whose move is blocked keep their
             position and heading and get speed 0.
         """
+        if isinstance(action, (int, np.integer)) and np.shape(state) == (4,):
+            return self.advance(np.asarray(state, dtype=np.float64), int(action), dt)[0]
         rows, single = _as_batch(state, 4)
         actions = _as_actions(action, len(rows), self.n_actions)
-        r, c = self._cells(rows[:, :2])
-        moving = self.table(dt)[r, c, actions] & (actions != 0)
-        out = rows.copy()
-        go = actions[moving]
-        out[moving, :2] = self.grid.centre_of(
-            r[moving] + self.offsets[go, 0], c[moving] + self.offsets[go, 1]
-        )
-        out[moving, 2] = self.move_headings[go]
-        out[:, 3] = np.where(moving, self.lengths_m[actions] / dt, 0.0)
+        out, _ = self.advance_batch(rows, actions, dt)
         return out[0] if single else out
 
     def advance(self, state: np.ndarray, action: int, dt: float) -> tuple[np.ndarray, bool]:
-        """:meth:`step` of one ``(4,)`` state by one action, and whether the move was masked (the
-        UGV then stays, with speed 0)."""
+        """:meth:`step` of one ``(4,)`` state by one action (the row function :func:`_road_row` of
+        the fused team kernel), and whether the move was masked (the UGV then stays, with speed 0).
+
+        Raises:
+            ValueError: an action outside ``[0, n_actions)``, or a state not at a road cell centre.
+        """
         if not 0 <= action < self.n_actions:
             raise ValueError(f"actions must lie in [0, {self.n_actions}), got {action}")
-        north, east, heading = float(state[0]), float(state[1]), float(state[2])
-        row, col = self._cell(north, east)
-        if action == 0:
-            return np.array([north, east, heading, 0.0]), False
-        if not self.table(dt)[row, col, action]:
-            return np.array([north, east, heading, 0.0]), True
-        dr, dc = self._offset_list[action]
-        cell, grid = self.grid.cell_size_m, self.grid
-        moved = [
-            (row + dr - (grid.rows - 1) / 2.0) * cell,
-            (col + dc - (grid.cols - 1) / 2.0) * cell,
-            self._heading_list[action],
-            self._length_list[action] / dt,
-        ]
-        return np.array(moved), False
+        state = np.asarray(state, dtype=np.float64)
+        moved = np.empty(4)
+        code = _road_row(state, int(action), *self._row_args(dt), float(dt), moved)
+        if code == _OFF_ROAD:
+            _off_road(float(state[0]), float(state[1]))
+        return moved, code == _MASKED
+
+    def advance_batch(
+        self, states: np.ndarray, actions: np.ndarray, dt: float, legal: np.ndarray | None = None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`advance` of M states at once in one numba kernel.
+
+        Args:
+            states: (M, 4) float64, at road cell centres.
+            actions: (M,) int64, each in ``[0, n_actions)`` (not checked here).
+            dt: duration (s).
+            legal: unused (the kernel reads the road graph's :meth:`table`).
+
+        Returns:
+            ``(moved, blocked)``: (M, 4) float64 new states and (M,) bool, True where the move
+            was masked (the UGV stays, with speed 0).
+
+        Raises:
+            ValueError: a state not at a road cell centre.
+        """
+        states = np.asarray(states, dtype=np.float64)
+        out = np.empty((len(states), 4))
+        codes = np.empty(len(states), dtype=np.int64)
+        _road_advance_batch(states, actions, *self._row_args(dt), float(dt), out, codes)
+        bad = np.flatnonzero(codes == _OFF_ROAD)
+        if bad.size:
+            _off_road(*states[bad[0], :2].tolist())
+        return out, codes == _MASKED
+
+    def _row_args(self, dt: float | None) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, float]:
+        """The road arguments of :func:`_road_row` for a step of ``dt`` seconds: the
+        :meth:`table`, the move offsets, headings and lengths, and the cell side (m)."""
+        return self.table(dt), self.offsets, self.move_headings, self.lengths_m, self.grid.cell_size_m
+
+    def legal_moves(self, states: np.ndarray, dt: float | None = None) -> np.ndarray:
+        """(M, n_actions) bool legality of every move from (M, 4) ``states`` at road cell centres."""
+        r, c = self._cells(np.asarray(states, dtype=np.float64)[:, :2])
+        return self.table(dt)[r, c]
 
     def action_mask(self, state: np.ndarray, dt: float | None = None) -> np.ndarray:
         """Legal actions: ``(n_actions,)`` bool (read-only) for a state ``(4,)``, ``(B, n_actions)``
@@ -610,8 +621,7 @@ class RoadUGVDynamics:
         if arr.shape == (4,):
             return self.table(dt)[self._cell(float(arr[0]), float(arr[1]))]
         rows, _ = _as_batch(arr, 4)
-        r, c = self._cells(rows[:, :2])
-        return self.table(dt)[r, c]
+        return self.legal_moves(rows, dt)
 
     def sample_start(self, rng: np.random.Generator, city: City | None = None) -> np.ndarray:
         """A ``(4,)`` start at the centre of a road cell drawn uniformly (one draw of ``rng``);
@@ -777,50 +787,130 @@ def _ugv_advance_batch(
         blocked[m] = _ugv_row(states[m], actions[m], legal[m], directions, headings, speed, dt, out[m])
 
 
+#: Row kinds of :class:`TeamKernel`: a UAV, a free-space UGV, a road-graph UGV.
+UAV_ROW, FREE_UGV_ROW, ROAD_UGV_ROW = 0, 1, 2
+#: What :func:`_road_row` returns besides 0 (moved or stayed): the move was masked (the UGV
+#: stays, with speed 0), or the state is not at a road cell centre.
+_MASKED, _OFF_ROAD = 1, 2
+
+
+def _off_road(north: float, east: float) -> None:
+    """Raise the error of a road-bound UGV state that is not at a road cell centre."""
+    raise ValueError(
+        f"a road-bound UGV must be at a road cell centre, got (north {north}, east {east}): "
+        "build its state with make_state, which snaps to the nearest road cell"
+    )
+
+
+def _read_only(arr: np.ndarray) -> np.ndarray:
+    """``arr`` made read-only (so that a placeholder has the numba type of the array it stands for)."""
+    arr.flags.writeable = False
+    return arr
+
+
 class TeamKernel:
     """Every vehicle of B worlds moved, and its next legal actions found, in one numba call.
 
-    For a team of the stock :class:`UAVDynamics` and :class:`UGVDynamics` (the batched worlds'
-    hot path); the arithmetic is that of :meth:`UAVDynamics.advance_batch` and
-    :meth:`UGVDynamics.advance_batch`, the legality that of :meth:`UGVDynamics.legal_moves`.
-    Vehicle rows are (B, N, 6), UGV rows padded with zeros; masks are (B, N, A) bool with A the
-    larger action count.
+    For a team of the stock dynamics, :class:`UAVDynamics` and one UGV type,
+    :class:`UGVDynamics` or :class:`RoadUGVDynamics` (the hot path of every world step). Each
+    vehicle row runs the row function of its dynamics, the very code of their ``advance``:
+    :func:`_uav_row`; :func:`_ugv_row` for the free-space UGV, its legality that of
+    :meth:`UGVDynamics.legal_moves`; :func:`_road_row` for the road-graph UGV, its legality read
+    from :meth:`RoadUGVDynamics.table`. Vehicle rows are (B, N, 6), UGV rows padded with zeros;
+    masks are (B, N, A) bool with A the team's largest action count, padded with False.
+
+    Args:
+        uav: the UAVs' dynamics.
+        ugv: the UGVs' dynamics, or None for a team without UGVs.
+        is_uav: (N,) bool, which vehicles are UAVs (agent order).
+        dt: step duration (s).
     """
 
-    def __init__(self, uav: UAVDynamics, ugv: UGVDynamics, is_uav: np.ndarray, dt: float) -> None:
+    def __init__(
+        self, uav: UAVDynamics, ugv: UGVDynamics | RoadUGVDynamics | None, is_uav: np.ndarray, dt: float
+    ) -> None:
         self.is_uav = np.asarray(is_uav, dtype=np.bool_)
+        if ugv is None and not self.is_uav.all():
+            raise ValueError("a team with UGVs needs their dynamics: ugv is None")
         self.dt = float(dt)
-        self.n_actions = max(uav.n_actions, ugv.n_actions)
-        half_north, half_east = ugv.city.grid.half_extent_m
-        occ = ugv._occluders
-        self._uav = (uav._tan_roll, uav.roll_angles_rad, float(uav.gravity_mps2), uav.n_actions)
-        self._ugv = (ugv.directions, ugv.move_headings, float(ugv.speed_mps), ugv.n_actions)
-        self._geometry = (
-            ugv.speed_mps * self.dt * ugv.directions,
-            half_north,
-            half_east,
-            occ.edges,
-            occ.edge_offsets,
-            occ.bboxes,
-            float(ugv.clearance_m),
+        road = isinstance(ugv, RoadUGVDynamics)
+        #: (N,) int64 row kind of each vehicle (:data:`UAV_ROW`, :data:`FREE_UGV_ROW`, :data:`ROAD_UGV_ROW`).
+        self.row_kinds = np.where(self.is_uav, UAV_ROW, ROAD_UGV_ROW if road else FREE_UGV_ROW).astype(
+            np.int64
         )
+        counts = [uav.n_actions if flag else ugv.n_actions for flag in self.is_uav.tolist()]  # type: ignore[union-attr]
+        self.n_actions = max(counts, default=uav.n_actions)
+        self._uav = (uav._tan_roll, uav.roll_angles_rad, float(uav.gravity_mps2))
+        self._n_uav_actions = uav.n_actions
+        if isinstance(ugv, UGVDynamics):
+            half_north, half_east = ugv.city.grid.half_extent_m
+            occ = ugv._occluders
+            self._free = (ugv.directions, ugv.move_headings, float(ugv.speed_mps))
+            self._geometry = (
+                ugv.speed_mps * self.dt * ugv.directions,
+                half_north,
+                half_east,
+                occ.edges,
+                occ.edge_offsets,
+                occ.bboxes,
+                float(ugv.clearance_m),
+            )
+        else:
+            empty = Occluders.from_buildings([])
+            self._free = (np.zeros((1, 2)), np.zeros(1), 0.0)
+            self._geometry = (np.zeros((0, 2)), 0.0, 0.0, empty.edges, empty.edge_offsets, empty.bboxes, 0.0)
+        if isinstance(ugv, RoadUGVDynamics):
+            self._road = ugv._row_args(self.dt)
+        else:
+            self._road = (
+                _read_only(np.zeros((1, 1, 1), dtype=np.bool_)),
+                ROAD_OFFSETS[:1],
+                np.zeros(1),
+                np.zeros(1),
+                1.0,
+            )
 
     def advance(
         self, vehicles: np.ndarray, actions: np.ndarray, legal: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """(B, N, 6) moved vehicles and (B, N) blocked flags under (B, N) int64 ``actions``,
-        ``legal`` (B, N, A) the legal actions at ``vehicles``."""
+        ``legal`` (B, N, A) the legal actions at ``vehicles`` (read for free-space UGV rows; a
+        road UGV row reads its road graph).
+
+        Raises:
+            ValueError: a road UGV row not at a road cell centre.
+        """
         out = np.zeros_like(vehicles)
         blocked = np.empty(actions.shape, dtype=np.bool_)
-        _advance_team(
-            vehicles, actions, self.is_uav, legal, *self._uav[:3], *self._ugv[:3], self.dt, out, blocked
+        bad = _advance_team(
+            vehicles,
+            actions,
+            self.row_kinds,
+            legal,
+            *self._uav,
+            *self._free,
+            *self._road,
+            self.dt,
+            out,
+            blocked,
         )
+        if bad >= 0:
+            _off_road(*vehicles.reshape(-1, vehicles.shape[-1])[bad, :2].tolist())
         return out, blocked
 
     def masks(self, vehicles: np.ndarray) -> np.ndarray:
-        """(B, N, A) bool legal actions at (B, N, 6) ``vehicles``."""
+        """(B, N, A) bool legal actions at (B, N, 6) ``vehicles``.
+
+        Raises:
+            ValueError: a road UGV row not at a road cell centre.
+        """
         out = np.zeros((*vehicles.shape[:2], self.n_actions), dtype=np.bool_)
-        _team_masks(vehicles, self.is_uav, self._uav[3], *self._geometry, out)
+        table, cell_size = self._road[0], self._road[4]
+        bad = _team_masks(
+            vehicles, self.row_kinds, self._n_uav_actions, *self._geometry, table, cell_size, out
+        )
+        if bad >= 0:
+            _off_road(*vehicles.reshape(-1, vehicles.shape[-1])[bad, :2].tolist())
         return out
 
 
@@ -884,10 +974,104 @@ def _ugv_row(
 
 
 @jit
+def _road_cell(north: float, east: float, table: np.ndarray, cell_size: float) -> int:
+    """Flat index ``row * cols + col`` of the road cell at whose centre (north, east) m lies
+    (within a micrometre), or -1; ``table`` (rows, cols, A) is :meth:`RoadUGVDynamics.table`
+    (its stay column marks the road cells), ``cell_size`` the cell side (m)."""
+    n_rows, n_cols = table.shape[0], table.shape[1]
+    half_rows = (n_rows - 1) / 2.0
+    half_cols = (n_cols - 1) / 2.0
+    row = np.rint(north / cell_size + half_rows)
+    col = np.rint(east / cell_size + half_cols)
+    if not (0.0 <= row < n_rows and 0.0 <= col < n_cols):
+        return -1
+    r, c = int(row), int(col)
+    if (
+        abs(north - (r - half_rows) * cell_size) > 1e-6
+        or abs(east - (c - half_cols) * cell_size) > 1e-6
+        or not table[r, c, 0]
+    ):
+        return -1
+    return r * n_cols + c
+
+
+@jit
+def _road_cells(positions: np.ndarray, table: np.ndarray, cell_size: float, out: np.ndarray) -> None:
+    """:func:`_road_cell` of (M, 2) ``positions`` into ``out`` (M,) int64."""
+    for m in range(positions.shape[0]):
+        out[m] = _road_cell(positions[m, 0], positions[m, 1], table, cell_size)
+
+
+@jit
+def _road_row(
+    src: np.ndarray,
+    action: int,
+    table: np.ndarray,
+    offsets: np.ndarray,
+    headings: np.ndarray,
+    lengths: np.ndarray,
+    cell_size: float,
+    dt: float,
+    out: np.ndarray,
+) -> int:
+    """One road-graph UGV state (>= 4,) after the move ``action`` lasting ``dt`` s, into ``out``
+    (>= 4,).
+
+    ``table`` (rows, cols, A) bool is the legality of every move from every cell for ``dt``
+    (:meth:`RoadUGVDynamics.table`); ``offsets`` (A, 2) int64 (d_row, d_col), ``headings`` (A,)
+    rad and ``lengths`` (A,) m are the moves'; ``cell_size`` is the cell side (m). A legal move
+    goes to the neighbouring cell's centre at speed ``length / dt``; a stay, a masked move or a
+    state off the roads leaves the position and heading, with speed 0.
+
+    Returns:
+        0 (moved or stayed), :data:`_MASKED` or :data:`_OFF_ROAD` (``src`` is not at a road
+        cell centre).
+    """
+    out[0] = src[0]
+    out[1] = src[1]
+    out[2] = src[2]
+    out[3] = 0.0
+    flat = _road_cell(src[0], src[1], table, cell_size)
+    if flat < 0:
+        return _OFF_ROAD
+    if action == 0:
+        return 0
+    n_rows, n_cols = table.shape[0], table.shape[1]
+    row = flat // n_cols
+    col = flat - row * n_cols
+    if not table[row, col, action]:
+        return _MASKED
+    out[0] = (row + offsets[action, 0] - (n_rows - 1) / 2.0) * cell_size
+    out[1] = (col + offsets[action, 1] - (n_cols - 1) / 2.0) * cell_size
+    out[2] = headings[action]
+    out[3] = lengths[action] / dt
+    return 0
+
+
+@jit
+def _road_advance_batch(
+    states: np.ndarray,
+    actions: np.ndarray,
+    table: np.ndarray,
+    offsets: np.ndarray,
+    headings: np.ndarray,
+    lengths: np.ndarray,
+    cell_size: float,
+    dt: float,
+    out: np.ndarray,
+    codes: np.ndarray,
+) -> None:
+    """:func:`_road_row` of (M, 4) ``states`` under (M,) ``actions`` into ``out`` (M, 4), its
+    return values into ``codes`` (M,) int64."""
+    for m in range(states.shape[0]):
+        codes[m] = _road_row(states[m], actions[m], table, offsets, headings, lengths, cell_size, dt, out[m])
+
+
+@jit
 def _advance_team(
     vehicles: np.ndarray,
     actions: np.ndarray,
-    is_uav: np.ndarray,
+    kinds: np.ndarray,
     legal: np.ndarray,
     tan_roll: np.ndarray,
     roll_rad: np.ndarray,
@@ -895,26 +1079,49 @@ def _advance_team(
     directions: np.ndarray,
     headings: np.ndarray,
     speed: float,
+    table: np.ndarray,
+    offsets: np.ndarray,
+    road_headings: np.ndarray,
+    lengths: np.ndarray,
+    cell_size: float,
     dt: float,
     out: np.ndarray,
     blocked: np.ndarray,
-) -> None:
-    """:meth:`TeamKernel.advance` into ``out`` (B, N, 6) (zeros on entry) and ``blocked`` (B, N)."""
+) -> int:
+    """:meth:`TeamKernel.advance` into ``out`` (B, N, 6) (zeros on entry) and ``blocked`` (B, N);
+    returns ``b * N + i`` of the first road UGV row off the roads, else -1."""
     for b in range(vehicles.shape[0]):
         for i in range(vehicles.shape[1]):
-            if is_uav[i]:
+            kind = kinds[i]
+            if kind == UAV_ROW:
                 _uav_row(vehicles[b, i], actions[b, i], tan_roll, roll_rad, gravity, dt, out[b, i])
                 blocked[b, i] = False
-            else:
+            elif kind == FREE_UGV_ROW:
                 blocked[b, i] = _ugv_row(
                     vehicles[b, i], actions[b, i], legal[b, i], directions, headings, speed, dt, out[b, i]
                 )
+            else:
+                code = _road_row(
+                    vehicles[b, i],
+                    actions[b, i],
+                    table,
+                    offsets,
+                    road_headings,
+                    lengths,
+                    cell_size,
+                    dt,
+                    out[b, i],
+                )
+                if code == _OFF_ROAD:
+                    return b * vehicles.shape[1] + i
+                blocked[b, i] = code == _MASKED
+    return -1
 
 
 @jit
 def _team_masks(
     vehicles: np.ndarray,
-    is_uav: np.ndarray,
+    kinds: np.ndarray,
     n_uav_actions: int,
     moves: np.ndarray,
     half_north: float,
@@ -923,16 +1130,29 @@ def _team_masks(
     offsets: np.ndarray,
     bboxes: np.ndarray,
     clearance_m: float,
+    table: np.ndarray,
+    cell_size: float,
     out: np.ndarray,
-) -> None:
-    """:meth:`TeamKernel.masks` into ``out`` (B, N, A) (False on entry)."""
+) -> int:
+    """:meth:`TeamKernel.masks` into ``out`` (B, N, A) (False on entry); returns ``b * N + i`` of
+    the first road UGV row off the roads, else -1."""
     for b in range(vehicles.shape[0]):
         for i in range(vehicles.shape[1]):
-            if is_uav[i]:
+            kind = kinds[i]
+            if kind == UAV_ROW:
                 for a in range(n_uav_actions):
                     out[b, i, a] = True
                 continue
             px, py = vehicles[b, i, 0], vehicles[b, i, 1]
+            if kind == ROAD_UGV_ROW:
+                flat = _road_cell(px, py, table, cell_size)
+                if flat < 0:
+                    return b * vehicles.shape[1] + i
+                row = flat // table.shape[1]
+                col = flat - row * table.shape[1]
+                for a in range(table.shape[2]):
+                    out[b, i, a] = table[row, col, a]
+                continue
             for a in range(moves.shape[0]):
                 qx, qy = px + moves[a, 0], py + moves[a, 1]
                 if moves[a, 0] == 0.0 and moves[a, 1] == 0.0:
@@ -943,6 +1163,7 @@ def _team_masks(
                         and abs(qy) <= half_east
                         and _segment_clear(px, py, qx, qy, edges, offsets, bboxes, clearance_m)
                     )
+    return -1
 
 
 def make_dynamics(kind: Literal["uav", "ugv"], config: Config, city: City) -> Dynamics:

@@ -52,7 +52,14 @@ from tracking_env.parallel import over_worlds
 from tracking_env.roads import street_layout_city
 from tracking_env.sensors import KINDS, SensorModel
 from tracking_env.target import TargetMotion, TargetState, make_target
-from tracking_env.vehicles import Dynamics, TeamKernel, UAVDynamics, UGVDynamics, make_dynamics
+from tracking_env.vehicles import (
+    Dynamics,
+    RoadUGVDynamics,
+    TeamKernel,
+    UAVDynamics,
+    UGVDynamics,
+    make_dynamics,
+)
 
 #: Columns of a vehicle row in a batch: the UAV's 6 states (a UGV's 4 are padded with zeros).
 VEHICLE_WIDTH = 6
@@ -293,18 +300,12 @@ class World:
         # The (B * N,) kind codes of a batch of B worlds, per B seen.
         object.__setattr__(self, "_tiled_kinds", {})
         # One kernel call moves a team of the stock dynamics; other dynamics go kind by kind.
-        stock = {"uav": UAVDynamics, "ugv": UGVDynamics}
+        stock = {"uav": (UAVDynamics,), "ugv": (UGVDynamics, RoadUGVDynamics)}
         team = None
-        if all(type(self.dynamics[kind]) is stock[kind] for kind in set(self.kinds) if kind in stock) and set(
-            self.kinds
-        ) <= set(stock):
+        if set(self.kinds) <= set(stock) and all(type(self.dynamics[k]) in stock[k] for k in set(self.kinds)):
             uav = self.dynamics.get("uav") or make_dynamics("uav", self.config, self.city)
-            # A team without UGVs still hands the kernel a stock (free-space) UGV, never called.
-            ugv = self.dynamics.get("ugv") or make_dynamics(
-                "ugv", self.config.replace(ugv={"motion": "free"}), self.city
-            )
             is_uav = np.array([kind == "uav" for kind in self.kinds])
-            team = TeamKernel(uav, ugv, is_uav, self.config.dt_s)  # type: ignore[arg-type]
+            team = TeamKernel(uav, self.dynamics.get("ugv"), is_uav, self.config.dt_s)  # type: ignore[arg-type]
         object.__setattr__(self, "_team", team)
 
     @classmethod

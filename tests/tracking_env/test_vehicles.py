@@ -9,11 +9,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from shapely.geometry import Polygon, box
 
+import tracking_env
 from tracking_env.city import EXAMPLE_GEOJSON, Building, MapError, build_city, make_city
 from tracking_env.config import SCENARIOS, ConfigError, make_config, sweep_point
 from tracking_env.grid import Grid
 from tracking_env.roads import ROAD_OFFSETS
 from tracking_env.vehicles import (
+    ROAD_UGV_ROW,
+    UAV_ROW,
     UGV_DIRECTIONS,
     Dynamics,
     RoadUGVDynamics,
@@ -615,3 +618,115 @@ def test_a_map_without_road_cells_and_a_foreign_grid_are_refused() -> None:
         road_ugv(config, city)
     with pytest.raises(ValueError, match="differs from the road graph's grid"):
         road_ugv().sample_start(np.random.default_rng(0), city)
+
+
+# --- the road UGV in the fused team kernel ---------------------------------------------------
+
+
+def test_the_default_world_moves_its_road_ugv_in_the_fused_kernel(monkeypatch: pytest.MonkeyPatch) -> None:
+    world = World.from_config(CONFIG)
+    assert world._team is not None and world._team.row_kinds.tolist() == [UAV_ROW, ROAD_UGV_ROW]
+
+    def python_step(*args: object, **kwargs: object) -> None:
+        raise AssertionError("a per-world Python road step ran")
+
+    for name in ("advance", "advance_batch", "step", "legal_moves", "action_mask"):
+        monkeypatch.setattr(RoadUGVDynamics, name, python_step)
+    monkeypatch.setattr(World, "_advance_by_kind", python_step)
+    env = tracking_env.parallel_env()
+    observations, _ = env.reset(seed=3)
+    rng = np.random.default_rng(3)
+    start = env._state.vehicles[1].copy()
+    for _ in range(40):
+        actions = {a: int(rng.choice(np.flatnonzero(observations[a]["action_mask"]))) for a in env.agents}
+        observations, *_ = env.step(actions)
+    # The UGV moved, and stayed on road cell centres (5 m apart, the grid's cell side).
+    ugv_position = env._state.vehicles[1][:2]
+    assert not np.array_equal(ugv_position, start[:2])
+    assert hand_road_cells()[tuple(np.rint(ugv_position / 5.0 + 24.0).astype(int))]
+
+
+#: The heading (rad) after each UGV move, worked by hand: N 0, E pi/2, S pi, W -pi/2, then the
+#: diagonals NE, SE, SW, NW.
+HAND_HEADINGS = (
+    0.0,
+    0.0,
+    math.pi / 2,
+    math.pi,
+    -math.pi / 2,
+    math.pi / 4,
+    3 * math.pi / 4,
+    -3 * math.pi / 4,
+    -math.pi / 4,
+)
+
+
+def brute_force_road_move(
+    row: int, col: int, action: int, dt: float, connectivity: int
+) -> tuple[bool, tuple]:
+    """(legal, (north, east, heading, speed) after the move) of a road UGV at the centre of road
+    cell (row, col) of the paper's map heading 0.3 rad, from the hand-worked road cells and one
+    shapely clearance test of the straight segment between the two cell centres."""
+    road = hand_road_cells()
+    north, east = (row - 24) * 5.0, (col - 24) * 5.0
+    if action == 0:
+        return True, (north, east, 0.3, 0.0)
+    dr, dc = ROAD_OFFSETS[action].tolist()
+    length = 5.0 * math.hypot(dr, dc)
+    legal = (
+        action <= connectivity
+        and 0 <= row + dr < 49
+        and 0 <= col + dc < 49
+        and road[row + dr, col + dc]
+        and length <= CONFIG.ugv.speed_mps * dt
+        and CITY.segment_free((north, east), (north + 5.0 * dr, east + 5.0 * dc), CONFIG.ugv.clearance_m)
+    )
+    if not legal:
+        return False, (north, east, 0.3, 0.0)
+    return True, (north + 5.0 * dr, east + 5.0 * dc, HAND_HEADINGS[action], length / dt)
+
+
+@pytest.mark.parametrize(("connectivity", "dt_s"), [(4, 2.0), (8, 2.0), (8, 1.5)])
+def test_the_road_row_function_agrees_with_a_brute_force_move(connectivity: int, dt_s: float) -> None:
+    config = make_config("fig6", dt_s=dt_s, ugv={"connectivity": connectivity})
+    world = World.from_config(config)
+    dyn = world.dynamics["ugv"]
+    team = world._team
+    assert isinstance(dyn, RoadUGVDynamics) and team is not None
+    rng = np.random.default_rng(connectivity)
+    cells = np.argwhere(hand_road_cells())[rng.integers(0, 1309, size=400)]
+    n_actions = 1 + connectivity
+    actions = rng.integers(0, n_actions, size=len(cells))
+    states = np.array([((r - 24) * 5.0, (c - 24) * 5.0, 0.3, 1.0) for r, c in cells.tolist()])
+    # The fused kernel: world b holds a UAV and the road UGV at states[b].
+    vehicles = np.zeros((len(cells), 2, 6))
+    vehicles[:, 0] = make_dynamics("uav", config, CITY).make_state(0.0, 0.0)
+    vehicles[:, 1, :4] = states
+    team_actions = np.stack([np.zeros(len(cells), dtype=np.int64), actions], axis=1)
+    masks = team.masks(vehicles)
+    moved, blocked = team.advance(vehicles, team_actions, masks)
+    batch_moved = dyn.step(states, actions, dt_s)
+    n_blocked = n_moved = 0
+    for k, ((row, col), action) in enumerate(zip(cells.tolist(), actions.tolist(), strict=True)):
+        legal, expected = brute_force_road_move(row, col, action, dt_s, connectivity)
+        reference_mask = [brute_force_road_move(row, col, a, dt_s, connectivity)[0] for a in range(n_actions)]
+        assert masks[k, 1].tolist() == reference_mask
+        assert masks[k, 0].tolist() == [True] * 5 + [False] * (n_actions - 5)
+        for got, masked in ((moved[k, 1, :4], bool(blocked[k, 1])), dyn.advance(states[k], action, dt_s)):
+            assert masked == (not legal)
+            assert got[:2].tolist() == list(expected[:2])
+            assert got[2] == pytest.approx(expected[2], abs=1e-12)
+            assert got[3] == pytest.approx(expected[3], rel=1e-12)
+        np.testing.assert_array_equal(batch_moved[k], dyn.advance(states[k], action, dt_s)[0])
+        n_blocked += not legal
+        n_moved += legal and action != 0
+    assert n_blocked > 20 and n_moved > 100
+    # A road UGV off the road cell centres is refused by every path, naming the position.
+    vehicles[3, 1, :2] = (20.0, 20.0)
+    for call in (
+        lambda: team.masks(vehicles),
+        lambda: team.advance(vehicles, team_actions, masks),
+        lambda: dyn.step(vehicles[:, 1, :4], actions, dt_s),
+    ):
+        with pytest.raises(ValueError, match=r"must be at a road cell centre, got \(north 20.0, east 20.0\)"):
+            call()
