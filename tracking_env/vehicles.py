@@ -898,6 +898,37 @@ class TeamKernel:
             _off_road(*vehicles.reshape(-1, vehicles.shape[-1])[bad, :2].tolist())
         return out, blocked
 
+    def step(
+        self, vehicles: np.ndarray, actions: np.ndarray, legal: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """:meth:`advance` and the :meth:`masks` at the moved vehicles, in one numba call: (B, N, 6)
+        moved vehicles, (B, N) blocked flags and (B, N, A) legal actions at the new poses.
+
+        Raises:
+            ValueError: a road UGV row not at a road cell centre.
+        """
+        out = np.zeros_like(vehicles)
+        blocked = np.empty(actions.shape, dtype=np.bool_)
+        masks = np.zeros((*vehicles.shape[:2], self.n_actions), dtype=np.bool_)
+        bad = _step_team(
+            vehicles,
+            actions,
+            self.row_kinds,
+            legal,
+            self._n_uav_actions,
+            *self._uav,
+            *self._free,
+            *self._geometry,
+            *self._road,
+            self.dt,
+            out,
+            blocked,
+            masks,
+        )
+        if bad >= 0:
+            _off_road(*vehicles.reshape(-1, vehicles.shape[-1])[bad, :2].tolist())
+        return out, blocked, masks
+
     def masks(self, vehicles: np.ndarray) -> np.ndarray:
         """(B, N, A) bool legal actions at (B, N, 6) ``vehicles``.
 
@@ -1116,6 +1147,78 @@ def _advance_team(
                     return b * vehicles.shape[1] + i
                 blocked[b, i] = code == _MASKED
     return -1
+
+
+@jit
+def _step_team(
+    vehicles: np.ndarray,
+    actions: np.ndarray,
+    kinds: np.ndarray,
+    legal: np.ndarray,
+    n_uav_actions: int,
+    tan_roll: np.ndarray,
+    roll_rad: np.ndarray,
+    gravity: float,
+    directions: np.ndarray,
+    headings: np.ndarray,
+    speed: float,
+    moves: np.ndarray,
+    half_north: float,
+    half_east: float,
+    edges: np.ndarray,
+    offsets: np.ndarray,
+    bboxes: np.ndarray,
+    clearance_m: float,
+    table: np.ndarray,
+    road_offsets: np.ndarray,
+    road_headings: np.ndarray,
+    lengths: np.ndarray,
+    cell_size: float,
+    dt: float,
+    out: np.ndarray,
+    blocked: np.ndarray,
+    masks: np.ndarray,
+) -> int:
+    """:meth:`TeamKernel.step`: :func:`_advance_team` into ``out`` and ``blocked``, then
+    :func:`_team_masks` of ``out`` into ``masks`` (zeros and False on entry); returns
+    ``b * N + i`` of the first road UGV row off the roads, else -1."""
+    bad = _advance_team(
+        vehicles,
+        actions,
+        kinds,
+        legal,
+        tan_roll,
+        roll_rad,
+        gravity,
+        directions,
+        headings,
+        speed,
+        table,
+        road_offsets,
+        road_headings,
+        lengths,
+        cell_size,
+        dt,
+        out,
+        blocked,
+    )
+    if bad >= 0:
+        return bad
+    return _team_masks(
+        out,
+        kinds,
+        n_uav_actions,
+        moves,
+        half_north,
+        half_east,
+        edges,
+        offsets,
+        bboxes,
+        clearance_m,
+        table,
+        cell_size,
+        masks,
+    )
 
 
 @jit

@@ -447,9 +447,10 @@ class World:
         if not checked:
             actions = self.check_actions(actions, size)
         dt = self.config.dt_s
+        masks = None
         if self._team is not None:
             known = self._team.masks(batch.vehicles) if legal is None else legal
-            vehicles, blocked = self._team.advance(batch.vehicles, actions, known)
+            vehicles, blocked, masks = self._team.step(batch.vehicles, actions, known)
         else:
             vehicles, blocked = self._advance_by_kind(batch.vehicles, actions, legal)
         positions = np.ascontiguousarray(vehicles[:, :, :2])
@@ -466,7 +467,7 @@ class World:
             belief=batch.belief,
             first_detection_step=batch.first_detection_step,
         )
-        return self._sense(moved_batch, streams, blocked, predict=True)
+        return self._sense(moved_batch, streams, blocked, predict=True, positions=positions, masks=masks)
 
     def _advance_by_kind(
         self, vehicles: np.ndarray, actions: np.ndarray, legal: np.ndarray | None
@@ -599,10 +600,18 @@ class World:
         return masks
 
     def _sense(
-        self, batch: Batch, streams: Sequence[Streams], blocked: np.ndarray, predict: bool
+        self,
+        batch: Batch,
+        streams: Sequence[Streams],
+        blocked: np.ndarray,
+        predict: bool,
+        positions: np.ndarray | None = None,
+        masks: np.ndarray | None = None,
     ) -> tuple[Batch, BatchEvents]:
         """Sense the target from every vehicle of every world of ``batch`` and update its belief,
-        predicted first when ``predict`` (a step; not at reset).
+        predicted first when ``predict`` (a step; not at reset). ``positions`` (B, N, 2)
+        C-contiguous and ``masks`` (B, N, A) are the vehicles' positions and legal actions when
+        the caller has them already.
 
         The detections depend only on the poses and the target, so they are drawn first (in
         vehicle order, from each world's own sensing stream); the prediction, the update and the
@@ -612,22 +621,24 @@ class World:
         size, n = batch.vehicles.shape[:2]
         grid = self.city.grid
         cell = grid.cell_size_m
-        positions = np.ascontiguousarray(batch.vehicles[:, :, :2])
-        target_rows = np.floor(batch.target_position[:, 0] / cell + grid.rows / 2.0).astype(np.int64)
-        target_cols = np.floor(batch.target_position[:, 1] / cell + grid.cols / 2.0).astype(np.int64)
+        if positions is None:
+            positions = np.ascontiguousarray(batch.vehicles[:, :, :2])
         kinds = self._tiled_kinds.get(size)
         if kinds is None:
             kinds = self._tiled_kinds[size] = np.tile(self._kind_codes, size)
         corners, windows = self.sensors.pd_windows(kinds, positions.reshape(-1, 2))
         corners = corners.reshape(size, n, 2)
         windows = windows.reshape(size, n, *windows.shape[1:])
+        target_rows = np.empty(size, dtype=np.int64)
+        target_cols = np.empty(size, dtype=np.int64)
         pd_maps = np.empty((size, n, *grid.shape))
         miss = np.empty((size, *grid.shape))
         p_detect = np.empty((size, n))
         over_worlds(
             _detection_maps_batch,
             size,
-            *(corners, self._window_sizes, windows, target_rows, target_cols, pd_maps, miss, p_detect),
+            *(corners, self._window_sizes, windows, batch.target_position, cell, target_rows, target_cols),
+            *(pd_maps, miss, p_detect),
         )
         reports, likelihood, detected = self._draw(
             streams, p_detect, target_rows, target_cols, pd_maps, corners, windows, miss
@@ -664,7 +675,7 @@ class World:
             joint_pd=joint_pd,
             blocked=blocked,
             recovered=recovered,
-            action_masks=self.legal_moves(batch.vehicles),
+            action_masks=self.legal_moves(batch.vehicles) if masks is None else masks,
         )
         next_batch = Batch(
             step=batch.step,
@@ -853,6 +864,8 @@ def _detection_maps_batch(
     corners: np.ndarray,
     sizes: np.ndarray,
     windows: np.ndarray,
+    target_position: np.ndarray,
+    cell_m: float,
     target_rows: np.ndarray,
     target_cols: np.ndarray,
     pd_maps: np.ndarray,
@@ -862,9 +875,13 @@ def _detection_maps_batch(
     hi: int,
 ) -> None:
     """:func:`_detection_maps` of the worlds ``lo .. hi - 1``: corners (B, N, 2), windows
-    (B, N, S, S), target cells (B,), outputs pd_maps (B, N, rows, cols), miss (B, rows, cols),
-    p_detect (B, N)."""
+    (B, N, S, S), target positions (B, 2) (north, east) m on a grid of ``cell_m`` m cells;
+    outputs the target cells target_rows and target_cols (B,) (as :meth:`World.target_cell`),
+    pd_maps (B, N, rows, cols), miss (B, rows, cols), p_detect (B, N)."""
+    rows, cols = pd_maps.shape[2], pd_maps.shape[3]
     for b in range(lo, hi):
+        target_rows[b] = math.floor(target_position[b, 0] / cell_m + rows / 2.0)
+        target_cols[b] = math.floor(target_position[b, 1] / cell_m + cols / 2.0)
         _detection_maps(
             corners[b], sizes, windows[b], target_rows[b], target_cols[b], pd_maps[b], miss[b], p_detect[b]
         )

@@ -721,11 +721,17 @@ def test_the_road_row_function_agrees_with_a_brute_force_move(connectivity: int,
         n_blocked += not legal
         n_moved += legal and action != 0
     assert n_blocked > 20 and n_moved > 100
+    # The step kernel of the world moves as advance and finds the masks at the new poses.
+    stepped, stepped_blocked, next_masks = team.step(vehicles, team_actions, masks)
+    np.testing.assert_array_equal(stepped, moved)
+    np.testing.assert_array_equal(stepped_blocked, blocked)
+    np.testing.assert_array_equal(next_masks, team.masks(moved))
     # A road UGV off the road cell centres is refused by every path, naming the position.
     vehicles[3, 1, :2] = (20.0, 20.0)
     for call in (
         lambda: team.masks(vehicles),
         lambda: team.advance(vehicles, team_actions, masks),
+        lambda: team.step(vehicles, team_actions, masks),
         lambda: dyn.step(vehicles[:, 1, :4], actions, dt_s),
     ):
         with pytest.raises(ValueError, match=r"must be at a road cell centre, got \(north 20.0, east 20.0\)"):
