@@ -8,6 +8,10 @@ forward through a look-ahead tree without knowing which it holds. A state is a f
 array whose columns :attr:`~Dynamics.STATE_FIELDS` names; every method takes one
 state ``(S,)`` or a batch ``(B, S)`` and works on the batch with numpy in one call.
 
+The environment moves a team of these stock dynamics with :class:`TeamKernel`, one numba call
+per step for every vehicle of every world; each vehicle type's move is one row function
+(:func:`_uav_row`, :func:`_ugv_row`, :func:`_road_row`) that its own ``advance`` runs too.
+
 Frame and units: north and east in metres with the origin at the grid centre, altitude in
 metres, speeds in m/s, angles in radians. A heading is measured from north, clockwise
 positive (east is ``pi/2``), and is kept in ``(-pi, pi]``.
@@ -456,7 +460,8 @@ class RoadUGVDynamics:
     :meth:`make_state` snaps a pose to the nearest road cell centre (:meth:`RoadGraph.snap`:
     among the cell holding the point and its neighbours; a tie goes to the cell holding the
     point). States passed to :meth:`step`, :meth:`advance` and :meth:`action_mask` must lie at
-    a road cell centre (within a micrometre).
+    a road cell centre (within a micrometre). The move is the row function :func:`_road_row`
+    of the fused :class:`TeamKernel`; :meth:`advance` and :meth:`step` call it.
 
     Raises:
         ConfigError: ``speed_mps * dt_s`` is shorter than a cell side: the vehicle could never

@@ -26,9 +26,10 @@ Vehicle states keep (north, east) in their first two columns (see
 batch they share one ``(B, N, 6)`` array: a UAV row is its 6 states, a UGV row its 4 states
 padded with zeros.
 
-What runs in numba over the whole batch: the UAV moves and the UGV move masks, the P_D
-windows, the detection maps, the filter's prediction and update (in chunks of worlds on
-threads, :mod:`tracking_env.parallel`),
+What runs in numba over the whole batch: every vehicle's move and its next action mask (UAVs,
+free-space or road-graph UGVs: one call of :class:`~tracking_env.vehicles.TeamKernel`), the
+P_D windows, the target cells and detection maps, the filter's prediction and update (in
+chunks of worlds on threads, :mod:`tracking_env.parallel`),
 the team's detection terms and, in :mod:`tracking_env.observations`, every agent's
 observation. What runs per world in Python: the target's motion (its models walk street
 graphs), the detection draws where a P_D is positive and the likelihood of a hit.

@@ -736,3 +736,14 @@ def test_the_road_row_function_agrees_with_a_brute_force_move(connectivity: int,
     ):
         with pytest.raises(ValueError, match=r"must be at a road cell centre, got \(north 20.0, east 20.0\)"):
             call()
+
+
+@pytest.mark.parametrize(("n_uav", "n_ugv", "width"), [(2, 0, 5), (0, 2, 9), (1, 1, 9)])
+def test_the_team_kernels_masks_are_as_wide_as_the_teams_largest_action_count(
+    n_uav: int, n_ugv: int, width: int
+) -> None:
+    # 5 roll angles and, with connectivity 8, 9 UGV moves: a team without UGVs has 5 actions.
+    world = World.from_config(make_config("fig6", n_uav=n_uav, n_ugv=n_ugv, ugv={"connectivity": 8}))
+    _, events = world.reset_batch([Streams.from_seed(0)])
+    assert world._team is not None and events.action_masks.shape == (1, n_uav + n_ugv, width)
+    assert events.action_masks[0, :n_uav].sum(axis=1).tolist() == [5] * n_uav
