@@ -638,8 +638,16 @@ class World:
         over_worlds(
             _detection_maps_batch,
             size,
-            *(corners, self._window_sizes, windows, batch.target_position, cell, target_rows, target_cols),
-            *(pd_maps, miss, p_detect),
+            corners,
+            self._window_sizes,
+            windows,
+            batch.target_position,
+            cell,
+            target_rows,
+            target_cols,
+            pd_maps,
+            miss,
+            p_detect,
         )
         reports, likelihood, detected = self._draw(
             streams, p_detect, target_rows, target_cols, pd_maps, corners, windows, miss
