@@ -234,6 +234,24 @@ def _fill_vectors(
 
 
 @jit
+def _peak(values: np.ndarray) -> float:
+    """The largest of (M,) float64 ``values`` >= 0 (M >= 1), as ``values.max()``.
+
+    Non-negative doubles (and a NaN with its sign bit clear, which numpy's ``max`` returns) are
+    ordered as their bit patterns read as int64, and an integer maximum is a loop the compiler
+    vectorizes, where the float one (NaN-aware) stays scalar, about 10x slower.
+    """
+    bits = values.view(np.int64)
+    top = bits[0]
+    for k in range(1, bits.size):
+        value = bits[k]
+        top = value if value > top else top
+    peak = np.empty(1, dtype=np.int64)
+    peak[0] = top
+    return peak.view(np.float64)[0]
+
+
+@jit
 def _fill_world_maps(
     maps: np.ndarray,
     belief: np.ndarray,
@@ -250,11 +268,14 @@ def _fill_world_maps(
     pd = pd_maps.reshape(n, n_cells)
     b = belief.reshape(belief.shape[0], n_cells)
     h = heights.ravel()
-    marginal = np.zeros(n_cells)
-    for d in range(b.shape[0]):
-        for k in range(n_cells):
-            marginal[k] += b[d, k]
-    peak = marginal.max()
+    # Each cell's directions summed in order in a register, then the peak of the marginal.
+    marginal = np.empty(n_cells)
+    for k in range(n_cells):
+        total = 0.0
+        for d in range(b.shape[0]):
+            total += b[d, k]
+        marginal[k] = total
+    peak = _peak(marginal)
     scale = 1.0 / peak if peak > 0.0 else 0.0
     # Π_{j != i} (1 - P_D,j) as (products of the vehicles before i) x (those after i).
     before = np.empty((n, n_cells))
