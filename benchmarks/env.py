@@ -141,6 +141,11 @@ def main(steps: int = 2000, repeats: int = 5) -> None:
     cases: list[Case] = [
         ("urban_tracking_v0 default (fig6: 1 UAV + 1 UGV)", tracking_env.parallel_env, False),
         (
+            "urban_tracking_v0 default with ugv.motion='free'",
+            lambda: tracking_env.parallel_env(ugv={"motion": "free"}),
+            False,
+        ),
+        (
             "urban_tracking_v0 default, rgb_array every step",
             lambda: tracking_env.parallel_env(render_mode="rgb_array"),
             True,
