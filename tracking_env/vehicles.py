@@ -874,6 +874,15 @@ class TeamKernel:
                 np.zeros(1),
                 1.0,
             )
+        # The constant arguments of :func:`_step_team`, in its order.
+        self._step_args = (
+            self._n_uav_actions,
+            *self._uav,
+            *self._free,
+            *self._geometry,
+            *self._road,
+            self.dt,
+        )
 
     def advance(
         self, vehicles: np.ndarray, actions: np.ndarray, legal: np.ndarray
@@ -915,21 +924,7 @@ class TeamKernel:
         out = np.zeros_like(vehicles)
         blocked = np.empty(actions.shape, dtype=np.bool_)
         masks = np.zeros((*vehicles.shape[:2], self.n_actions), dtype=np.bool_)
-        bad = _step_team(
-            vehicles,
-            actions,
-            self.row_kinds,
-            legal,
-            self._n_uav_actions,
-            *self._uav,
-            *self._free,
-            *self._geometry,
-            *self._road,
-            self.dt,
-            out,
-            blocked,
-            masks,
-        )
+        bad = _step_team(vehicles, actions, self.row_kinds, legal, *self._step_args, out, blocked, masks)
         if bad >= 0:
             _off_road(*vehicles.reshape(-1, vehicles.shape[-1])[bad, :2].tolist())
         return out, blocked, masks
