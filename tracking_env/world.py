@@ -26,9 +26,10 @@ Vehicle states keep (north, east) in their first two columns (see
 batch they share one ``(B, N, 6)`` array: a UAV row is its 6 states, a UGV row its 4 states
 padded with zeros.
 
-What runs in numba over the whole batch: the UAV moves and the UGV move masks, the P_D
-windows, the detection maps, the filter's prediction and update (in chunks of worlds on
-threads, :mod:`tracking_env.parallel`),
+What runs in numba over the whole batch: every vehicle's move and its next action mask (UAVs,
+free-space or road-graph UGVs: one call of :class:`~tracking_env.vehicles.TeamKernel`), the
+P_D windows, the target cells and detection maps, the filter's prediction and update (in
+chunks of worlds on threads, :mod:`tracking_env.parallel`),
 the team's detection terms and, in :mod:`tracking_env.observations`, every agent's
 observation. What runs per world in Python: the target's motion (its models walk street
 graphs), the detection draws where a P_D is positive and the likelihood of a hit.
@@ -52,7 +53,14 @@ from tracking_env.parallel import over_worlds
 from tracking_env.roads import street_layout_city
 from tracking_env.sensors import KINDS, SensorModel
 from tracking_env.target import TargetMotion, TargetState, make_target
-from tracking_env.vehicles import Dynamics, TeamKernel, UAVDynamics, UGVDynamics, make_dynamics
+from tracking_env.vehicles import (
+    Dynamics,
+    RoadUGVDynamics,
+    TeamKernel,
+    UAVDynamics,
+    UGVDynamics,
+    make_dynamics,
+)
 
 #: Columns of a vehicle row in a batch: the UAV's 6 states (a UGV's 4 are padded with zeros).
 VEHICLE_WIDTH = 6
@@ -293,18 +301,12 @@ class World:
         # The (B * N,) kind codes of a batch of B worlds, per B seen.
         object.__setattr__(self, "_tiled_kinds", {})
         # One kernel call moves a team of the stock dynamics; other dynamics go kind by kind.
-        stock = {"uav": UAVDynamics, "ugv": UGVDynamics}
+        stock = {"uav": (UAVDynamics,), "ugv": (UGVDynamics, RoadUGVDynamics)}
         team = None
-        if all(type(self.dynamics[kind]) is stock[kind] for kind in set(self.kinds) if kind in stock) and set(
-            self.kinds
-        ) <= set(stock):
+        if set(self.kinds) <= set(stock) and all(type(self.dynamics[k]) in stock[k] for k in set(self.kinds)):
             uav = self.dynamics.get("uav") or make_dynamics("uav", self.config, self.city)
-            # A team without UGVs still hands the kernel a stock (free-space) UGV, never called.
-            ugv = self.dynamics.get("ugv") or make_dynamics(
-                "ugv", self.config.replace(ugv={"motion": "free"}), self.city
-            )
             is_uav = np.array([kind == "uav" for kind in self.kinds])
-            team = TeamKernel(uav, ugv, is_uav, self.config.dt_s)  # type: ignore[arg-type]
+            team = TeamKernel(uav, self.dynamics.get("ugv"), is_uav, self.config.dt_s)  # type: ignore[arg-type]
         object.__setattr__(self, "_team", team)
 
     @classmethod
@@ -446,9 +448,10 @@ class World:
         if not checked:
             actions = self.check_actions(actions, size)
         dt = self.config.dt_s
+        masks = None
         if self._team is not None:
             known = self._team.masks(batch.vehicles) if legal is None else legal
-            vehicles, blocked = self._team.advance(batch.vehicles, actions, known)
+            vehicles, blocked, masks = self._team.step(batch.vehicles, actions, known)
         else:
             vehicles, blocked = self._advance_by_kind(batch.vehicles, actions, legal)
         positions = np.ascontiguousarray(vehicles[:, :, :2])
@@ -465,7 +468,7 @@ class World:
             belief=batch.belief,
             first_detection_step=batch.first_detection_step,
         )
-        return self._sense(moved_batch, streams, blocked, predict=True)
+        return self._sense(moved_batch, streams, blocked, predict=True, positions=positions, masks=masks)
 
     def _advance_by_kind(
         self, vehicles: np.ndarray, actions: np.ndarray, legal: np.ndarray | None
@@ -598,10 +601,18 @@ class World:
         return masks
 
     def _sense(
-        self, batch: Batch, streams: Sequence[Streams], blocked: np.ndarray, predict: bool
+        self,
+        batch: Batch,
+        streams: Sequence[Streams],
+        blocked: np.ndarray,
+        predict: bool,
+        positions: np.ndarray | None = None,
+        masks: np.ndarray | None = None,
     ) -> tuple[Batch, BatchEvents]:
         """Sense the target from every vehicle of every world of ``batch`` and update its belief,
-        predicted first when ``predict`` (a step; not at reset).
+        predicted first when ``predict`` (a step; not at reset). ``positions`` (B, N, 2)
+        C-contiguous and ``masks`` (B, N, A) are the vehicles' positions and legal actions when
+        the caller has them already.
 
         The detections depend only on the poses and the target, so they are drawn first (in
         vehicle order, from each world's own sensing stream); the prediction, the update and the
@@ -611,22 +622,32 @@ class World:
         size, n = batch.vehicles.shape[:2]
         grid = self.city.grid
         cell = grid.cell_size_m
-        positions = np.ascontiguousarray(batch.vehicles[:, :, :2])
-        target_rows = np.floor(batch.target_position[:, 0] / cell + grid.rows / 2.0).astype(np.int64)
-        target_cols = np.floor(batch.target_position[:, 1] / cell + grid.cols / 2.0).astype(np.int64)
+        if positions is None:
+            positions = np.ascontiguousarray(batch.vehicles[:, :, :2])
         kinds = self._tiled_kinds.get(size)
         if kinds is None:
             kinds = self._tiled_kinds[size] = np.tile(self._kind_codes, size)
         corners, windows = self.sensors.pd_windows(kinds, positions.reshape(-1, 2))
         corners = corners.reshape(size, n, 2)
         windows = windows.reshape(size, n, *windows.shape[1:])
+        target_rows = np.empty(size, dtype=np.int64)
+        target_cols = np.empty(size, dtype=np.int64)
         pd_maps = np.empty((size, n, *grid.shape))
         miss = np.empty((size, *grid.shape))
         p_detect = np.empty((size, n))
         over_worlds(
             _detection_maps_batch,
             size,
-            *(corners, self._window_sizes, windows, target_rows, target_cols, pd_maps, miss, p_detect),
+            corners,
+            self._window_sizes,
+            windows,
+            batch.target_position,
+            cell,
+            target_rows,
+            target_cols,
+            pd_maps,
+            miss,
+            p_detect,
         )
         reports, likelihood, detected = self._draw(
             streams, p_detect, target_rows, target_cols, pd_maps, corners, windows, miss
@@ -663,7 +684,7 @@ class World:
             joint_pd=joint_pd,
             blocked=blocked,
             recovered=recovered,
-            action_masks=self.legal_moves(batch.vehicles),
+            action_masks=self.legal_moves(batch.vehicles) if masks is None else masks,
         )
         next_batch = Batch(
             step=batch.step,
@@ -852,6 +873,8 @@ def _detection_maps_batch(
     corners: np.ndarray,
     sizes: np.ndarray,
     windows: np.ndarray,
+    target_position: np.ndarray,
+    cell_m: float,
     target_rows: np.ndarray,
     target_cols: np.ndarray,
     pd_maps: np.ndarray,
@@ -861,9 +884,13 @@ def _detection_maps_batch(
     hi: int,
 ) -> None:
     """:func:`_detection_maps` of the worlds ``lo .. hi - 1``: corners (B, N, 2), windows
-    (B, N, S, S), target cells (B,), outputs pd_maps (B, N, rows, cols), miss (B, rows, cols),
-    p_detect (B, N)."""
+    (B, N, S, S), target positions (B, 2) (north, east) m on a grid of ``cell_m`` m cells;
+    outputs the target cells target_rows and target_cols (B,) (as :meth:`World.target_cell`),
+    pd_maps (B, N, rows, cols), miss (B, rows, cols), p_detect (B, N)."""
+    rows, cols = pd_maps.shape[2], pd_maps.shape[3]
     for b in range(lo, hi):
+        target_rows[b] = math.floor(target_position[b, 0] / cell_m + rows / 2.0)
+        target_cols[b] = math.floor(target_position[b, 1] / cell_m + cols / 2.0)
         _detection_maps(
             corners[b], sizes, windows[b], target_rows[b], target_cols[b], pd_maps[b], miss[b], p_detect[b]
         )
