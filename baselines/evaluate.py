@@ -79,10 +79,11 @@ def run_episode(env: UrbanTrackingEnv, policy: Policy, seed: int) -> EpisodeReco
         observations, _, _, _, infos = env.step(policy.act(observations))
         info = next(iter(infos.values()))
         observed.append(info["observed"])
-        detected.append(any(info["detected"].values()))
+        detected.append(bool(info["detected"].any()))
         joint.append(info["joint_pd"])
-        vehicle.append([info["expected_pd"][a] for a in agents])
-        first = info["first_detection_s"]
+        vehicle.append(info["expected_pd"].tolist())
+        # +inf until the first detection.
+        first = info["first_detection_s"] if math.isfinite(info["first_detection_s"]) else None
     return EpisodeRecord(
         dt_s=env.config.dt_s,
         observed=np.array(observed, dtype=bool),

@@ -225,8 +225,8 @@ def trace_run(config: Config, seed: int, scenario: str = "", horizon: int = 3) -
                 [np.asarray(v[:2], dtype=np.float64) for v in state.vehicles],
                 np.asarray(info["target_position"], dtype=np.float64),
                 env.world.belief.marginal(state.belief),
-                [bool(info["detected"][a]) for a in agents],
-                [float(info["expected_pd"][a]) for a in agents],
+                info["detected"].tolist(),
+                info["expected_pd"].tolist(),
                 float(info["joint_pd"]),
             )
         )
@@ -257,7 +257,7 @@ def trace_run(config: Config, seed: int, scenario: str = "", horizon: int = 3) -
         joint_pd=np.array(columns[5]),
         vehicle_j=np.array(vehicle_j).reshape(len(team_j), len(agents)),
         team_j=np.array(team_j),
-        first_detection_s=None if first is None else float(first),
+        first_detection_s=float(first) if math.isfinite(first) else None,
         horizon=horizon,
     )
     world = env.world

@@ -18,6 +18,7 @@ from pettingzoo import ParallelEnv
 
 from tracking_env.config import Config, make_config, short_repr
 from tracking_env.observations import MAP_CHANNELS, POSITION_CLIP, VECTOR_FIELDS, ObservationBuilder
+from tracking_env.spaces import ObservationFormat
 from tracking_env.world import (
     Batch,
     BatchEvents,
@@ -89,6 +90,12 @@ class UrbanTrackingEnv(ParallelEnv):
     the roll-angle set or the UGV connectivity makes the counts differ, the spaces differ only
     in the mask's length.
 
+    ``observation="flat"`` gives each agent one float32 ``Box`` instead (the ``Dict`` through
+    ``gymnasium.spaces.flatten``: mask, map, vector), ``observation="image"`` the same ``Dict``
+    with ``map`` as a uint8 image Box(0, 255, (8, 49, 49)), round(255 · map), which
+    stable-baselines3 reads with its CNN (see :mod:`tracking_env.spaces`); the ``Dict`` space
+    stays in ``env.dict_observation_spaces[agent]``.
+
     ``state()``: Box(-4, 4, (2 + 6 N + 49·49,), float32): the true target's normalized position,
     every vehicle's (north, east, cos, sin, speed, roll) normalized, and the belief.
 
@@ -119,19 +126,41 @@ class UrbanTrackingEnv(ParallelEnv):
 
     ## Infos
 
-    Per agent, each step: ``time_s``, ``target_position`` (north, east m; the truth, for metrics
-    only), ``observed`` (some camera has the target in its footprint with a clear line of sight),
-    ``observed_by``, ``detected``, ``p_detect`` (P_D at the true target) and ``expected_pd`` (own
-    P_D under the belief, Eq. 5) as dicts over agents, ``joint_pd``,
-    ``first_detection_s`` (None before it), ``blocked`` (own masked move), ``belief_recovered``.
+    Per live agent, each reset and step, plain numbers and numpy arrays only (no ``None``, no
+    nested dicts), so RL libraries can stack them. Per-vehicle arrays are (N,) in
+    ``possible_agents`` order, the same values in every agent's info (each agent gets its own
+    arrays):
+
+    | key | type, shape | meaning |
+    | --- | --- | --- |
+    | ``time_s`` | float | elapsed time (s) |
+    | ``target_position`` | float64 (2,) | the true target's (north, east) m; for metrics only |
+    | ``observed`` | bool | some camera has the target in its footprint with a clear line of sight |
+    | ``observed_by`` | bool (N,) | each vehicle's camera observes the target |
+    | ``detected`` | bool (N,) | each vehicle drew a detection this step |
+    | ``p_detect`` | float64 (N,) | each vehicle's P_D at the true target |
+    | ``expected_pd`` | float64 (N,) | each vehicle's P_D under the belief (Eq. 5) |
+    | ``joint_pd`` | float | the team's joint P_D under the belief (the default reward) |
+    | ``first_detection_s`` | float | time of the first detection the filter used (s), ``math.inf`` before it |
+    | ``belief_recovered`` | bool | the belief fell back to its prediction (a contradictory likelihood) |
+    | ``blocked`` | bool | this agent's own move was masked and it stayed in place |
+    | ``action_mask`` | int8 (A,) | this agent's legal actions, as in its observation |
+
+    ``first_detection_s`` is +inf, not NaN, until the first detection (a time-to-event that has
+    not happened yet), because PettingZoo's ``seed_test`` and ``parallel_seed_test`` compare
+    infos with Gymnasium's ``data_equivalence``, where NaN != NaN; test it with
+    ``math.isfinite``.
 
     ## Arguments
 
-    ``parallel_env(scenario="fig6", config=None, render_mode=None, max_cycles=None, **overrides)``:
+    ``parallel_env(scenario="fig6", config=None, render_mode=None, max_cycles=None,
+    observation="dict", **overrides)``:
     ``scenario`` names a preset of :data:`tracking_env.config.SCENARIOS` (fig6, fig9, fig10, fig12,
     fig13, fig14) or None for the plain defaults; ``config`` a :class:`~tracking_env.config.Config`
     (or its dict) used instead; ``overrides`` any config field, root (``n_uav=2``) or section
-    (``target={"motion": "evasive"}``); ``render_mode`` None, "rgb_array" or "human".
+    (``target={"motion": "evasive"}``); ``render_mode`` None, "rgb_array" or "human" (``render()``
+    also takes it positionally, as ``render(env.render_mode)``); ``observation`` "dict", "flat" or
+    "image" (see Observation space).
 
     ## Usage
 
@@ -143,7 +172,9 @@ class UrbanTrackingEnv(ParallelEnv):
 
     ## Version history
 
-    * v0: first release.
+    * v0: first release. Infos hold numbers and arrays (per-vehicle arrays instead of dicts over
+      agents, inf instead of None before the first detection, the action mask added); the
+      ``observation`` argument.
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -159,6 +190,7 @@ class UrbanTrackingEnv(ParallelEnv):
         config: Config | Mapping[str, Any] | None = None,
         render_mode: str | None = None,
         max_cycles: int | None = None,
+        observation: str = "dict",
         **overrides: Any,
     ) -> None:
         if config is None:
@@ -202,7 +234,15 @@ class UrbanTrackingEnv(ParallelEnv):
             )
             for n in sorted(set(self._n_actions.values()))
         }
-        self._observation_spaces = {agent: by_size[n] for agent, n in self._n_actions.items()}
+        formats = {n: ObservationFormat(observation, space) for n, space in by_size.items()}
+        #: The observation format's name, one of :data:`tracking_env.spaces.OBSERVATION_FORMATS`.
+        self.observation = observation
+        self._format = {agent: formats[n] for agent, n in self._n_actions.items()}
+        self._observation_spaces = {agent: self._format[agent].space for agent in self.possible_agents}
+        #: The ``Dict`` observation space of each agent, whatever the ``observation`` format.
+        self.dict_observation_spaces = {
+            agent: self._format[agent].dict_space for agent in self.possible_agents
+        }
         n_state = 2 + 6 * len(self.possible_agents) + grid.n_cells
         self.state_space = spaces.Box(-POSITION_CLIP, POSITION_CLIP, (n_state,), np.float32)
         self._observe = ObservationBuilder(config, self.world.city, self.world.kinds)
@@ -322,7 +362,7 @@ class UrbanTrackingEnv(ParallelEnv):
         return self._state, self._events
 
     # ------------------------------------------------------------------ views
-    def _observations(self) -> dict[str, dict[str, np.ndarray]]:
+    def _observations(self) -> dict[str, Any]:
         batch, events = self._batch, self._batch_events
         assert batch is not None and events is not None
         positions = np.ascontiguousarray(batch.vehicles[:, :, :2])
@@ -331,33 +371,41 @@ class UrbanTrackingEnv(ParallelEnv):
         masks = events.action_masks[0].astype(np.int8)
         live = self.agents
         return {
-            agent: {"map": maps[i], "vector": vectors[i], "action_mask": masks[i, : self._n_actions[agent]]}
+            agent: self._format[agent].encode(
+                {"map": maps[i], "vector": vectors[i], "action_mask": masks[i, : self._n_actions[agent]]}
+            )
             for i, agent in enumerate(self.possible_agents)
             if agent in live
         }
 
     def _infos(self) -> dict[str, dict[str, Any]]:
-        state, events = self._state, self._events
-        assert state is not None and events is not None
-        agents = self.possible_agents
+        state, events, batch_events = self._state, self._events, self._batch_events
+        assert state is not None and events is not None and batch_events is not None
         first = state.first_detection_step
-        observed = events.observed.tolist()
-        shared = {
-            "time_s": state.step * self.config.dt_s,
-            "target_position": np.array(state.target.position, dtype=np.float64),
-            "observed": any(observed),
-            "observed_by": dict(zip(agents, observed, strict=True)),
-            "detected": dict(zip(agents, events.detected.tolist(), strict=True)),
-            "p_detect": dict(zip(agents, events.p_detect.tolist(), strict=True)),
-            "expected_pd": dict(zip(agents, events.expected_pd.tolist(), strict=True)),
-            "joint_pd": events.joint_pd,
-            "first_detection_s": None if first < 0 else first * self.config.dt_s,
-            "belief_recovered": events.recovered,
+        scalars = {
+            "time_s": float(state.step * self.config.dt_s),
+            "observed": bool(events.observed.any()),
+            "joint_pd": float(events.joint_pd),
+            "first_detection_s": math.inf if first < 0 else float(first * self.config.dt_s),
+            "belief_recovered": bool(events.recovered),
         }
+        arrays = {
+            "target_position": np.array(state.target.position, dtype=np.float64),
+            "observed_by": np.array(events.observed, dtype=bool),
+            "detected": np.array(events.detected, dtype=bool),
+            "p_detect": np.array(events.p_detect, dtype=np.float64),
+            "expected_pd": np.array(events.expected_pd, dtype=np.float64),
+        }
+        masks = batch_events.action_masks[0]
         live = self.agents
         return {
-            agent: {**shared, "blocked": blocked}
-            for agent, blocked in zip(agents, events.blocked.tolist(), strict=True)
+            agent: {
+                **scalars,
+                **{key: value.copy() for key, value in arrays.items()},
+                "blocked": bool(events.blocked[i]),
+                "action_mask": masks[i, : self._n_actions[agent]].astype(np.int8),
+            }
+            for i, agent in enumerate(self.possible_agents)
             if agent in live
         }
 

@@ -6,7 +6,6 @@ face's documentation page.
 
 from __future__ import annotations
 
-import math
 import os
 from collections.abc import Mapping, Sequence
 from typing import Any, ClassVar
@@ -30,7 +29,8 @@ class VectorTrackingEnv:
     ``vector_env(num_envs=B, scenario="fig6", config=None, max_cycles=None, copy=True,
     **overrides)``: the keyword arguments of :func:`tracking_env.parallel_env` (scenarios,
     ``config``, ``max_cycles``, any config override) and ``num_envs`` >= 1. ``render_mode``
-    must be None. With ``copy=False`` the ``map`` and ``vector`` observations are written into
+    must be None, and ``observation`` "dict" (the batched arrays below are the Dict's parts;
+    "flat" and "image" are refused with a ``ValueError``). With ``copy=False`` the ``map`` and ``vector`` observations are written into
     the same arrays every step (Gymnasium's ``copy`` flag): faster, but a kept observation
     changes at the next step.
 
@@ -62,7 +62,7 @@ class VectorTrackingEnv:
     | observed_by, detected, blocked | (B, N) bool | per agent, as the parallel env's infos |
     | p_detect, expected_pd | (B, N) float64 | per agent |
     | joint_pd | (B,) float64 | the team's probability of detection |
-    | first_detection_s | (B,) float64 | time of the first detection, NaN before it |
+    | first_detection_s | (B,) float64 | time of the first detection, +inf before it |
     | belief_recovered | (B,) bool | the update fell back |
     | action_mask | (B, N, A) int8 | the legal actions (as in the observations) |
 
@@ -97,6 +97,7 @@ class VectorTrackingEnv:
         render_mode: str | None = None,
         max_cycles: int | None = None,
         copy: bool = True,
+        observation: str = "dict",
         **overrides: Any,
     ) -> None:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
@@ -104,6 +105,12 @@ class VectorTrackingEnv:
         if render_mode is not None:
             raise ValueError(
                 f"render_mode={render_mode!r} is not allowed: the vector env renders nothing (None)"
+            )
+        if observation != "dict":
+            raise ValueError(
+                f"observation={observation!r} is not allowed in the vector env: expected 'dict' (its "
+                "observations are batched arrays of the Dict's map, vector and action_mask; flatten or "
+                "quantize them per agent with tracking_env.spaces if a library needs it)"
             )
         single = UrbanTrackingEnv(scenario=scenario, config=config, max_cycles=max_cycles, **overrides)
         self.config = single.config
@@ -229,24 +236,33 @@ class VectorTrackingEnv:
         return self._observations(), self._infos()
 
     def agent_infos(self, infos: Mapping[str, np.ndarray], b: int) -> dict[str, dict[str, Any]]:
-        """World ``b`` of vector ``infos`` as the parallel env's infos: one dict per agent."""
-        agents = self.possible_agents
-        first = float(infos["first_detection_s"][b])
-        shared = {
+        """World ``b`` of vector ``infos`` as the parallel env's infos: one dict per agent, the
+        same keys, types and values (see :class:`~tracking_env.env.UrbanTrackingEnv`)."""
+        scalars = {
             "time_s": float(infos["time_s"][b]),
-            "target_position": infos["target_position"][b].copy(),
             "observed": bool(infos["observed"][b]),
-            "observed_by": dict(zip(agents, infos["observed_by"][b].tolist(), strict=True)),
-            "detected": dict(zip(agents, infos["detected"][b].tolist(), strict=True)),
-            "p_detect": dict(zip(agents, infos["p_detect"][b].tolist(), strict=True)),
-            "expected_pd": dict(zip(agents, infos["expected_pd"][b].tolist(), strict=True)),
             "joint_pd": float(infos["joint_pd"][b]),
-            "first_detection_s": None if math.isnan(first) else first,
+            "first_detection_s": float(infos["first_detection_s"][b]),
             "belief_recovered": bool(infos["belief_recovered"][b]),
         }
+        arrays = {
+            key: np.array(infos[key][b], dtype=dtype)
+            for key, dtype in (
+                ("target_position", np.float64),
+                ("observed_by", bool),
+                ("detected", bool),
+                ("p_detect", np.float64),
+                ("expected_pd", np.float64),
+            )
+        }
         return {
-            agent: {**shared, "blocked": blocked}
-            for agent, blocked in zip(agents, infos["blocked"][b].tolist(), strict=True)
+            agent: {
+                **scalars,
+                **{key: value.copy() for key, value in arrays.items()},
+                "blocked": bool(infos["blocked"][b, i]),
+                "action_mask": np.array(infos["action_mask"][b, i, : self._n_actions[i]], dtype=np.int8),
+            }
+            for i, agent in enumerate(self.possible_agents)
         }
 
     def step(
@@ -329,7 +345,7 @@ class VectorTrackingEnv:
             "p_detect": events.p_detect.copy(),
             "expected_pd": events.expected_pd.copy(),
             "joint_pd": events.joint_pd.copy(),
-            "first_detection_s": np.where(first < 0, np.nan, first * dt),
+            "first_detection_s": np.where(first < 0, np.inf, first * dt),
             "belief_recovered": events.recovered.copy(),
             "blocked": events.blocked.copy(),
             "action_mask": events.action_masks.astype(np.int8),

@@ -27,7 +27,7 @@ Semantics, as SB3's own ``DummyVecEnv`` / ``SubprocVecEnv``:
   calls each distinct copy once and returns its result for each of its slots, ``set_attr``
   sets the attribute once per distinct copy.
 - Batched worlds: when every copy is a plain :class:`tracking_env.UrbanTrackingEnv` without a
-  render mode (and ``subprocess`` is off), the copies of one config are stepped as the worlds of
+  render mode, of the default ``observation="dict"`` (and ``subprocess`` is off), the copies of one config are stepped as the worlds of
   one :class:`tracking_env.VectorTrackingEnv` (copy k is world k of its config's batch): one
   kernel call per step instead of K Python envs, with rollouts bit for bit those of the copies
   (same seeds, same infos). The copies are still built and answer ``get_attr``, ``set_attr``
@@ -234,10 +234,14 @@ class _Worlds:
 
 
 def _batchable(copies: Sequence[_Copy]) -> bool:
-    """Whether every copy is a plain tracking env without a render mode."""
+    """Whether every copy is a plain tracking env without a render mode, of the "dict"
+    observation format (the vector env's)."""
     from tracking_env.env import UrbanTrackingEnv
 
-    return all(type(copy.env) is UrbanTrackingEnv and copy.env.render_mode is None for copy in copies)
+    return all(
+        type(copy.env) is UrbanTrackingEnv and copy.env.render_mode is None and copy.env.observation == "dict"
+        for copy in copies
+    )
 
 
 def _shared_space(env: ParallelEnv) -> spaces.Dict:

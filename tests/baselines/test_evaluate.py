@@ -206,10 +206,10 @@ def test_run_episode_records_what_the_env_reports() -> None:
         observations, _, _, _, infos = env.step(policy.act(observations))
         info = next(iter(infos.values()))
         observed.append(info["observed"])
-        detected.append(any(info["detected"].values()))
+        detected.append(bool(info["detected"].any()))
     np.testing.assert_array_equal(record.observed, observed)
     np.testing.assert_array_equal(record.detected, detected)
-    if first_at_reset is not None:
+    if math.isfinite(first_at_reset):
         assert record.first_detection_s == 0.0
     elif any(detected):
         assert record.first_detection_s == pytest.approx(2.0 * (1 + int(np.argmax(detected))))

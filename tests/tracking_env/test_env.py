@@ -272,12 +272,12 @@ def test_step_events_are_consistent_with_infos() -> None:
         events = env.last_events
         assert rewards["uav_0"] == rewards["ugv_0"] == pytest.approx(events.joint_pd)
         # The joint probability of detection lies between the best single vehicle and their sum.
-        single = info["expected_pd"].values()
-        assert max(single) - 1e-12 <= info["joint_pd"] <= sum(single) + 1e-12
-        assert info["observed"] == any(info["observed_by"].values())
-        for agent in env.agents:
-            if info["detected"][agent]:
-                assert info["p_detect"][agent] > 0 and info["observed_by"][agent]
+        single = info["expected_pd"]
+        assert single.max() - 1e-12 <= info["joint_pd"] <= single.sum() + 1e-12
+        assert info["observed"] == bool(info["observed_by"].any())
+        for i in range(len(env.possible_agents)):
+            if info["detected"][i]:
+                assert info["p_detect"][i] > 0 and info["observed_by"][i]
 
 
 def test_truncation_at_the_scenario_length() -> None:
@@ -401,7 +401,7 @@ def test_detection_reward_option_pays_one_per_detection() -> None:
     rng = np.random.default_rng(2)
     for _ in range(100):
         observations, rewards, _, _, infos = env.step(_random_actions(env, observations, rng))
-        assert rewards["uav_0"] == float(any(infos["uav_0"]["detected"].values()))
+        assert rewards["uav_0"] == float(infos["uav_0"]["detected"].any())
 
 
 def test_waypoints_off_the_map_or_in_a_building_are_refused() -> None:

@@ -58,8 +58,9 @@ def _assert_world(vector: tuple, single: tuple, b: int, agents: list[str]) -> No
         assert v_trunc[b, i] == s_trunc[agent]
         info = s_info[agent]
         assert v_info["blocked"][b, i] == info["blocked"]
+        assert np.array_equal(v_info["action_mask"][b, i, : mask.size], info["action_mask"])
         for key in ("observed_by", "detected", "p_detect", "expected_pd"):
-            assert v_info[key][b, i] == info[key][agent]
+            assert np.array_equal(v_info[key][b], info[key])
     info = s_info[agents[0]]
     assert v_info["time_s"][b] == info["time_s"]
     assert np.array_equal(v_info["target_position"][b], info["target_position"])
@@ -67,7 +68,7 @@ def _assert_world(vector: tuple, single: tuple, b: int, agents: list[str]) -> No
     assert v_info["joint_pd"][b] == info["joint_pd"]
     assert v_info["belief_recovered"][b] == info["belief_recovered"]
     first = v_info["first_detection_s"][b]
-    assert (np.isnan(first) and info["first_detection_s"] is None) or first == info["first_detection_s"]
+    assert first == info["first_detection_s"]  # inf == inf before the first detection
 
 
 def _reset_view(obs: dict, infos: dict) -> tuple:
@@ -150,7 +151,7 @@ def test_infos_are_arrays_of_every_key() -> None:
     assert venv.observation_space.contains(obs)
     assert info["target_position"].shape == (3, 2)
     assert info["detected"].shape == (3, 3) and info["joint_pd"].shape == (3,)
-    assert np.isnan(info["first_detection_s"]).all() or info["detected"].any()
+    assert np.isinf(info["first_detection_s"]).all() or info["detected"].any()
     _, rewards, term, trunc, info = venv.step(np.zeros((3, 3), dtype=np.int64))
     assert rewards.shape == (3, 3) and rewards.dtype == np.float32
     assert term.dtype == bool and trunc.shape == (3, 3)
