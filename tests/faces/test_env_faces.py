@@ -1,0 +1,159 @@
+"""What every library reads from the env: infos of plain numbers and arrays, the observation
+formats (one Box, an image map) and ``render`` taking its mode positionally."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+import tracking_env
+from tracking_env.spaces import OBSERVATION_FORMATS
+
+INFO_KEYS = {
+    "time_s": float,
+    "target_position": (np.float64, (2,)),
+    "observed": bool,
+    "observed_by": (np.bool_, ("N",)),
+    "detected": (np.bool_, ("N",)),
+    "p_detect": (np.float64, ("N",)),
+    "expected_pd": (np.float64, ("N",)),
+    "joint_pd": float,
+    "first_detection_s": float,
+    "belief_recovered": bool,
+    "blocked": bool,
+    "action_mask": (np.int8, (5,)),
+}
+
+
+def _random_actions(env, observations, rng: np.random.Generator) -> dict[str, int]:
+    return {a: int(rng.choice(np.flatnonzero(observations[a]["action_mask"]))) for a in env.agents}
+
+
+def _check_info(info: dict, n: int) -> None:
+    """Every key as documented in the env's Infos section, and nothing else."""
+    assert set(info) == set(INFO_KEYS)
+    for key, kind in INFO_KEYS.items():
+        value = info[key]
+        if isinstance(kind, tuple):
+            dtype, shape = kind
+            assert isinstance(value, np.ndarray) and value.dtype == dtype, key
+            assert value.shape == tuple(n if s == "N" else s for s in shape), key
+        else:
+            assert type(value) is kind, (key, type(value))
+
+
+def test_infos_are_numbers_and_arrays_matching_the_step_events() -> None:
+    """The per-vehicle arrays hold the step's events in possible_agents order, the mask is the
+    observation's, and first_detection_s is +inf until the first step with a drawn detection, then
+    that step's time (found here by scanning ``detected``, independently of the env's counter)."""
+    env = tracking_env.parallel_env(scenario="fig6", n_uav=2, n_ugv=1)
+    rng = np.random.default_rng(0)
+    observations, infos = env.reset(seed=2)
+    first_seen = math.inf
+    step = 0
+    while env.agents and step < 40:
+        n = len(env.possible_agents)
+        events = env.last_events
+        for i, agent in enumerate(env.possible_agents):
+            info = infos[agent]
+            _check_info(info, n)
+            np.testing.assert_array_equal(info["action_mask"], observations[agent]["action_mask"])
+            assert bool(info["blocked"]) == bool(events.blocked[i])
+        info = infos["uav_0"]
+        np.testing.assert_array_equal(info["detected"], events.detected)
+        np.testing.assert_array_equal(info["observed_by"], events.observed)
+        np.testing.assert_array_equal(info["p_detect"], events.p_detect)
+        np.testing.assert_array_equal(info["expected_pd"], events.expected_pd)
+        assert info["observed"] == bool(info["observed_by"].any())
+        assert info["time_s"] == 2.0 * step
+        if first_seen == math.inf and info["detected"].any():
+            first_seen = 2.0 * step
+        assert info["first_detection_s"] == first_seen
+        observations, _, _, _, infos = env.step(_random_actions(env, observations, rng))
+        step += 1
+    assert 0.0 < first_seen < math.inf, "seed 2 of fig6 detects the target after reset, within 80 s"
+
+
+def test_a_blocked_ugv_reports_it_in_its_own_info_only() -> None:
+    """A UGV on the east-west street at north 0, between blocks, has walls north and south: its
+    mask and its info's mask both read [1, 0, 1, 0, 1]; sent north it is blocked, the UAV is not."""
+    env = tracking_env.parallel_env(n_uav=1, ugv={"motion": "free"})
+    _, infos = env.reset(seed=0, options={"starts": {"ugv_0": (0.0, 18.75)}})
+    assert infos["ugv_0"]["action_mask"].tolist() == [1, 0, 1, 0, 1]
+    _, _, _, _, infos = env.step({"uav_0": 0, "ugv_0": 1})
+    assert infos["ugv_0"]["blocked"] is True and infos["uav_0"]["blocked"] is False
+    assert infos["ugv_0"]["action_mask"].tolist() == [1, 0, 1, 0, 1]
+
+
+@pytest.mark.parametrize("name", ["flat", "image"])
+def test_formats_carry_the_dict_observation(name: str) -> None:
+    """Two envs on the same seed and actions: the "flat" Box unflattens to the "dict" observation
+    exactly; the "image" map is round(255 · map) in uint8 and the rest is unchanged."""
+    plain = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2)
+    other = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2, observation=name)
+    rng = np.random.default_rng(1)
+    expected, _ = plain.reset(seed=3)
+    got, _ = other.reset(seed=3)
+    space = other.observation_space("uav_0")
+    assert all(other.observation_space(a) is space for a in other.possible_agents)
+    for _ in range(5):
+        for agent in plain.agents:
+            assert space.contains(got[agent])
+            if name == "flat":
+                assert space.shape == (5 + 8 * 49 * 49 + 11,) and space.dtype == np.float32
+                back = spaces.unflatten(other.dict_observation_spaces[agent], got[agent])
+                for key in ("map", "vector", "action_mask"):
+                    np.testing.assert_array_equal(back[key], expected[agent][key])
+            else:
+                assert got[agent]["map"].dtype == np.uint8 and got[agent]["map"].shape == (8, 49, 49)
+                want = np.rint(expected[agent]["map"].astype(np.float64) * 255).astype(np.uint8)
+                np.testing.assert_array_equal(got[agent]["map"], want)
+                np.testing.assert_array_equal(got[agent]["vector"], expected[agent]["vector"])
+                np.testing.assert_array_equal(got[agent]["action_mask"], expected[agent]["action_mask"])
+        actions = _random_actions(plain, expected, rng)
+        expected = plain.step(actions)[0]
+        got = other.step(actions)[0]
+
+
+def test_flat_layout_by_hand() -> None:
+    """The flat vector is mask (5), then the map channel-major, then the vector (gymnasium's
+    Dict order, its keys sorted): the own-position channel's 1 sits at 5 + 3·2401 + cell."""
+    env = tracking_env.parallel_env(scenario="fig6", observation="flat")
+    observations, _ = env.reset(seed=0)
+    flat = observations["ugv_0"]
+    # fig6's UGV starts at the road cell centre (-35, 0): row floor(-35/5 + 24.5) = 17, column 24.
+    cell = 17 * 49 + 24
+    own = flat[5 + 3 * 2401 : 5 + 4 * 2401]
+    assert np.flatnonzero(own).tolist() == [cell]
+    vector = flat[5 + 8 * 2401 :]
+    assert vector.shape == (11,) and vector[6] == 0.0 and vector[7] == 1.0  # is_uav, is_ugv
+
+
+def test_unknown_observation_format_is_refused() -> None:
+    with pytest.raises(
+        ValueError, match=r"observation='box' is not allowed: expected one of \['dict', 'flat', 'image'\]"
+    ):
+        tracking_env.parallel_env(observation="box")
+    assert OBSERVATION_FORMATS == ("dict", "flat", "image")
+
+
+def test_render_takes_its_own_mode_positionally() -> None:
+    env = tracking_env.parallel_env(render_mode="rgb_array")
+    env.reset(seed=0)
+    frame = env.render()
+    np.testing.assert_array_equal(env.render("rgb_array"), frame)
+    np.testing.assert_array_equal(env.render(None), frame)
+    with pytest.raises(ValueError, match=r"render\(mode='human'\) is not allowed.*render_mode='rgb_array'"):
+        env.render("human")
+    env.close()
+    plain = tracking_env.parallel_env()
+    plain.reset(seed=0)
+    with warnings.catch_warnings(record=True):
+        warnings.simplefilter("always")
+        assert plain.render(None) is None
+    with pytest.raises(ValueError, match=r"render_mode=None"):
+        plain.render("rgb_array")
