@@ -157,3 +157,34 @@ def test_render_takes_its_own_mode_positionally() -> None:
         assert plain.render(None) is None
     with pytest.raises(ValueError, match=r"render_mode=None"):
         plain.render("rgb_array")
+
+
+def test_the_vector_env_refuses_the_other_formats() -> None:
+    assert tracking_env.vector_env(num_envs=1, observation="dict").num_envs == 1
+    for name in ("flat", "image", "box"):
+        with pytest.raises(
+            ValueError, match=rf"observation='{name}' is not allowed in the vector env: expected 'dict'"
+        ):
+            tracking_env.vector_env(num_envs=2, observation=name)
+
+
+def test_vector_infos_per_agent_are_the_parallel_envs() -> None:
+    """World b of the vector env, split per agent by ``agent_infos``, has the parallel env's
+    keys, types and values (seed 3 + b, the same actions); ``first_detection_s`` is +inf in both
+    until the first detection (world 1, seed 4, detects none at reset)."""
+    vector = tracking_env.vector_env(num_envs=2, scenario="fig6", n_uav=2, n_ugv=1)
+    single = tracking_env.parallel_env(scenario="fig6", n_uav=2, n_ugv=1)
+    _, v_infos = vector.reset(seed=3)
+    _, s_infos = single.reset(seed=4)
+    assert v_infos["first_detection_s"][1] == math.inf
+    rng = np.random.default_rng(2)
+    for _ in range(6):
+        per_agent = vector.agent_infos(v_infos, 1)
+        assert per_agent.keys() == s_infos.keys()
+        for agent, info in s_infos.items():
+            _check_info(per_agent[agent], 3)
+            for key, value in info.items():
+                np.testing.assert_array_equal(per_agent[agent][key], value)
+        actions = {a: int(rng.integers(5)) for a in single.agents}
+        _, _, _, _, s_infos = single.step(actions)
+        _, _, _, _, v_infos = vector.step(np.array([[0, 0, 0], list(actions.values())]))

@@ -52,6 +52,23 @@ def test_multi_input_policy_reads_the_image_map_with_nature_cnn() -> None:
     plain.close()
 
 
+def test_image_copies_are_stepped_as_themselves_with_uint8_maps() -> None:
+    """The vector env serves "dict" worlds only: copies of another format are stepped by
+    themselves, and their observations are the parallel env's uint8 maps."""
+    make = lambda: tracking_env.parallel_env(scenario="fig12", n_uav=1, n_ugv=1, observation="image")  # noqa: E731
+    venv = MultiAgentVecEnv([make, make])
+    reference = make()
+    assert not venv._worlds
+    venv.seed(5)
+    obs = venv.reset()
+    expected, _ = reference.reset(seed=6)
+    assert obs["map"].dtype == np.uint8 and venv.observation_space.contains({k: v[0] for k, v in obs.items()})
+    np.testing.assert_array_equal(
+        obs["map"][2:], np.stack([expected[a]["map"] for a in reference.possible_agents])
+    )
+    venv.close()
+
+
 def test_maskable_ppo_never_samples_a_masked_action() -> None:
     """MaskablePPO trains a few rollouts on two copies of a 2 UAV + 2 UGV team; its masked
     predictions from the vec env's masks are always legal for the UGVs."""

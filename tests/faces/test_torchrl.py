@@ -36,11 +36,12 @@ def test_wrapper_specs_and_a_masked_random_rollout() -> None:
         assert info["detected"].shape == (30, 2, 4) and info["target_position"].shape == (30, 2, 2)
         times = info["time_s"][:, 0].tolist()
         assert times == [2.0 * (k + 1) for k in range(30)]
-    # first_detection_s is NaN until the first step on which some vehicle detected the target.
+    # first_detection_s is inf until the first step on which some vehicle detected the target.
     detected = rollout["next", "uav", "info", "detected"][:, 0].any(-1).tolist()
     first = rollout["next", "uav", "info", "first_detection_s"][:, 0].tolist()
-    seen = math.nan
+    seen = math.inf
     for k, hit in enumerate(detected):
-        if math.isnan(seen) and hit:
+        if seen == math.inf and hit:
             seen = 2.0 * (k + 1)
-        assert (math.isnan(first[k]) and math.isnan(seen)) or first[k] == seen
+        assert first[k] == seen
+    assert math.inf in first and seen < math.inf, "the rollout starts before the first detection and sees it"
