@@ -94,7 +94,7 @@ class UrbanTrackingEnv(ParallelEnv):
     ``gymnasium.spaces.flatten``: mask, map, vector), ``observation="image"`` the same ``Dict``
     with ``map`` as a uint8 image Box(0, 255, (8, 49, 49)), round(255 · map), which
     stable-baselines3 reads with its CNN (see :mod:`tracking_env.spaces`); the ``Dict`` space
-    stays in ``env.dict_observation_spaces[agent]``.
+    stays in ``env.dict_observation_spaces[agent]`` and the name in ``env.observation_format``.
 
     ``state()``: Box(-4, 4, (2 + 6 N + 49·49,), float32): the true target's normalized position,
     every vehicle's (north, east, cos, sin, speed, roll) normalized, and the belief.
@@ -235,8 +235,8 @@ class UrbanTrackingEnv(ParallelEnv):
             for n in sorted(set(self._n_actions.values()))
         }
         formats = {n: ObservationFormat(observation, space) for n, space in by_size.items()}
-        #: The observation format's name, one of :data:`tracking_env.spaces.OBSERVATION_FORMATS`.
-        self.observation = observation
+        #: The ``observation`` argument: one of :data:`tracking_env.spaces.OBSERVATION_FORMATS`.
+        self.observation_format = observation
         self._format = {agent: formats[n] for agent, n in self._n_actions.items()}
         self._observation_spaces = {agent: self._format[agent].space for agent in self.possible_agents}
         #: The ``Dict`` observation space of each agent, whatever the ``observation`` format.
@@ -390,11 +390,11 @@ class UrbanTrackingEnv(ParallelEnv):
             "belief_recovered": bool(events.recovered),
         }
         arrays = {
-            "target_position": np.array(state.target.position, dtype=np.float64),
-            "observed_by": np.array(events.observed, dtype=bool),
-            "detected": np.array(events.detected, dtype=bool),
-            "p_detect": np.array(events.p_detect, dtype=np.float64),
-            "expected_pd": np.array(events.expected_pd, dtype=np.float64),
+            "target_position": np.asarray(state.target.position, dtype=np.float64),
+            "observed_by": np.asarray(events.observed, dtype=bool),
+            "detected": np.asarray(events.detected, dtype=bool),
+            "p_detect": np.asarray(events.p_detect, dtype=np.float64),
+            "expected_pd": np.asarray(events.expected_pd, dtype=np.float64),
         }
         masks = batch_events.action_masks[0]
         live = self.agents

@@ -239,7 +239,9 @@ def _batchable(copies: Sequence[_Copy]) -> bool:
     from tracking_env.env import UrbanTrackingEnv
 
     return all(
-        type(copy.env) is UrbanTrackingEnv and copy.env.render_mode is None and copy.env.observation == "dict"
+        type(copy.env) is UrbanTrackingEnv
+        and copy.env.render_mode is None
+        and copy.env.observation_format == "dict"
         for copy in copies
     )
 

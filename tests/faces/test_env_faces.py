@@ -76,6 +76,9 @@ def test_infos_are_numbers_and_arrays_matching_the_step_events() -> None:
         observations, _, _, _, infos = env.step(_random_actions(env, observations, rng))
         step += 1
     assert 0.0 < first_seen < math.inf, "seed 2 of fig6 detects the target after reset, within 80 s"
+    # Each agent's arrays are its own: writing one leaves the others as they were.
+    infos["uav_0"]["p_detect"][:] = -1.0
+    assert (infos["ugv_0"]["p_detect"] >= 0.0).all() and (env.last_events.p_detect >= 0.0).all()
 
 
 def test_a_blocked_ugv_reports_it_in_its_own_info_only() -> None:
