@@ -329,7 +329,7 @@ class SensorConfig(_Section):
 
     _name: ClassVar[str] = "sensor."
     p_max: float = _num(1.0, 0.0, 1.0, "peak probability of detection (the paper's eta)", lo_open=True)
-    sigma2_cells: float = _num(20.0, 0.0, 1e6, "Gaussian covariance (cell², the paper's 20)", lo_open=True)
+    sigma2_cells: float = _num(20.0, 1e-3, 1e6, "Gaussian covariance (cell², the paper's 20)")
     target_height_m: float = _num(0.5, 0.0, 100.0, "height of the target point that must be seen (m)")
     uav_report_noise_cells: float = _num(0.0, 0.0, 100.0, "std of the UAV's reported cell (cells)")
 
@@ -419,7 +419,7 @@ class Config(_Section):
     _name: ClassVar[str] = ""
     n_uav: int = _num(1, 0, 8, "number of UAVs")
     n_ugv: int = _num(1, 0, 8, "number of UGVs")
-    dt_s: float = _num(2.0, 0.0, 60.0, "planning interval, one env step (s)", lo_open=True)
+    dt_s: float = _num(2.0, 1e-3, 60.0, "planning interval, one env step (s)")
     duration_s: float = _num(1000.0, 0.0, 1e6, "episode length before truncation (s)", lo_open=True)
     reward: str = _choice("joint_pd", ("joint_pd", "detection"), "team reward")
     capture_radius_m: float = _num(0.0, 0.0, 1000.0, "a UGV this close ends the episode; 0: off")

@@ -67,6 +67,13 @@ def test_scenarios_differ_where_the_paper_says() -> None:
         ({"city": {"street_width_m": 40.0}}, "city.street_width_m=40.0 is not allowed"),
         ({"sensor": {"p_max": float("nan")}}, "sensor.p_max=nan is not allowed"),
         ({"uav_starts": ((0.0, 0.0),)}, "uav_starts"),
+        # The smallest double: 1 / (2 sigma²) overflowed to a NaN likelihood at reset, and
+        # duration_s / dt_s to an OverflowError.
+        (
+            {"sensor": {"sigma2_cells": 5e-324}},
+            "sensor.sigma2_cells=5e-324 is not allowed: expected a number in [0.001, 1000000.0]",
+        ),
+        ({"dt_s": 5e-324}, "dt_s=5e-324 is not allowed: expected a number in [0.001, 60.0]"),
     ],
 )
 def test_bad_values_fail_naming_field_value_and_range(overrides: dict, message: str) -> None:
