@@ -52,7 +52,9 @@ class Policy:
 
 
 class RandomPolicy(Policy):
-    """Uniform over each agent's legal actions (its observation's action mask)."""
+    """Uniform over each agent's legal actions (its observation's action mask: the
+    ``action_mask`` entry of a ``"dict"`` or ``"image"`` observation, the leading entries of a
+    ``"flat"`` one)."""
 
     name = "random"
 
@@ -68,7 +70,8 @@ class RandomPolicy(Policy):
         actions = {}
         for agent, obs in observations.items():
             n = self.env.action_space(agent).n
-            legal = np.flatnonzero(obs["action_mask"][:n])
+            mask = obs["action_mask"] if isinstance(obs, Mapping) else np.asarray(obs)
+            legal = np.flatnonzero(mask[:n])
             actions[agent] = int(self.rng.choice(legal))
         return actions
 

@@ -727,6 +727,27 @@ def test_random_policy_is_seeded_and_legal() -> None:
         observations, *_ = env.step(actions)
 
 
+@pytest.mark.parametrize("observation", ["flat", "image"])
+def test_random_policy_and_planners_act_on_every_observation_format(observation: str) -> None:
+    # The same seeds give the same actions whatever the format: the mask is read from the Dict's
+    # action_mask, or from the leading entries of the flat Box.
+    envs = {
+        fmt: tracking_env.parallel_env(scenario="fig12", observation=fmt) for fmt in ("dict", observation)
+    }
+    random_actions, auction_actions = {}, {}
+    for fmt, env in envs.items():
+        observations, _ = env.reset(seed=4)
+        policy, planner = RandomPolicy(env, seed=5), AuctionPlanner(env, horizon=1)
+        random_actions[fmt], auction_actions[fmt] = [], []
+        for _ in range(15):
+            actions = policy.act(observations)
+            auction_actions[fmt].append(planner.act(observations))
+            random_actions[fmt].append(actions)
+            observations, *_ = env.step(actions)
+    assert random_actions["dict"] == random_actions[observation]
+    assert auction_actions["dict"] == auction_actions[observation]
+
+
 # --------------------------------------------------------------------------- 7. bad options
 
 
