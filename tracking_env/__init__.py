@@ -46,8 +46,8 @@ def parallel_env(**kwargs: Any) -> UrbanTrackingEnv:
 
 
 def vector_env(num_envs: int = 1, **kwargs: Any) -> VectorTrackingEnv:
-    """``num_envs`` worlds stepped at once; keyword arguments as :class:`UrbanTrackingEnv`,
-    ``observation`` "dict" only (see :class:`~tracking_env.vector.VectorTrackingEnv`)."""
+    """``num_envs`` worlds stepped at once; keyword arguments as :class:`UrbanTrackingEnv`
+    (see :class:`~tracking_env.vector.VectorTrackingEnv`)."""
     return VectorTrackingEnv(num_envs=num_envs, **kwargs)
 
 

@@ -27,21 +27,24 @@ class VectorTrackingEnv:
     ## Arguments
 
     ``vector_env(num_envs=B, scenario="fig6", config=None, max_cycles=None, copy=True,
-    **overrides)``: the keyword arguments of :func:`tracking_env.parallel_env` (scenarios,
-    ``config``, ``max_cycles``, any config override) and ``num_envs`` >= 1. ``render_mode``
-    must be None, and ``observation`` "dict" (the batched arrays below are the Dict's parts;
-    "flat" and "image" are refused with a ``ValueError``). With ``copy=False`` the ``map`` and ``vector`` observations are written into
-    the same arrays every step (Gymnasium's ``copy`` flag): faster, but a kept observation
-    changes at the next step.
+    observation="dict", **overrides)``: the keyword arguments of
+    :func:`tracking_env.parallel_env` (scenarios, ``config``, ``max_cycles``, ``observation``, any
+    config override) and ``num_envs`` >= 1. ``render_mode`` must be None. With ``copy=False`` the
+    ``map`` and ``vector`` observations of the "dict" format are written into the same arrays
+    every step (Gymnasium's ``copy`` flag): faster, but a kept observation changes at the next
+    step.
 
     ## Agents, spaces
 
     ``possible_agents`` as the parallel env; arrays carry agents in that order on axis 1.
-    ``single_observation_space`` is the parallel env's shared space of one agent;
-    ``observation_space`` the batched ``Dict``: ``map`` (B, N, 8, rows, cols) float32,
-    ``vector`` (B, N, 11) float32, ``action_mask`` (B, N, A) int8 (A the largest action count;
-    shorter action sets are padded with 0). ``action_space`` is ``MultiDiscrete`` of shape
-    (B, N).
+    ``single_observation_space`` is the parallel env's shared space of one agent (in the chosen
+    format); ``observation_space`` the batched one. "dict": a ``Dict`` of ``map`` (B, N, 8, rows,
+    cols) float32, ``vector`` (B, N, 11) float32, ``action_mask`` (B, N, A) int8 (A the largest
+    action count; shorter action sets are padded with 0). "image": the same with ``map`` uint8,
+    round(255 v). "flat": one float32 ``Box`` (B, N, A + 8 rows cols + 11), each agent's row the
+    parallel env's flat observation (mask, map, vector; it needs every agent to have the same
+    action count). World b's agent i is, bit for bit, what the parallel env gives in that format.
+    ``action_space`` is ``MultiDiscrete`` of shape (B, N).
 
     ## reset(seed=None, options=None) -> (observations, infos)
 
@@ -106,13 +109,10 @@ class VectorTrackingEnv:
             raise ValueError(
                 f"render_mode={render_mode!r} is not allowed: the vector env renders nothing (None)"
             )
-        if observation != "dict":
-            raise ValueError(
-                f"observation={observation!r} is not allowed in the vector env: expected 'dict' (its "
-                "observations are batched arrays of the Dict's map, vector and action_mask; flatten or "
-                "quantize them per agent with tracking_env.spaces if a library needs it)"
-            )
-        single = UrbanTrackingEnv(scenario=scenario, config=config, max_cycles=max_cycles, **overrides)
+        single = UrbanTrackingEnv(
+            scenario=scenario, config=config, max_cycles=max_cycles, observation=observation, **overrides
+        )
+        self.observation_format = single.observation_format
         self.config = single.config
         self.world = single.world
         self.num_envs = num_envs
@@ -129,13 +129,14 @@ class VectorTrackingEnv:
             self.possible_agents[int(np.argmax(n_actions))]
         )
         self.single_action_spaces = {agent: single.action_space(agent) for agent in self.possible_agents}
-        self.observation_space = spaces.Dict(
-            {
-                "map": spaces.Box(0.0, 1.0, (num_envs, n, len(MAP_CHANNELS), *grid.shape), np.float32),
-                "vector": spaces.Box(-4.0, 4.0, (num_envs, n, len(VECTOR_FIELDS)), np.float32),
-                "action_mask": spaces.Box(0, 1, (num_envs, n, width), np.int8),
-            }
-        )
+        if self.observation_format == "flat" and len(set(n_actions)) > 1:
+            raise ValueError(
+                f"observation='flat' needs every agent to have the same action count, got "
+                f"{dict(zip(self.possible_agents, n_actions, strict=True))}: use 'dict' or 'image'"
+            )
+        self.observation_space = _batched_space(self.single_observation_space, num_envs, n)
+        if isinstance(self.observation_space, spaces.Dict):
+            self.observation_space["action_mask"] = spaces.Box(0, 1, (num_envs, n, width), np.int8)
         self.action_space = spaces.MultiDiscrete(np.tile(self._n_actions, (num_envs, 1)))
         self._observe = ObservationBuilder(self.config, self.world.city, self.world.kinds)
         self._max_steps = self.config.max_steps
@@ -144,8 +145,8 @@ class VectorTrackingEnv:
         self._batch: Batch | None = None
         self._events: BatchEvents | None = None
         self._ended = np.zeros(num_envs, dtype=bool)
-        self._maps = np.empty(self.observation_space["map"].shape, dtype=np.float32)
-        self._vectors = np.empty(self.observation_space["vector"].shape, dtype=np.float32)
+        self._maps = np.empty((num_envs, n, len(MAP_CHANNELS), *grid.shape), dtype=np.float32)
+        self._vectors = np.empty((num_envs, n, len(VECTOR_FIELDS)), dtype=np.float32)
         single.close()
 
     @staticmethod
@@ -329,7 +330,14 @@ class VectorTrackingEnv:
         vectors = self._observe.vectors(
             batch.vehicles, batch.step, events.detected, None if self.copy else self._vectors
         )
-        return {"map": maps, "vector": vectors, "action_mask": events.action_masks.astype(np.int8)}
+        masks = events.action_masks.astype(np.int8)
+        if self.observation_format == "flat":
+            # gymnasium.spaces.flatten's order (the Dict's sorted keys) and dtype, row by row.
+            b, n = masks.shape[:2]
+            return np.concatenate([masks, maps.reshape(b, n, -1), vectors], axis=2, dtype=np.float32)
+        if self.observation_format == "image":
+            maps = np.rint(maps * np.float32(255.0)).astype(np.uint8)
+        return {"map": maps, "vector": vectors, "action_mask": masks}
 
     def _infos(self) -> dict[str, np.ndarray]:
         batch, events = self._batch, self._events
@@ -376,3 +384,17 @@ class VectorTrackingEnv:
 
     def close(self) -> None:
         """Nothing to release (kept for the vector env API)."""
+
+
+def _batched_space(single: spaces.Space, num_envs: int, n_agents: int) -> spaces.Space:
+    """The (B, N, ...) space of ``single``, one agent's space: a ``Box`` or a ``Dict`` of them."""
+
+    def batched(box: spaces.Space) -> spaces.Box:
+        assert isinstance(box, spaces.Box)
+        low = np.broadcast_to(box.low, (num_envs, n_agents, *box.shape))
+        high = np.broadcast_to(box.high, (num_envs, n_agents, *box.shape))
+        return spaces.Box(low, high, dtype=box.dtype)
+
+    if isinstance(single, spaces.Dict):
+        return spaces.Dict({key: batched(box) for key, box in single.spaces.items()})
+    return batched(single)

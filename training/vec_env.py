@@ -27,7 +27,7 @@ Semantics, as SB3's own ``DummyVecEnv`` / ``SubprocVecEnv``:
   calls each distinct copy once and returns its result for each of its slots, ``set_attr``
   sets the attribute once per distinct copy.
 - Batched worlds: when every copy is a plain :class:`tracking_env.UrbanTrackingEnv` without a
-  render mode, of the default ``observation="dict"`` (and ``subprocess`` is off), the copies of one config are stepped as the worlds of
+  render mode, all of ``observation="dict"`` or all of ``"image"`` (and ``subprocess`` is off), the copies of one config are stepped as the worlds of
   one :class:`tracking_env.VectorTrackingEnv` (copy k is world k of its config's batch): one
   kernel call per step instead of K Python envs, with rollouts bit for bit those of the copies
   (same seeds, same infos). The copies are still built and answer ``get_attr``, ``set_attr``
@@ -172,11 +172,11 @@ class _Worlds:
     (:meth:`~tracking_env.VectorTrackingEnv.reset_worlds`), as :class:`_Copy` resets its env.
     """
 
-    def __init__(self, config: Any, copies: Sequence[int]) -> None:
+    def __init__(self, config: Any, copies: Sequence[int], observation: str = "dict") -> None:
         from tracking_env.vector import VectorTrackingEnv
 
         self.copies = list(copies)
-        self.venv = VectorTrackingEnv(num_envs=len(self.copies), config=config)
+        self.venv = VectorTrackingEnv(num_envs=len(self.copies), config=config, observation=observation)
         self.agents = list(self.venv.possible_agents)
 
     def sync(self, copies: Sequence[_Copy]) -> None:
@@ -234,15 +234,15 @@ class _Worlds:
 
 
 def _batchable(copies: Sequence[_Copy]) -> bool:
-    """Whether every copy is a plain tracking env without a render mode, of the "dict"
-    observation format (the vector env's)."""
+    """Whether every copy is a plain tracking env without a render mode, all of one Dict
+    observation format ("dict" or "image", which the vector env batches; SB3 slots need a Dict)."""
     from tracking_env.env import UrbanTrackingEnv
 
-    return all(
-        type(copy.env) is UrbanTrackingEnv
-        and copy.env.render_mode is None
-        and copy.env.observation_format == "dict"
-        for copy in copies
+    formats = {getattr(copy.env, "observation_format", None) for copy in copies}
+    return (
+        len(formats) == 1
+        and formats <= {"dict", "image"}
+        and all(type(copy.env) is UrbanTrackingEnv and copy.env.render_mode is None for copy in copies)
     )
 
 
@@ -423,7 +423,8 @@ class MultiAgentVecEnv(VecEnv):
                         break
                 else:
                     groups.append((copy.env.config, [k]))
-            self._worlds = [_Worlds(config, members) for config, members in groups]
+            observation = self._copies[0].env.observation_format
+            self._worlds = [_Worlds(config, members, observation) for config, members in groups]
 
     # ------------------------------------------------------------------ slots and copies
     def slot_agent(self, slot: int) -> tuple[int, str]:

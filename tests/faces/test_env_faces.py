@@ -162,13 +162,46 @@ def test_render_takes_its_own_mode_positionally() -> None:
         plain.render("rgb_array")
 
 
-def test_the_vector_env_refuses_the_other_formats() -> None:
-    assert tracking_env.vector_env(num_envs=1, observation="dict").num_envs == 1
-    for name in ("flat", "image", "box"):
-        with pytest.raises(
-            ValueError, match=rf"observation='{name}' is not allowed in the vector env: expected 'dict'"
-        ):
-            tracking_env.vector_env(num_envs=2, observation=name)
+@pytest.mark.parametrize("name", ["flat", "image"])
+def test_the_vector_env_gives_each_format_as_the_parallel_env(name: str) -> None:
+    """World b, agent i of ``vector_env(observation=name)`` is, bit for bit, the parallel env's
+    observation in that format (seed 7 + b, the same random legal actions, across resets)."""
+    vector = tracking_env.vector_env(num_envs=2, scenario="fig12", observation=name, max_cycles=6)
+    singles = [tracking_env.parallel_env(scenario="fig12", observation=name, max_cycles=6) for _ in range(2)]
+    assert vector.single_observation_space == singles[0].observation_space("uav_0")
+    batch, _ = vector.reset(seed=7)
+    per_world = [env.reset(seed=7 + b)[0] for b, env in enumerate(singles)]
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        assert vector.observation_space.contains(batch)
+        for b, observations in enumerate(per_world):
+            for i, agent in enumerate(vector.possible_agents):
+                mine = batch[b, i] if name == "flat" else {key: value[b, i] for key, value in batch.items()}
+                theirs = observations[agent]
+                if name == "flat":
+                    assert mine.dtype == theirs.dtype and np.array_equal(mine, theirs)
+                else:
+                    assert all(
+                        mine[k].dtype == theirs[k].dtype and np.array_equal(mine[k], theirs[k])
+                        for k in theirs
+                    )
+        masks = batch[:, :, :5] if name == "flat" else batch["action_mask"]
+        actions = np.argmax(rng.random(masks.shape) * masks, axis=-1)
+        batch = vector.step(actions)[0]
+        for b, env in enumerate(singles):
+            if not env.agents:
+                per_world[b] = env.reset()[0]
+            else:
+                per_world[b] = env.step(dict(zip(env.agents, actions[b].tolist(), strict=True)))[0]
+
+
+def test_the_vector_env_refuses_bad_formats() -> None:
+    with pytest.raises(ValueError, match=r"observation='box' is not allowed: expected one of"):
+        tracking_env.vector_env(num_envs=2, observation="box")
+    with pytest.raises(
+        ValueError, match=r"observation='flat' needs every agent to have the same action count"
+    ):
+        tracking_env.vector_env(num_envs=2, observation="flat", ugv={"connectivity": 8})
 
 
 def test_vector_infos_per_agent_are_the_parallel_envs() -> None:

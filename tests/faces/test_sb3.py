@@ -52,17 +52,24 @@ def test_multi_input_policy_reads_the_image_map_with_nature_cnn() -> None:
     plain.close()
 
 
-def test_image_copies_are_stepped_as_themselves_with_uint8_maps() -> None:
-    """The vector env serves "dict" worlds only: copies of another format are stepped by
-    themselves, and their observations are the parallel env's uint8 maps."""
+@pytest.mark.parametrize("batched", [True, False])
+def test_image_copies_give_the_parallel_envs_uint8_maps(batched: bool) -> None:
+    """Copies of the "image" format, stepped as the worlds of one vector env or by themselves,
+    give the parallel env's uint8 maps."""
     make = lambda: tracking_env.parallel_env(scenario="fig12", n_uav=1, n_ugv=1, observation="image")  # noqa: E731
-    venv = MultiAgentVecEnv([make, make])
+    venv = MultiAgentVecEnv([make, make], batched=batched)
     reference = make()
-    assert not venv._worlds
+    assert bool(venv._worlds) == batched
     venv.seed(5)
     obs = venv.reset()
     expected, _ = reference.reset(seed=6)
     assert obs["map"].dtype == np.uint8 and venv.observation_space.contains({k: v[0] for k, v in obs.items()})
+    np.testing.assert_array_equal(
+        obs["map"][2:], np.stack([expected[a]["map"] for a in reference.possible_agents])
+    )
+    actions = np.zeros(4, dtype=np.int64)
+    obs, *_ = venv.step(actions)
+    expected, *_ = reference.step(dict.fromkeys(reference.possible_agents, 0))
     np.testing.assert_array_equal(
         obs["map"][2:], np.stack([expected[a]["map"] for a in reference.possible_agents])
     )
