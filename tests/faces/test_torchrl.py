@@ -1,9 +1,11 @@
-"""TorchRL: ``PettingZooWrapper(env=..., use_mask=True)`` takes the env as it is, and a random
-rollout keeps to the action masks."""
+"""TorchRL: ``PettingZooWrapper(env=..., use_mask=True)`` takes the env as it is, a random rollout
+keeps to the action masks, and the multi-agent PPO recipe of docs/libraries.md trains."""
 
 from __future__ import annotations
 
 import math
+import re
+from pathlib import Path
 
 import pytest
 
@@ -45,3 +47,53 @@ def test_wrapper_specs_and_a_masked_random_rollout() -> None:
             seen = 2.0 * (k + 1)
         assert first[k] == seen
     assert math.inf in first and seen < math.inf, "the rollout starts before the first detection and sees it"
+
+
+def _ppo_recipe_blocks() -> list[str]:
+    """The Python blocks of docs/libraries.md's "Multi-agent PPO" subsection, in order."""
+    text = (Path(__file__).resolve().parents[2] / "docs" / "libraries.md").read_text(encoding="utf-8")
+    start = text.index("### Multi-agent PPO\n")
+    section = text[start : text.index("\n## ", start)]
+    return re.findall(r"```python\n(.*?)```", section, flags=re.DOTALL)
+
+
+def test_the_documented_multi_agent_ppo_recipe_trains() -> None:
+    """The recipe of docs/libraries.md, run as written: every loss term finite, every group's actor
+    and critic parameters moved by the updates, the advantages kept per group, and every action
+    sampled by the trained policy legal under its mask while some UGV moves were masked."""
+    build, train = _ppo_recipe_blocks()
+    namespace: dict = {}
+    exec(compile(build, "docs/libraries.md (PPO, build)", "exec"), namespace)
+    losses = namespace["losses"]
+    assert set(losses) == {"uav", "ugv"}
+    before = {
+        (group, name): value.detach().clone()
+        for group, loss in losses.items()
+        for name, value in loss.named_parameters()
+    }
+    # One set of weights per group, shared by its agents (the UAV group has 2).
+    for group in ("uav", "ugv"):
+        mlp = losses[group].actor_network.module[0].module
+        assert mlp.share_params and mlp.n_agents == len(namespace["env"].group_map[group])
+    exec(compile(train, "docs/libraries.md (PPO, train)", "exec"), namespace)
+
+    history, terms, batch = namespace["history"], namespace["terms"], namespace["batch"]
+    assert len(history) == 2 and batch.batch_size == torch.Size([200])
+    assert all(math.isfinite(v) for entry in history for v in entry.values())
+    for group in ("uav", "ugv"):
+        for key in ("loss_objective", "loss_critic", "loss_entropy"):
+            assert torch.isfinite(terms[group][key]).all(), (group, key)
+        moved = [
+            name
+            for (g, name), value in before.items()
+            if g == group and not torch.equal(value, dict(losses[group].named_parameters())[name])
+        ]
+        assert any("actor" in name for name in moved) and any("critic" in name for name in moved), group
+        # GAE wrote each group's advantage under the group, none at the root.
+        n_agents = len(namespace["env"].group_map[group])
+        assert batch[group, "advantage"].shape == (200, n_agents, 1)
+        mask, action = batch[group, "action_mask"], batch[group, "action"]
+        assert mask.gather(-1, action.unsqueeze(-1)).all(), f"{group}: an illegal action was sampled"
+    # UAVs fly over the buildings; UGVs' blocked moves are masked, some in every batch of 200 steps.
+    assert not batch["ugv", "action_mask"].all(), "the batch has illegal actions to avoid"
+    assert not {"advantage", "value_target"} & set(batch.keys())
