@@ -12,6 +12,7 @@ import pytest
 pytest.importorskip("torchrl")
 
 import torch
+from tensordict import TensorDict
 from torchrl.envs.libs.pettingzoo import PettingZooWrapper
 from torchrl.envs.utils import check_env_specs
 
@@ -75,6 +76,10 @@ def test_the_documented_multi_agent_ppo_recipe_trains() -> None:
     for group in ("uav", "ugv"):
         mlp = losses[group].actor_network.module[0].module
         assert mlp.share_params and mlp.n_agents == len(namespace["env"].group_map[group])
+    # Shared, so both UAVs map one observation to the same logits (independent weights would not).
+    observation = torch.rand(3, 1, 5 + 8 * 49 * 49 + 11).expand(3, 2, -1)
+    logits = losses["uav"].actor_network.module[0](TensorDict({("uav", "observation"): observation}, [3]))
+    assert torch.allclose(logits["uav", "logits"][:, 0], logits["uav", "logits"][:, 1], atol=1e-6)
     exec(compile(train, "docs/libraries.md (PPO, train)", "exec"), namespace)
 
     history, terms, batch = namespace["history"], namespace["terms"], namespace["batch"]
