@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
+from baselines.batched import can_batch, run_episodes
 from baselines.metrics import DEFAULT_WINDOW_S, EpisodeRecord, episode_metrics, summarize
 from baselines.outputs import ResultsDir, ResultsDirError
 from baselines.planning import TIE_BREAKS
@@ -49,6 +50,7 @@ from baselines.runners import BACKENDS, Terminated, require_ray, run_jobs, run_j
 from tracking_env.config import SCENARIOS, Config, make_config, sweep_point
 from tracking_env.distributions import HELDOUT, heldout_configs
 from tracking_env.env import UrbanTrackingEnv
+from tracking_env.vector import VectorTrackingEnv
 
 
 @dataclass(frozen=True)
@@ -108,12 +110,34 @@ def _worker_env(group: Group, planner: PlannerOptions | None) -> tuple[UrbanTrac
     return _WORKER_CACHE[key]
 
 
-def _run_job(job: tuple[Group, int, PlannerOptions | None]) -> tuple[Group, int, EpisodeRecord, float]:
-    group, seed, planner = job
+_WORKER_VENVS: dict[tuple[Config, int], VectorTrackingEnv] = {}
+
+#: Episodes an observation-only policy plays at once on batched worlds (``--batch-worlds``).
+DEFAULT_BATCH_WORLDS = 16
+
+
+def _run_job(
+    job: tuple[Group, tuple[int, ...], PlannerOptions | None],
+) -> list[tuple[Group, int, EpisodeRecord, float]]:
+    """The episodes of one group's consecutive ``seeds``: on batched worlds when there are several
+    (only observation-only policies get several, see :func:`evaluate`), each episode's wall time
+    then the batch's share; otherwise one after another."""
+    group, seeds, planner = job
     env, policy = _worker_env(group, planner)
-    start = time.perf_counter()
-    record = run_episode(env, policy, seed)
-    return group, seed, record, time.perf_counter() - start
+    if len(seeds) > 1 and can_batch(policy):
+        key = (group.config, len(seeds))
+        if key not in _WORKER_VENVS:
+            _WORKER_VENVS[key] = VectorTrackingEnv(num_envs=len(seeds), config=group.config)
+        start = time.perf_counter()
+        records = run_episodes(_WORKER_VENVS[key], policy, seeds)
+        share = (time.perf_counter() - start) / len(seeds)
+        return [(group, seed, record, share) for seed, record in zip(seeds, records, strict=True)]
+    results = []
+    for seed in seeds:
+        start = time.perf_counter()
+        record = run_episode(env, policy, seed)
+        results.append((group, seed, record, time.perf_counter() - start))
+    return results
 
 
 def warm_up(groups: Sequence[Group], seed: int, planner: PlannerOptions | None = None) -> None:
@@ -213,19 +237,31 @@ def evaluate(
     planner: PlannerOptions | None = None,
     progress: bool = True,
     backend: str = "processes",
+    batch_worlds: int = DEFAULT_BATCH_WORLDS,
 ) -> list[tuple[Group, int, EpisodeRecord, float]]:
     """Run every group's episodes (seeds ``seed..seed+n-1``) in at most ``workers`` processes
     (never more than there are episodes), or as Ray tasks with ``backend="ray"``
-    (:func:`baselines.runners.run_jobs_ray`); results in job order either way."""
-    jobs = [
-        (group, seed + k, planner)
-        for group in groups
-        for k in range(episodes if episodes is not None else _default_episodes(group.scenario))
-    ]
-    bar = tqdm(total=len(jobs), desc="episodes", unit="ep", disable=not progress, file=sys.stderr)
+    (:func:`baselines.runners.run_jobs_ray`); results in seed order either way.
+
+    The episodes of ``random`` and ``learned:`` policies, which act on observations alone, run
+    ``batch_worlds`` at a time on the worlds of one vector env (:mod:`baselines.batched`; fewer
+    when that would leave workers idle), with the same records as one at a time; the planners
+    play one episode per job.
+    """
+    jobs = []
+    for group in groups:
+        n = episodes if episodes is not None else _default_episodes(group.scenario)
+        batchable = group.policy == "random" or is_learned_spec(group.policy)
+        size = max(1, min(batch_worlds, math.ceil(n / max(1, workers)))) if batchable else 1
+        jobs.extend(
+            (group, tuple(range(seed + k, seed + min(n, k + size))), planner) for k in range(0, n, size)
+        )
+    total = sum(len(job[1]) for job in jobs)
+    bar = tqdm(total=total, desc="episodes", unit="ep", disable=not progress, file=sys.stderr)
     try:
         runner = run_jobs_ray if backend == "ray" else run_jobs
-        return runner(_run_job, jobs, workers, on_result=lambda _: bar.update())
+        chunks = runner(_run_job, jobs, workers, on_result=lambda chunk: bar.update(len(chunk)))
+        return [result for chunk in chunks for result in chunk]
     finally:
         bar.close()
 
@@ -507,6 +543,13 @@ def _parser() -> argparse.ArgumentParser:
         "--quiet", action="store_true", help="no progress bar or preparation line (default: shown)"
     )
     parser.add_argument(
+        "--batch-worlds",
+        type=int,
+        default=DEFAULT_BATCH_WORLDS,
+        help="episodes that random and learned policies play at once on batched worlds (the same "
+        "results as one at a time; 1: one at a time), >= 1 (default: %(default)s)",
+    )
+    parser.add_argument(
         "--backend",
         choices=BACKENDS,
         default="processes",
@@ -538,6 +581,8 @@ def _groups_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace)
             raise ValueError(f"--seed={args.seed} must be at least 0 (episode seeds are seed, seed+1, …)")
         if args.workers < 1:
             raise ValueError(f"--workers={args.workers} must be at least 1")
+        if args.batch_worlds < 1:
+            raise ValueError(f"--batch-worlds={args.batch_worlds} must be at least 1")
         if args.horizon is not None and args.horizon < 1:
             raise ValueError(f"--horizon={args.horizon} must be at least 1")
         if not 0.0 <= args.tie_tolerance < math.inf:
@@ -613,7 +658,14 @@ def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print)
             prepared = time.perf_counter()
             planner = _planner_options(args)
             results = evaluate(
-                groups, args.episodes, args.seed, args.workers, planner, not args.quiet, args.backend
+                groups,
+                args.episodes,
+                args.seed,
+                args.workers,
+                planner,
+                not args.quiet,
+                args.backend,
+                args.batch_worlds,
             )
             summary = write_results(results, results_dir.staging, args.gif, planner, args.window_s)
             try:

@@ -265,7 +265,49 @@ def test_an_interrupt_during_the_episodes_writes_nothing(
     real = evaluate.run_episode
     monkeypatch.setattr(evaluate, "run_episode", second_episode_interrupted)
     out = tmp_path / "results"
-    argv = ["--scenario", "fig6", "--policy", "random", "--episodes", "3", "--workers", "1"]
+    argv = [
+        "--scenario",
+        "fig6",
+        "--policy",
+        "random",
+        "--episodes",
+        "3",
+        "--workers",
+        "1",
+        "--batch-worlds",
+        "1",
+    ]
+    assert main([*argv, "--set", "duration_s=20", "--out", str(out), "--quiet"]) == 130
+    assert len(calls) == 2
+    assert leftovers(tmp_path, "results") == []
+
+
+def test_an_interrupt_during_batched_episodes_writes_nothing(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    calls = []
+
+    def second_batch_interrupted(*args: Any, **kwargs: Any) -> list[EpisodeRecord]:
+        calls.append(args)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real(*args, **kwargs)
+
+    real = evaluate.run_episodes
+    monkeypatch.setattr(evaluate, "run_episodes", second_batch_interrupted)
+    out = tmp_path / "results"
+    argv = [
+        "--scenario",
+        "fig6",
+        "--policy",
+        "random",
+        "--episodes",
+        "6",
+        "--workers",
+        "1",
+        "--batch-worlds",
+        "3",
+    ]
     assert main([*argv, "--set", "duration_s=20", "--out", str(out), "--quiet"]) == 130
     assert len(calls) == 2
     assert leftovers(tmp_path, "results") == []
@@ -338,6 +380,7 @@ def test_help_shows_every_default(capsys: pytest.CaptureFixture[str]) -> None:
         "--set",
         "--no-gif",
         "--quiet",
+        "--batch-worlds",
         "--backend",
     ]
     # Each option's help, up to the next option, names its default (or that it is required).
