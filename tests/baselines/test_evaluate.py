@@ -251,64 +251,28 @@ def test_an_interrupted_run_keeps_the_previous_results(
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
 
 
+@pytest.mark.parametrize(
+    ("runner", "batch_worlds", "episodes"),
+    [("run_episode", "1", "3"), ("run_episodes", "3", "6")],
+    ids=["one at a time", "batched"],
+)
 def test_an_interrupt_during_the_episodes_writes_nothing(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+    runner: str, batch_worlds: str, episodes: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     calls = []
+    real = getattr(evaluate, runner)
 
-    def second_episode_interrupted(*args: Any, **kwargs: Any) -> EpisodeRecord:
+    def second_call_interrupted(*args: Any, **kwargs: Any) -> Any:
         calls.append(args)
         if len(calls) == 2:
             raise KeyboardInterrupt
         return real(*args, **kwargs)
 
-    real = evaluate.run_episode
-    monkeypatch.setattr(evaluate, "run_episode", second_episode_interrupted)
+    monkeypatch.setattr(evaluate, runner, second_call_interrupted)
     out = tmp_path / "results"
-    argv = [
-        "--scenario",
-        "fig6",
-        "--policy",
-        "random",
-        "--episodes",
-        "3",
-        "--workers",
-        "1",
-        "--batch-worlds",
-        "1",
-    ]
-    assert main([*argv, "--set", "duration_s=20", "--out", str(out), "--quiet"]) == 130
-    assert len(calls) == 2
-    assert leftovers(tmp_path, "results") == []
-
-
-def test_an_interrupt_during_batched_episodes_writes_nothing(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    calls = []
-
-    def second_batch_interrupted(*args: Any, **kwargs: Any) -> list[EpisodeRecord]:
-        calls.append(args)
-        if len(calls) == 2:
-            raise KeyboardInterrupt
-        return real(*args, **kwargs)
-
-    real = evaluate.run_episodes
-    monkeypatch.setattr(evaluate, "run_episodes", second_batch_interrupted)
-    out = tmp_path / "results"
-    argv = [
-        "--scenario",
-        "fig6",
-        "--policy",
-        "random",
-        "--episodes",
-        "6",
-        "--workers",
-        "1",
-        "--batch-worlds",
-        "3",
-    ]
-    assert main([*argv, "--set", "duration_s=20", "--out", str(out), "--quiet"]) == 130
+    argv = ["--scenario", "fig6", "--policy", "random", "--episodes", episodes, "--workers", "1"]
+    argv += ["--batch-worlds", batch_worlds, "--set", "duration_s=20", "--out", str(out), "--quiet"]
+    assert main(argv) == 130
     assert len(calls) == 2
     assert leftovers(tmp_path, "results") == []
 
