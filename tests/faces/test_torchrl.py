@@ -26,6 +26,10 @@ def test_wrapper_specs_and_a_masked_random_rollout() -> None:
     env = PettingZooWrapper(env=base, use_mask=True)
     assert env.group_map == {"uav": ["uav_0", "uav_1"], "ugv": ["ugv_0", "ugv_1"]}
     check_env_specs(env)
+    # Seeded (the env through set_seed, the random actions through torch): this episode starts
+    # out of sight and first detects the target at 14 s. Unseeded, some rollouts never see it.
+    torch.manual_seed(4)
+    env.set_seed(4)
     rollout = env.rollout(30)
     assert rollout.batch_size == torch.Size([30])
     for group in ("uav", "ugv"):
