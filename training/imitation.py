@@ -6,11 +6,19 @@ Two steps, each a command::
     python -m training.imitation record --heldout heldout:cities --steps 5000 --out data/auction_heldout
     python -m training.imitation clone --data data/auction --eval-data data/auction_heldout \\
         --epochs 5 --seed 0 --out runs/bc
+    python -m training.imitation record --distribution train:mixed --steps 50000 --seed 1 \\
+        --act-with learned:runs/bc --out data/dagger1
+    python -m training.imitation clone --data data/auction data/dagger1 --init-from runs/bc \\
+        --epochs 3 --seed 0 --out runs/bc_dagger1
 
 **record** plays :class:`baselines.AuctionPlanner` (Algorithm 1, horizon 3) on episodes drawn
 from a training distribution (:class:`training.distributions.DistributionEnv`, seeded) or on
 the members of a held-out set in turn, and stores, per env-agent step, what the agent observed
-and what the auction chose. ``--steps`` counts env-agent steps (one env step of a 1 + 1 team is
+and what the auction chose. With ``--act-with learned:DIR`` the vehicles execute that model's
+actions instead (the auction's, with probability ``--expert-share`` per env step) while the
+auction's choice at every state they reach is still the label: one round of DAgger (Ross, Gordon
+and Bagnell, 2011), which teaches the clone to recover from the states its own mistakes lead to,
+where the auction's own episodes never go. ``--steps`` counts env-agent steps (one env step of a 1 + 1 team is
 two). A dataset directory holds plain ``.npy`` arrays (read with ``allow_pickle=False``; nothing
 in them can run code) and ``dataset.json`` (the command, seed, source, counts, timing):
 
@@ -24,7 +32,8 @@ in them can run code) and ``dataset.json`` (the command, seed, source, counts, t
 | ``episode.npy`` | int32 (S,) | the episode each sample comes from |
 
 **clone** builds the same network as ``python -m training.train`` (``MaskablePPO`` with
-:class:`training.features.TrackingExtractor`) and minimizes, over mini-batches, the cross-entropy
+:class:`training.features.TrackingExtractor`), or starts from a saved model's weights
+(``--init-from``), and minimizes, over the samples of one or more datasets (``--data A B …``) in mini-batches, the cross-entropy
 of its masked action logits against the auction's actions plus ``--value-coef`` times the squared
 error of its value against the recorded returns (so that PPO fine-tuning starts from a value
 head that fits the cloned behaviour). Whole episodes are held out for validation
@@ -83,12 +92,18 @@ def record(
     horizon: int = 3,
     argv: Sequence[str] = (),
     overrides: dict[str, Any] | None = None,
+    act_with: str | None = None,
+    expert_share: float = 0.0,
 ) -> dict[str, Any]:
     """Record at least ``steps`` env-agent steps of the auction planner (whole episodes) into ``out``.
 
     Exactly one of ``distribution`` (a training distribution name) and ``heldout`` (a held-out
     set's name; its members are played in turn with seeds ``seed``, ``seed + 1``, …) is given;
     ``overrides`` (nested config fields, e.g. ``{"duration_s": 40}``) change the held-out members.
+    ``act_with`` (a learned-policy spec, ``learned:DIR``) makes that model drive the episodes:
+    at each env step the team executes the auction's actions with probability ``expert_share``
+    and the model's (deterministic) otherwise, drawn from a stream of ``seed``; the labels are
+    always the auction's.
 
     Returns:
         The dataset record (also written to ``out/dataset.json``).
@@ -101,6 +116,10 @@ def record(
 
     if (distribution is None) == (heldout is None):
         raise ValueError("give exactly one of --distribution and --heldout")
+    if not 0.0 <= expert_share <= 1.0:
+        raise ValueError(f"expert_share={expert_share} must be in [0, 1]")
+    learner = None if act_with is None else _load_learner(act_with)
+    mixing = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
     source: Any
     if distribution is not None:
         source = DistributionEnv(get_distribution(distribution), n_uav, n_ugv)
@@ -120,10 +139,14 @@ def record(
                 env = UrbanTrackingEnv(config=members[episode % len(members)])
                 observations, _ = env.reset(seed=seed + episode)
             planner = AuctionPlanner(env, horizon=horizon)
+            driver = None if learner is None else learner(env)
             agents = list(env.possible_agents)
             rewards = []
             while env.agents:
                 actions = planner.act(observations)
+                executed = actions
+                if driver is not None and mixing.random() >= expert_share:
+                    executed = driver.act(observations)
                 for agent in agents:
                     obs = observations[agent]
                     columns["map"].append(obs["map"].astype(np.float16))
@@ -131,7 +154,7 @@ def record(
                     columns["action_mask"].append(obs["action_mask"].astype(np.int8))
                     columns["action"].append(np.int64(actions[agent]))
                     columns["episode"].append(np.int32(episode))
-                observations, step_rewards, _, _, _ = env.step(actions)
+                observations, step_rewards, _, _, _ = env.step(executed)
                 rewards.append(float(step_rewards[agents[0]]))
             returns = discounted_returns(np.array(rewards), gamma).astype(np.float32)
             columns["returns"].extend(np.repeat(returns, len(agents)))
@@ -142,6 +165,8 @@ def record(
         info = {
             "command": "python -m training.imitation " + shlex.join(argv),
             "policy": "auction",
+            "acted_by": act_with or "auction",
+            "expert_share": 1.0 if act_with is None else expert_share,
             "horizon": horizon,
             "seed": seed,
             "distribution": distribution,
@@ -157,6 +182,54 @@ def record(
         (staging / DATASET_FILE).write_text(json.dumps(info, indent=2))
         run.commit()
     return info
+
+
+def _load_learner(spec: str) -> Any:
+    """A factory ``env -> LearnedPolicy`` of the model ``spec`` (``learned:DIR``), loaded once."""
+    from baselines.policies import is_learned_spec
+    from training.model_format import load_policy
+    from training.policy import LearnedPolicy
+
+    if not is_learned_spec(spec) or spec.startswith("learned+trust:"):
+        raise ValueError(f"--act-with {spec!r}: expected learned:DIR, a model directory of ours")
+    directory = Path(spec.split(":", 1)[1])
+    if not (directory / "policy.json").is_file():
+        raise FileNotFoundError(f"--act-with {spec!r}: no policy.json in {directory}")
+    policy, _ = load_policy(directory)
+    policy.set_training_mode(False)
+    return lambda env: LearnedPolicy(env, policy, deterministic=True)
+
+
+def load_datasets(directories: Sequence[Path]) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
+    """The arrays of several datasets end to end, with their records; episode numbers are
+    renumbered so that no two datasets share one (0 … E_1 - 1, then E_1 …).
+
+    Raises:
+        ValueError: no directory, or datasets whose arrays differ in shape (other observations).
+    """
+    if not directories:
+        raise ValueError("--data: give at least one dataset directory")
+    loaded = [load_dataset(directory) for directory in directories]
+    for (arrays, _), directory in zip(loaded[1:], directories[1:], strict=True):
+        for name in ARRAYS:
+            if arrays[name].shape[1:] != loaded[0][0][name].shape[1:]:
+                raise ValueError(
+                    f"{directory}: {name}.npy has samples of shape {arrays[name].shape[1:]}, "
+                    f"{directories[0]} of {loaded[0][0][name].shape[1:]}"
+                )
+    if len(loaded) == 1:
+        return loaded[0][0], [loaded[0][1]]
+    offsets = np.cumsum([0] + [int(arrays["episode"].max()) + 1 for arrays, _ in loaded[:-1]])
+    merged = {
+        name: np.concatenate(
+            [
+                arrays[name] + np.int32(offset) if name == "episode" else arrays[name]
+                for (arrays, _), offset in zip(loaded, offsets, strict=True)
+            ]
+        )
+        for name in ARRAYS
+    }
+    return merged, [info for _, info in loaded]
 
 
 def load_dataset(directory: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
@@ -226,7 +299,7 @@ def split_episodes(
 
 
 def clone(
-    data: Path,
+    data: Path | Sequence[Path],
     out: Path,
     eval_data: Sequence[Path] = (),
     epochs: int = 5,
@@ -238,8 +311,12 @@ def clone(
     threads: int = 1,
     argv: Sequence[str] = (),
     progress: bool = True,
+    init_from: Path | None = None,
 ) -> dict[str, Any]:
-    """Fit a fresh MaskablePPO policy to a recorded dataset (see the module) and save it in ``out``.
+    """Fit a MaskablePPO policy to recorded datasets (see the module) and save it in ``out``.
+
+    ``data`` is one dataset directory or several (joined); ``init_from`` a saved model whose
+    weights the fit starts from (a fresh network otherwise).
 
     Returns:
         The run record (also ``out/run.json``).
@@ -251,9 +328,11 @@ def clone(
     from tracking_env.config import make_config
     from training.model_format import save_policy
     from training.train import Hyperparameters, make_model, make_vec_env
+    from training.train import init_from as init_from_model
 
     check_out(out)
-    arrays, info = load_dataset(data)
+    directories = [Path(data)] if isinstance(data, (str, Path)) else [Path(d) for d in data]
+    arrays, infos = load_datasets(directories)
     extra = [load_dataset(path) for path in eval_data]
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
@@ -262,6 +341,7 @@ def clone(
     vec_env = make_vec_env([make_config("fig9")], 1)
     try:
         model = make_model("maskable_ppo", vec_env, seed, Hyperparameters(learning_rate=learning_rate))
+        started_from = None if init_from is None else init_from_model(model, Path(init_from))
     finally:
         vec_env.close()
     policy = model.policy
@@ -306,9 +386,19 @@ def clone(
             "method": "behaviour cloning of the auction planner",
             "seed": seed,
             "data": {
-                "path": str(data),
-                **{k: info[k] for k in ("samples", "episodes", "distribution", "heldout", "seed")},
+                "paths": [str(d) for d in directories],
+                "samples": sum(info["samples"] for info in infos),
+                "episodes": sum(info["episodes"] for info in infos),
+                "datasets": [
+                    {
+                        "path": str(d),
+                        **{k: info[k] for k in ("samples", "episodes", "distribution", "heldout", "seed")},
+                        "acted_by": info.get("acted_by", "auction"),
+                    }
+                    for d, info in zip(directories, infos, strict=True)
+                ],
             },
+            "init_from": started_from,
             "eval_data": [
                 {
                     "path": str(p),
@@ -365,9 +455,23 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument(
         "--gamma", type=float, default=0.99, help="discount of the recorded returns (default: %(default)s)"
     )
+    rec.add_argument(
+        "--act-with",
+        metavar="learned:DIR",
+        help="a model that drives the episodes while the auction labels them (DAgger)",
+    )
+    rec.add_argument(
+        "--expert-share",
+        type=float,
+        default=0.0,
+        help="with --act-with: probability per env step of executing the auction's actions (default: %(default)s)",
+    )
     rec.add_argument("--out", type=Path, required=True, help="a new or empty directory")
     fit = commands.add_parser("clone", help="fit the policy to a recorded dataset")
-    fit.add_argument("--data", type=Path, required=True, help="a dataset directory of record")
+    fit.add_argument(
+        "--data", type=Path, nargs="+", required=True, help="dataset directories of record (joined)"
+    )
+    fit.add_argument("--init-from", type=Path, help="a model directory whose weights the fit starts from")
     fit.add_argument("--eval-data", type=Path, nargs="*", default=[], help="datasets to report accuracy on")
     fit.add_argument("--epochs", type=int, default=5, help="passes over the data (default: %(default)s)")
     fit.add_argument("--batch-size", type=int, default=256, help="samples per step (default: %(default)s)")
@@ -398,6 +502,12 @@ def _check(args: argparse.Namespace) -> None:
     if args.command == "record":
         if not 0.0 <= args.gamma <= 1.0:
             raise ValueError(f"--gamma={args.gamma} must be in [0, 1]")
+        if not 0.0 <= args.expert_share <= 1.0:
+            raise ValueError(f"--expert-share={args.expert_share} must be in [0, 1]")
+        if args.act_with is not None and not args.act_with.startswith("learned:"):
+            raise ValueError(f"--act-with {args.act_with!r}: expected learned:DIR, a model directory of ours")
+        if args.act_with is None and args.expert_share != 0.0:
+            raise ValueError("--expert-share needs --act-with")
         team = parse_overrides(args.overrides)
         unknown = sorted(set(team) - {"n_uav", "n_ugv"})
         if unknown:
@@ -416,6 +526,10 @@ def _check(args: argparse.Namespace) -> None:
             raise ValueError(
                 f"--learning-rate={args.learning_rate} must be > 0, --value-coef={args.value_coef} >= 0 and "
                 f"--val-fraction={args.val_fraction} in [0, 1)"
+            )
+        if args.init_from is not None and not (args.init_from / "policy.json").is_file():
+            raise ValueError(
+                f"--init-from {args.init_from}: no policy.json there (a model directory of ours)"
             )
     check_out(args.out)
 
@@ -441,6 +555,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             team.get("n_ugv", 1),
             args.gamma,
             argv=argv,
+            act_with=args.act_with,
+            expert_share=args.expert_share,
         )
         print(
             f"recorded {info['samples']:,} env-agent steps ({info['episodes']} episodes) in {info['seconds']:.0f} s into {args.out}/"
@@ -459,6 +575,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             args.threads,
             argv,
             not args.quiet,
+            args.init_from,
         )
         last = rec["history"][-1]
         print(

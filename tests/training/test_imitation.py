@@ -15,6 +15,7 @@ from training.imitation import (
     clone,
     discounted_returns,
     load_dataset,
+    load_datasets,
     main,
     record,
     split_episodes,
@@ -131,6 +132,29 @@ def test_init_from_copies_the_weights_and_refuses_another_algorithm(dataset, tmp
             "only n_uav and n_ugv",
         ),
         (["clone", "--data", "d", "--learning-rate", "0"], "--learning-rate=0.0 must be > 0"),
+        (["clone", "--data", "d", "--init-from", "nowhere"], "--init-from nowhere: no policy.json there"),
+        (
+            ["record", "--heldout", "heldout:cities", "--steps", "5", "--expert-share", "0.5"],
+            "--expert-share needs --act-with",
+        ),
+        (
+            ["record", "--heldout", "heldout:cities", "--steps", "5", "--act-with", "auction"],
+            "expected learned:DIR",
+        ),
+        (
+            [
+                "record",
+                "--heldout",
+                "heldout:cities",
+                "--steps",
+                "5",
+                "--act-with",
+                "learned:m",
+                "--expert-share",
+                "1.5",
+            ],
+            "--expert-share=1.5 must be in [0, 1]",
+        ),
     ],
 )
 def test_cli_refuses_bad_options_before_writing(args, message, tmp_path, capsys):
@@ -181,3 +205,94 @@ def test_train_cli_refuses_bad_distribution_options(args, message, tmp_path, cap
     assert exit_info.value.code == 2
     assert message in capsys.readouterr().err
     assert not out.exists()
+
+
+@pytest.fixture(scope="module")
+def cloned(dataset, tmp_path_factory):
+    """A clone fitted for one epoch to ``dataset``: a model that disagrees with the auction."""
+    out = tmp_path_factory.mktemp("bc") / "bc"
+    clone(dataset, out, epochs=1, progress=False)
+    return out
+
+
+def test_dagger_recording_follows_the_model_and_labels_with_the_auction(cloned, tmp_path):
+    out = tmp_path / "dagger"
+    info = record(
+        steps=20, seed=3, out=out, heldout="heldout:cities", overrides=SHORT, act_with=f"learned:{cloned}"
+    )
+    assert info["acted_by"] == f"learned:{cloned}" and info["expert_share"] == 0.0
+    arrays, _ = load_dataset(out)
+    # Replay independently: the auction labels every state, the model's actions move the team.
+    env = UrbanTrackingEnv(config=heldout_configs("heldout:cities", SHORT)[0])
+    observations, _ = env.reset(seed=3)
+    planner = AuctionPlanner(env)
+    learner = LearnedPolicy(env, load_policy(cloned)[0], deterministic=True)
+    k, differed = 0, 0
+    while env.agents:
+        labels, executed = planner.act(observations), learner.act(observations)
+        for agent in env.possible_agents:
+            np.testing.assert_array_equal(arrays["map"][k], observations[agent]["map"].astype(np.float16))
+            assert arrays["action"][k] == labels[agent]
+            differed += int(labels[agent] != executed[agent])
+            k += 1
+        observations, _, _, _, _ = env.step(executed)
+    assert k == len(arrays["action"]) == 40 and differed > 0
+
+
+def test_dagger_with_expert_share_one_is_the_plain_recording(dataset, cloned, tmp_path):
+    out = tmp_path / "all_expert"
+    record(
+        steps=41,
+        seed=3,
+        out=out,
+        heldout="heldout:cities",
+        gamma=0.9,
+        overrides=SHORT,
+        act_with=f"learned:{cloned}",
+        expert_share=1.0,
+    )
+    plain, _ = load_dataset(dataset)
+    mixed, _ = load_dataset(out)
+    for name in plain:
+        np.testing.assert_array_equal(mixed[name], plain[name])
+
+
+def test_datasets_join_end_to_end_with_episodes_renumbered(dataset):
+    one, _ = load_dataset(dataset)
+    joined, infos = load_datasets([dataset, dataset])
+    assert len(infos) == 2 and len(joined["action"]) == 2 * len(one["action"])
+    np.testing.assert_array_equal(joined["map"][len(one["map"]) :], one["map"])
+    np.testing.assert_array_equal(joined["episode"], np.concatenate([one["episode"], one["episode"] + 2]))
+    with pytest.raises(ValueError, match="at least one"):
+        load_datasets([])
+
+
+def test_datasets_of_other_observations_are_refused(dataset, tmp_path):
+    other = tmp_path / "other"
+    other.mkdir()
+    arrays, _ = load_dataset(dataset)
+    for name, array in arrays.items():
+        np.save(other / f"{name}.npy", array[:, :6] if name == "vector" else array, allow_pickle=False)
+    (other / "dataset.json").write_text((dataset / "dataset.json").read_text())
+    with pytest.raises(ValueError, match=r"vector.npy has samples of shape \(6,\)"):
+        load_datasets([dataset, other])
+
+
+def test_clone_from_a_saved_model_starts_at_its_weights(dataset, cloned, tmp_path):
+    arrays, _ = load_dataset(dataset)
+    start = accuracy(load_policy(cloned)[0], arrays, np.arange(80))
+    out = tmp_path / "again"
+    result = clone(
+        [dataset, dataset],
+        out,
+        epochs=1,
+        learning_rate=1e-12,
+        val_fraction=0.0,
+        progress=False,
+        init_from=cloned,
+    )
+    saved = json.loads((cloned / "policy.json").read_text())
+    assert result["init_from"] == {"directory": str(cloned), "sha256": saved["weights"]["sha256"]}
+    assert result["data"]["samples"] == 160 and result["data"]["episodes"] == 4
+    # A step of 1e-12 leaves every decision where the saved weights put it.
+    assert result["history"][0]["train_accuracy"] == pytest.approx(start)
