@@ -233,7 +233,8 @@ def load_datasets(directories: Sequence[Path]) -> tuple[dict[str, np.ndarray], l
 
 
 def load_dataset(directory: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """The arrays and the record of a dataset directory (no pickles are read).
+    """The arrays (memory-mapped: read from disk as they are indexed) and the record of a dataset
+    directory (no pickles are read).
 
     Raises:
         FileNotFoundError: a missing file; ValueError: arrays of different lengths or dtypes.
@@ -245,7 +246,7 @@ def load_dataset(directory: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]
             f"no {DATASET_FILE} in {directory}: not a dataset of training.imitation record"
         )
     info = json.loads(info_path.read_text())
-    arrays = {name: np.load(directory / f"{name}.npy", allow_pickle=False) for name in ARRAYS}
+    arrays = {name: np.load(directory / f"{name}.npy", mmap_mode="r", allow_pickle=False) for name in ARRAYS}
     lengths = {name: len(a) for name, a in arrays.items()}
     if len(set(lengths.values())) != 1:
         raise ValueError(f"{directory}: the arrays have different lengths {lengths}")
