@@ -1006,7 +1006,7 @@ def predict_update_batch(
         f._free_flat,
     )
     recovered = np.zeros(n, dtype=bool)
-    if not status.any():
+    if not np.count_nonzero(status):
         return out, marginal, recovered
     for b in np.flatnonzero(status).tolist():
         if status[b] == 3:

@@ -249,11 +249,18 @@ class UrbanTrackingEnv(ParallelEnv):
         self._max_steps = config.max_steps
         self._seed_root = np.random.SeedSequence()
         self._streams: Streams | None = None
-        self._state: WorldState | None = None
-        self._events: StepEvents | None = None
-        # The B = 1 batch of the core, of which _state and _events are the views.
+        # The B = 1 batch of the core and its events; their views (:meth:`_views`) are built
+        # when first asked for, not every step.
         self._batch: Batch | None = None
         self._batch_events: BatchEvents | None = None
+        self._view: tuple[WorldState, StepEvents] | None = None
+        # Per agent, in order: its action count, its observation format (None for "dict",
+        # whose observation is the dict itself).
+        self._agent_n_actions = [self._n_actions[agent] for agent in self.possible_agents]
+        self._agent_encode = [
+            None if observation == "dict" else self._format[agent].encode for agent in self.possible_agents
+        ]
+        self._can_capture = config.capture_radius_m > 0 and config.n_ugv > 0
         self._renderer: Any = None
 
     # ------------------------------------------------------------------ spaces
@@ -278,23 +285,21 @@ class UrbanTrackingEnv(ParallelEnv):
         starts = _parse_starts(options, self.possible_agents, self._half_extent)
         streams = Streams.from_seed(self._seed_root.spawn(1)[0])
         self._streams = streams
-        state, events = self._hold(*self.world.reset_batch([streams], [starts]))
+        self._hold(*self.world.reset_batch([streams], [starts]))
         self.agents = list(self.possible_agents)
         if self.render_mode is not None:
             # Built at reset, not at the first render(), so the trails cover the whole episode.
-            self._make_renderer().reset(state, events)
+            self._make_renderer().reset(*self._views())
         if self.render_mode == "human":
             self.render()
         return self._observations(), self._infos()
 
     def step(self, actions: Mapping[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
-        if self._state is None or self._streams is None:
+        if self._batch is None or self._batch_events is None or self._streams is None:
             raise RuntimeError("call reset() before step()")
         if not self.agents:
             raise RuntimeError("the episode has ended: call reset() before step()")
         action_list = self._checked_actions(actions)
-        assert self._batch is not None
-        assert self._batch_events is not None
         batch, batch_events = self.world.step_batch(
             self._batch,
             np.array([action_list], dtype=np.int64),
@@ -302,10 +307,13 @@ class UrbanTrackingEnv(ParallelEnv):
             self._batch_events.action_masks,
             checked=True,
         )
-        state, events = self._hold(batch, batch_events)
-        reward = events.joint_pd if self.config.reward == "joint_pd" else float(events.detected.any())
-        captured = bool(self.world.captured(batch)[0])
-        truncated = state.step >= self._max_steps and not captured
+        self._hold(batch, batch_events)
+        if self.config.reward == "joint_pd":
+            reward = float(batch_events.joint_pd[0])
+        else:
+            reward = float(batch_events.detected[0].any())
+        captured = self._can_capture and bool(self.world.captured(batch)[0])
+        truncated = int(batch.step[0]) >= self._max_steps and not captured
         observations = self._observations()
         infos = self._infos()
         agents = self.agents
@@ -315,7 +323,7 @@ class UrbanTrackingEnv(ParallelEnv):
         if captured or truncated:
             self.agents = []
         if self._renderer is not None:
-            self._renderer.record(state, events)
+            self._renderer.record(*self._views())
         if self.render_mode == "human":
             self.render()
         return observations, rewards, terminations, truncations, infos
@@ -325,12 +333,24 @@ class UrbanTrackingEnv(ParallelEnv):
             raise ValueError(
                 f"actions must be a dict from agent name to action, got {type(actions).__name__}"
             )
+        live = self.agents
+        # The common case, every live agent acting with a plain int in range, is checked in
+        # one pass; anything else goes through the checks that name the fault.
+        if len(actions) == len(live):
+            action_list = []
+            for agent, n in zip(self.possible_agents, self._agent_n_actions, strict=True):
+                action = actions.get(agent)
+                if type(action) not in _PLAIN_INTEGERS or not 0 <= action < n:
+                    break
+                action_list.append(int(action))
+            else:
+                return action_list
         for agent in actions:
             if agent not in self._index:
                 raise ValueError(f"action for unknown agent {agent!r}: the agents are {self.possible_agents}")
-            if agent not in self.agents:
+            if agent not in live:
                 raise ValueError(f"action for agent {agent!r}, which is no longer active")
-        missing = [agent for agent in self.agents if agent not in actions]
+        missing = [agent for agent in live if agent not in actions]
         if missing:
             raise ValueError(f"no action for active agent(s) {missing}: every active agent must act")
         return [self.check_action(agent, actions[agent]) for agent in self.possible_agents]
@@ -355,11 +375,19 @@ class UrbanTrackingEnv(ParallelEnv):
             raise ValueError(f"action for {agent!r} must be an integer in [0, {n - 1}], got {action}")
         return int(action)
 
-    def _hold(self, batch: Batch, events: BatchEvents) -> tuple[WorldState, StepEvents]:
-        """Keep the core's B = 1 batch and its events, and their views."""
+    def _hold(self, batch: Batch, events: BatchEvents) -> None:
+        """Keep the core's B = 1 batch and its events (their views follow on demand)."""
         self._batch, self._batch_events = batch, events
-        self._state, self._events = self.world.view(batch, events, 0)
-        return self._state, self._events
+        self._view = None
+
+    def _views(self) -> tuple[WorldState, StepEvents]:
+        """The :class:`WorldState` and :class:`StepEvents` views of the held batch, built once
+        per step."""
+        if self._view is None:
+            if self._batch is None or self._batch_events is None:
+                raise RuntimeError("call reset() first")
+            self._view = self.world.view(self._batch, self._batch_events, 0)
+        return self._view
 
     # ------------------------------------------------------------------ views
     def _observations(self) -> dict[str, Any]:
@@ -370,60 +398,65 @@ class UrbanTrackingEnv(ParallelEnv):
         vectors = self._observe.vectors(batch.vehicles, batch.step, events.detected)[0]
         masks = events.action_masks[0].astype(np.int8)
         live = self.agents
-        return {
-            agent: self._format[agent].encode(
-                {"map": maps[i], "vector": vectors[i], "action_mask": masks[i, : self._n_actions[agent]]}
-            )
-            for i, agent in enumerate(self.possible_agents)
-            if agent in live
-        }
+        everyone = len(live) == len(self.possible_agents)
+        observations = {}
+        for i, (agent, n, encode) in enumerate(
+            zip(self.possible_agents, self._agent_n_actions, self._agent_encode, strict=True)
+        ):
+            if everyone or agent in live:
+                observation = {"map": maps[i], "vector": vectors[i], "action_mask": masks[i, :n]}
+                observations[agent] = observation if encode is None else encode(observation)
+        return observations
 
     def _infos(self) -> dict[str, dict[str, Any]]:
-        state, events, batch_events = self._state, self._events, self._batch_events
-        assert state is not None and events is not None and batch_events is not None
-        first = state.first_detection_step
+        batch, events = self._batch, self._batch_events
+        assert batch is not None and events is not None
+        dt = self.config.dt_s
+        first = int(batch.first_detection_step[0])
+        observed_by = events.observed[0]
         scalars = {
-            "time_s": float(state.step * self.config.dt_s),
-            "observed": bool(events.observed.any()),
-            "joint_pd": float(events.joint_pd),
-            "first_detection_s": math.inf if first < 0 else float(first * self.config.dt_s),
-            "belief_recovered": bool(events.recovered),
+            "time_s": float(int(batch.step[0]) * dt),
+            "observed": bool(observed_by.any()),
+            "joint_pd": float(events.joint_pd[0]),
+            "first_detection_s": math.inf if first < 0 else float(first * dt),
+            "belief_recovered": bool(events.recovered[0]),
         }
-        arrays = {
-            "target_position": np.asarray(state.target.position, dtype=np.float64),
-            "observed_by": np.asarray(events.observed, dtype=bool),
-            "detected": np.asarray(events.detected, dtype=bool),
-            "p_detect": np.asarray(events.p_detect, dtype=np.float64),
-            "expected_pd": np.asarray(events.expected_pd, dtype=np.float64),
-        }
-        masks = batch_events.action_masks[0]
+        arrays = (
+            ("target_position", batch.target_position[0]),
+            ("observed_by", observed_by),
+            ("detected", events.detected[0]),
+            ("p_detect", events.p_detect[0]),
+            ("expected_pd", events.expected_pd[0]),
+        )
+        blocked = events.blocked[0].tolist()
+        masks = events.action_masks[0].astype(np.int8)
         live = self.agents
-        return {
-            agent: {
-                **scalars,
-                **{key: value.copy() for key, value in arrays.items()},
-                "blocked": bool(events.blocked[i]),
-                "action_mask": masks[i, : self._n_actions[agent]].astype(np.int8),
-            }
-            for i, agent in enumerate(self.possible_agents)
-            if agent in live
-        }
+        everyone = len(live) == len(self.possible_agents)
+        infos = {}
+        for i, (agent, n) in enumerate(zip(self.possible_agents, self._agent_n_actions, strict=True)):
+            if everyone or agent in live:
+                info = scalars.copy()
+                for key, value in arrays:
+                    info[key] = value.copy()
+                info["blocked"] = blocked[i]
+                info["action_mask"] = masks[i, :n].copy()
+                infos[agent] = info
+        return infos
 
     def state(self) -> np.ndarray:
-        if self._state is None:
+        if self._batch is None:
             raise RuntimeError("call reset() before state()")
+        state = self._views()[0]
         hn, he = self.world.city.grid.half_extent_m
-        parts = [np.clip(np.asarray(self._state.target.position) / (hn, he), -POSITION_CLIP, POSITION_CLIP)]
-        parts.extend(self._observe.kinematics(self.world.pack(self._state).vehicles)[0])
-        parts.append(self.world.belief.marginal(self._state.belief).ravel())
+        parts = [np.clip(np.asarray(state.target.position) / (hn, he), -POSITION_CLIP, POSITION_CLIP)]
+        parts.extend(self._observe.kinematics(self.world.pack(state).vehicles)[0])
+        parts.append(self.world.belief.marginal(state.belief).ravel())
         return np.concatenate(parts).astype(np.float32)
 
     @property
     def world_state(self) -> WorldState:
         """The current :class:`~tracking_env.world.WorldState` (read-only view for planners and tools)."""
-        if self._state is None:
-            raise RuntimeError("call reset() first")
-        return self._state
+        return self._views()[0]
 
     def team_knowledge(self) -> TeamKnowledge:
         """What the vehicles know now (their states and the shared belief, not the target): the
@@ -433,9 +466,7 @@ class UrbanTrackingEnv(ParallelEnv):
     @property
     def last_events(self) -> StepEvents:
         """The :class:`~tracking_env.world.StepEvents` of the last reset or step."""
-        if self._events is None:
-            raise RuntimeError("call reset() first")
-        return self._events
+        return self._views()[1]
 
     # ------------------------------------------------------------------ rendering
     def render(self, mode: str | None = None) -> np.ndarray | None:
@@ -456,9 +487,9 @@ class UrbanTrackingEnv(ParallelEnv):
                 "render() called without a render_mode; pass render_mode='rgb_array' or 'human'"
             )
             return None
-        if self._state is None or self._events is None:
+        if self._batch is None:
             raise RuntimeError("call reset() before render()")
-        return self._make_renderer().render(self._state, self._events)
+        return self._make_renderer().render(*self._views())
 
     def _make_renderer(self) -> Any:
         """The renderer, built (and pygame imported) on first use; after close() a new one
@@ -467,8 +498,8 @@ class UrbanTrackingEnv(ParallelEnv):
             from tracking_env.render import Renderer
 
             self._renderer = Renderer(self.world, self.render_mode)
-            if self._state is not None and self._events is not None:
-                self._renderer.reset(self._state, self._events)
+            if self._batch is not None:
+                self._renderer.reset(*self._views())
         return self._renderer
 
     def close(self) -> None:
@@ -565,6 +596,12 @@ def _check_starts_possible(world: World) -> None:
             "ugv.clearance_m or give ugv_starts"
         )
 
+
+#: The integer types an action may have on the fast path of the checks (Python's, and numpy's
+#: as ``Discrete.sample`` returns them); other integers go through :meth:`UrbanTrackingEnv.check_action`.
+_PLAIN_INTEGERS = frozenset(
+    {int, np.int8, np.int16, np.int32, np.int64, np.uint8, np.uint16, np.uint32, np.uint64}
+)
 
 #: Smallest share of the area where random UGV starts may lie: below it the rejection sampler
 #: (100 batches of 64 uniform draws) could miss it.

@@ -921,7 +921,7 @@ class TeamKernel:
         Raises:
             ValueError: a road UGV row not at a road cell centre.
         """
-        out = np.zeros_like(vehicles)
+        out = np.zeros(vehicles.shape)
         blocked = np.empty(actions.shape, dtype=np.bool_)
         masks = np.zeros((*vehicles.shape[:2], self.n_actions), dtype=np.bool_)
         bad = _step_team(vehicles, actions, self.row_kinds, legal, *self._step_args, out, blocked, masks)

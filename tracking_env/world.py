@@ -41,7 +41,7 @@ import itertools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
 
@@ -61,6 +61,8 @@ from tracking_env.vehicles import (
     UGVDynamics,
     make_dynamics,
 )
+
+_T = TypeVar("_T")
 
 #: Columns of a vehicle row in a batch: the UAV's 6 states (a UGV's 4 are padded with zeros).
 VEHICLE_WIDTH = 6
@@ -219,6 +221,18 @@ class BatchEvents:
     def take(self, indices: np.ndarray) -> BatchEvents:
         """The events of the worlds ``indices`` (K,), as new events of K worlds (copies)."""
         return _take(self, indices)
+
+
+def _build(cls: type[_T], fields: dict[str, Any]) -> _T:
+    """An instance of the frozen dataclass ``cls`` from every one of its ``fields``.
+
+    The same object as ``cls(**fields)``, without the generated ``__init__``'s one frozen
+    ``object.__setattr__`` per field: the step builds a :class:`Batch` and a
+    :class:`BatchEvents` or two each time, and that ``__init__`` is a few microseconds of it.
+    """
+    item = object.__new__(cls)
+    item.__dict__.update(fields)
+    return item
 
 
 def merge(size: int, parts: Sequence[tuple[np.ndarray, Batch, BatchEvents]]) -> tuple[Batch, BatchEvents]:
@@ -460,13 +474,16 @@ class World:
             motion.step(target, s.target, dt, positions[b])
             for b, (target, s) in enumerate(zip(batch.targets, streams, strict=True))
         )
-        moved_batch = Batch(
-            step=batch.step + 1,
-            vehicles=vehicles,
-            targets=targets,
-            target_position=_target_positions(targets),
-            belief=batch.belief,
-            first_detection_step=batch.first_detection_step,
+        moved_batch = _build(
+            Batch,
+            {
+                "step": batch.step + 1,
+                "vehicles": vehicles,
+                "targets": targets,
+                "target_position": _target_positions(targets),
+                "belief": batch.belief,
+                "first_detection_step": batch.first_detection_step,
+            },
         )
         return self._sense(moved_batch, streams, blocked, predict=True, positions=positions, masks=masks)
 
@@ -538,24 +555,30 @@ class World:
     def view(self, batch: Batch, events: BatchEvents, b: int) -> tuple[WorldState, StepEvents]:
         """World ``b`` of a batch as a :class:`WorldState` and its :class:`StepEvents` (views of
         the batch's arrays, which the core never modifies after returning them)."""
-        state = WorldState(
-            step=int(batch.step[b]),
-            vehicles=tuple(batch.vehicles[b, i, :width] for i, width in enumerate(self._widths)),
-            target=batch.targets[b],
-            belief=batch.belief[b],
-            first_detection_step=int(batch.first_detection_step[b]),
+        state = _build(
+            WorldState,
+            {
+                "step": int(batch.step[b]),
+                "vehicles": tuple(batch.vehicles[b, i, :width] for i, width in enumerate(self._widths)),
+                "target": batch.targets[b],
+                "belief": batch.belief[b],
+                "first_detection_step": int(batch.first_detection_step[b]),
+            },
         )
-        step_events = StepEvents(
-            pd_maps=events.pd_maps[b],
-            p_detect=events.p_detect[b],
-            detected=events.detected[b],
-            reports=events.reports[b],
-            observed=events.observed[b],
-            expected_pd=events.expected_pd[b],
-            joint_pd=float(events.joint_pd[b]),
-            blocked=events.blocked[b],
-            recovered=bool(events.recovered[b]),
-            action_masks=events.action_masks[b],
+        step_events = _build(
+            StepEvents,
+            {
+                "pd_maps": events.pd_maps[b],
+                "p_detect": events.p_detect[b],
+                "detected": events.detected[b],
+                "reports": events.reports[b],
+                "observed": events.observed[b],
+                "expected_pd": events.expected_pd[b],
+                "joint_pd": float(events.joint_pd[b]),
+                "blocked": events.blocked[b],
+                "recovered": bool(events.recovered[b]),
+                "action_masks": events.action_masks[b],
+            },
         )
         return state, step_events
 
@@ -653,7 +676,7 @@ class World:
             streams, p_detect, target_rows, target_cols, pd_maps, corners, windows, miss
         )
         first = batch.first_detection_step
-        if detected.any():
+        if np.count_nonzero(detected):
             first = np.where((first < 0) & detected.any(axis=1), batch.step, first)
         if predict:
             posterior, marginal, recovered = predict_update_batch(self.belief, batch.belief, likelihood)
@@ -674,25 +697,31 @@ class World:
             expected_pd,
             joint_pd,
         )
-        events = BatchEvents(
-            pd_maps=pd_maps,
-            p_detect=p_detect,
-            detected=detected,
-            reports=reports,
-            observed=p_detect > 0.0,
-            expected_pd=expected_pd,
-            joint_pd=joint_pd,
-            blocked=blocked,
-            recovered=recovered,
-            action_masks=self.legal_moves(batch.vehicles) if masks is None else masks,
+        events = _build(
+            BatchEvents,
+            {
+                "pd_maps": pd_maps,
+                "p_detect": p_detect,
+                "detected": detected,
+                "reports": reports,
+                "observed": p_detect > 0.0,
+                "expected_pd": expected_pd,
+                "joint_pd": joint_pd,
+                "blocked": blocked,
+                "recovered": recovered,
+                "action_masks": self.legal_moves(batch.vehicles) if masks is None else masks,
+            },
         )
-        next_batch = Batch(
-            step=batch.step,
-            vehicles=batch.vehicles,
-            targets=batch.targets,
-            target_position=batch.target_position,
-            belief=posterior,
-            first_detection_step=first,
+        next_batch = _build(
+            Batch,
+            {
+                "step": batch.step,
+                "vehicles": batch.vehicles,
+                "targets": batch.targets,
+                "target_position": batch.target_position,
+                "belief": posterior,
+                "first_detection_step": first,
+            },
         )
         return next_batch, events
 
@@ -843,7 +872,8 @@ def _expected_detection(
 
 def _target_positions(targets: Sequence[TargetState]) -> np.ndarray:
     """(B, 2) float64 positions of B targets."""
-    return np.array([target.position for target in targets], dtype=np.float64).reshape(len(targets), 2)
+    positions = np.array([target.position for target in targets], dtype=np.float64)
+    return positions if positions.ndim == 2 else positions.reshape(len(targets), 2)
 
 
 def _advance(

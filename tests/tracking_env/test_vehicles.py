@@ -636,12 +636,12 @@ def test_the_default_world_moves_its_road_ugv_in_the_fused_kernel(monkeypatch: p
     env = tracking_env.parallel_env()
     observations, _ = env.reset(seed=3)
     rng = np.random.default_rng(3)
-    start = env._state.vehicles[1].copy()
+    start = env.world_state.vehicles[1].copy()
     for _ in range(40):
         actions = {a: int(rng.choice(np.flatnonzero(observations[a]["action_mask"]))) for a in env.agents}
         observations, *_ = env.step(actions)
     # The UGV moved, and stayed on road cell centres (5 m apart, the grid's cell side).
-    ugv_position = env._state.vehicles[1][:2]
+    ugv_position = env.world_state.vehicles[1][:2]
     assert not np.array_equal(ugv_position, start[:2])
     assert hand_road_cells()[tuple(np.rint(ugv_position / 5.0 + 24.0).astype(int))]
 
