@@ -57,7 +57,6 @@ from __future__ import annotations
 
 import math
 import operator
-import weakref
 
 import numpy as np
 
@@ -610,6 +609,8 @@ class BeliefFilter:
         self._tmp = np.zeros((2, N_DIRECTIONS, rows, cols))
         self._scaled = np.zeros((rows, cols))
         self._flag = np.zeros(1, dtype=bool)
+        # The (B, 1, 8, R, C) and (B, R, C) scratch of predict_update_batch for the last B.
+        self._batch_buffers: tuple[np.ndarray, np.ndarray] | None = None
         #: The motion model's arguments of the prediction kernels, in their order.
         self._motion = (
             self._substeps,
@@ -1020,15 +1021,11 @@ def predict_update_batch(
     return out, marginal, recovered
 
 
-#: Per filter, the scratch buffers of :func:`predict_update_batch` for the last batch size.
-_SCRATCH: weakref.WeakKeyDictionary[BeliefFilter, tuple[np.ndarray, np.ndarray]] = weakref.WeakKeyDictionary()
-
-
 def _batch_scratch(belief_filter: BeliefFilter, n: int) -> tuple[np.ndarray, np.ndarray]:
     """(n, 1, 8, R, C) and (n, R, C) scratch of ``belief_filter`` for n worlds, kept between
     calls (like the filter's own scratch, not for use by several threads at once)."""
-    held = _SCRATCH.get(belief_filter)
+    held = belief_filter._batch_buffers
     if held is None or held[0].shape[0] != n:
         held = (np.empty((n, 1, *belief_filter.shape)), np.empty((n, *belief_filter.shape[1:])))
-        _SCRATCH[belief_filter] = held
+        belief_filter._batch_buffers = held
     return held

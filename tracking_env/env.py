@@ -311,7 +311,7 @@ class UrbanTrackingEnv(ParallelEnv):
         if self.config.reward == "joint_pd":
             reward = float(batch_events.joint_pd[0])
         else:
-            reward = float(batch_events.detected[0].any())
+            reward = float(np.count_nonzero(batch_events.detected[0]) > 0)
         captured = self._can_capture and bool(self.world.captured(batch)[0])
         truncated = int(batch.step[0]) >= self._max_steps and not captured
         observations = self._observations()
@@ -416,18 +416,15 @@ class UrbanTrackingEnv(ParallelEnv):
         observed_by = events.observed[0]
         scalars = {
             "time_s": float(int(batch.step[0]) * dt),
-            "observed": bool(observed_by.any()),
+            "observed": bool(np.count_nonzero(observed_by)),
             "joint_pd": float(events.joint_pd[0]),
             "first_detection_s": math.inf if first < 0 else float(first * dt),
             "belief_recovered": bool(events.recovered[0]),
         }
-        arrays = (
-            ("target_position", batch.target_position[0]),
-            ("observed_by", observed_by),
-            ("detected", events.detected[0]),
-            ("p_detect", events.p_detect[0]),
-            ("expected_pd", events.expected_pd[0]),
-        )
+        target_position = batch.target_position[0]
+        detected = events.detected[0]
+        p_detect = events.p_detect[0]
+        expected_pd = events.expected_pd[0]
         blocked = events.blocked[0].tolist()
         masks = events.action_masks[0].astype(np.int8)
         live = self.agents
@@ -435,12 +432,16 @@ class UrbanTrackingEnv(ParallelEnv):
         infos = {}
         for i, (agent, n) in enumerate(zip(self.possible_agents, self._agent_n_actions, strict=True)):
             if everyone or agent in live:
-                info = scalars.copy()
-                for key, value in arrays:
-                    info[key] = value.copy()
-                info["blocked"] = blocked[i]
-                info["action_mask"] = masks[i, :n].copy()
-                infos[agent] = info
+                infos[agent] = {
+                    **scalars,
+                    "target_position": target_position.copy(),
+                    "observed_by": observed_by.copy(),
+                    "detected": detected.copy(),
+                    "p_detect": p_detect.copy(),
+                    "expected_pd": expected_pd.copy(),
+                    "blocked": blocked[i],
+                    "action_mask": masks[i, :n].copy(),
+                }
         return infos
 
     def state(self) -> np.ndarray:

@@ -471,8 +471,10 @@ class World:
         positions = np.ascontiguousarray(vehicles[:, :, :2])
         motion = self.target_motion
         targets = tuple(
-            motion.step(target, s.target, dt, positions[b])
-            for b, (target, s) in enumerate(zip(batch.targets, streams, strict=True))
+            [
+                motion.step(target, s.target, dt, position)
+                for target, s, position in zip(batch.targets, streams, positions, strict=True)
+            ]
         )
         moved_batch = _build(
             Batch,
