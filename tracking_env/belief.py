@@ -629,6 +629,8 @@ class BeliefFilter:
         if prior_cell is not None:
             self.point(*prior_cell)
             self._prior_cell = (int(prior_cell[0]), int(prior_cell[1]))
+        # The prior, computed on first use (every reset starts from a copy).
+        self._prior: np.ndarray | None = None
 
     @classmethod
     def from_config(cls, config: Config, city: City) -> BeliefFilter:
@@ -714,9 +716,13 @@ class BeliefFilter:
         """
         if self._prior_cell is None:
             return self.uniform()
-        belief = (1.0 - self._prior_share) * self.point(*self._prior_cell) + self._prior_share * self._uniform
-        _normalize(belief.ravel(), float(belief.sum()), self._floor, self._free_flat)
-        return belief
+        if self._prior is None:
+            point = self.point(*self._prior_cell)
+            belief = (1.0 - self._prior_share) * point + self._prior_share * self._uniform
+            _normalize(belief.ravel(), float(belief.sum()), self._floor, self._free_flat)
+            belief.setflags(write=False)
+            self._prior = belief
+        return self._prior.copy()
 
     def marginal(self, belief: np.ndarray) -> np.ndarray:
         """(rows, cols) cell probabilities of an (8, rows, cols) belief; (B, rows, cols) for a batch."""

@@ -87,14 +87,18 @@ class RoadGraph:
         Raises:
             ValueError: no road cell within one cell of the point.
         """
-        r0, c0 = (int(v) for v in self.grid.cell_of(north, east))
+        grid = self.grid
+        r0, c0 = (int(v) for v in grid.cell_of(north, east))
+        # Cell centres as Grid.centre_of computes them, as float64 scalars (so the distances
+        # and their rounding below are numpy's, as before), without building arrays.
+        half_rows, half_cols, cell = (grid.rows - 1) / 2.0, (grid.cols - 1) / 2.0, grid.cell_size_m
         best: tuple[float, int, int, int] | None = None
         for dr in (-1, 0, 1):
             for dc in (-1, 0, 1):
                 r, c = r0 + dr, c0 + dc
-                if not (0 <= r < self.grid.rows and 0 <= c < self.grid.cols and self.cells[r, c]):
+                if not (0 <= r < grid.rows and 0 <= c < grid.cols and self.cells[r, c]):
                     continue
-                cn, ce = self.grid.centre_of(r, c)
+                cn, ce = np.float64((r - half_rows) * cell), np.float64((c - half_cols) * cell)
                 # Squared distances rounded to 1e-9 m² so that a boundary point's ties hold.
                 key = (round((north - cn) ** 2 + (east - ce) ** 2, 9), int((dr, dc) != (0, 0)), r, c)
                 best = key if best is None or key < best else best

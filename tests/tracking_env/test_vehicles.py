@@ -446,6 +446,27 @@ def test_road_cells_of_the_paper_map_are_the_street_cells_worked_by_hand() -> No
     assert roads.n_cells == 1309
 
 
+def test_a_road_start_snaps_to_the_nearest_road_cell_centre_worked_by_hand() -> None:
+    roads = road_ugv().roads
+    # Cell (r, c) has its centre at ((r - 24) 5, (c - 24) 5) m. (1.2, -0.4) m lies in the
+    # crossing's cell (24, 24), whose centre (0, 0) is nearest.
+    assert roads.snap(1.2, -0.4) == (24, 24)
+    # (3.0, 0.0) lies in cell (25, 24), 2 m from its centre (5, 0) and 3 m from (0, 0).
+    assert roads.snap(3.0, 0.0) == (25, 24)
+    # (2.5, 2.5), the corner of four road cells, is 3.54 m from each centre: the tie goes to
+    # the cell holding the point (boundaries belong to the cell north and east of them).
+    assert roads.snap(2.5, 2.5) == (25, 25)
+    # (8.0, 8.0) lies in cell (26, 26), inside the block whose corner is (6.25, 6.25); of its
+    # neighbours the road cells are (25, 25), (25, 26), (25, 27), (26, 25) and (27, 25), and
+    # the nearest centres, (5, 10) and (10, 5) m, are both sqrt(13) m away: the tie goes to the
+    # lowest (row, col).
+    assert not roads.cells[26, 26]
+    assert roads.snap(8.0, 8.0) == (25, 26)
+    # (25, 25) lies deep in that block: no road cell within one cell.
+    with pytest.raises(ValueError, match="no road cell within one cell"):
+        roads.snap(25.0, 25.0)
+
+
 def test_road_ugv_at_an_intersection_has_exactly_the_hand_worked_moves() -> None:
     dyn = road_ugv(make_config("fig6", ugv={"connectivity": 8}))
     # (5, 5): the north-east corner of the crossing at the origin. N (10, 5) and E (5, 10) are
