@@ -268,13 +268,11 @@ def _fill_world_maps(
     pd = pd_maps.reshape(n, n_cells)
     b = belief.reshape(belief.shape[0], n_cells)
     h = heights.ravel()
-    # Each cell's directions summed in order in a register, then the peak of the marginal.
+    # Each cell's eight directions summed in order in a register (spelled out, so that the loop
+    # over cells vectorizes), then the peak of the marginal.
     marginal = np.empty(n_cells)
     for k in range(n_cells):
-        total = 0.0
-        for d in range(b.shape[0]):
-            total += b[d, k]
-        marginal[k] = total
+        marginal[k] = 0.0 + b[0, k] + b[1, k] + b[2, k] + b[3, k] + b[4, k] + b[5, k] + b[6, k] + b[7, k]
     peak = _peak(marginal)
     scale = 1.0 / peak if peak > 0.0 else 0.0
     # Π_{j != i} (1 - P_D,j) as (products of the vehicles before i) x (those after i).
