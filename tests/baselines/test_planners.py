@@ -701,15 +701,17 @@ def test_planners_never_read_the_true_target(name: str, monkeypatch: pytest.Monk
     state = env.world_state
     other = env.world.target_motion.reset(np.random.default_rng(99))
     moved = dataclasses.replace(state.target, position=(-37.5, -37.5))
+    events = env.last_events
     for target in (other, moved):
-        monkeypatch.setattr(env, "_state", dataclasses.replace(state, target=target))
+        monkeypatch.setattr(env, "_view", (dataclasses.replace(state, target=target), events))
         assert env.world_state.target.position != state.target.position
         assert planner.plan(observations) == expected_plan
 
-    # No access to the world state, the events or env.state() while acting.
+    # No access to the world state, the events, the core's batch or env.state() while acting.
     use_knowledge(monkeypatch, env, knowledge)
-    monkeypatch.setattr(env, "_state", Poison())
-    monkeypatch.setattr(env, "_events", Poison())
+    monkeypatch.setattr(env, "_view", (Poison(), Poison()))
+    monkeypatch.setattr(env, "_batch", Poison())
+    monkeypatch.setattr(env, "_batch_events", Poison())
     monkeypatch.setattr(UrbanTrackingEnv, "world_state", property(lambda self: Poison().target))
     assert planner.act(observations) == expected
     assert planner.plan(observations) == expected_plan
