@@ -57,7 +57,6 @@ from __future__ import annotations
 
 import math
 import operator
-import weakref
 
 import numpy as np
 
@@ -610,6 +609,8 @@ class BeliefFilter:
         self._tmp = np.zeros((2, N_DIRECTIONS, rows, cols))
         self._scaled = np.zeros((rows, cols))
         self._flag = np.zeros(1, dtype=bool)
+        # The (B, 1, 8, R, C) and (B, R, C) scratch of predict_update_batch for the last B.
+        self._batch_buffers: tuple[np.ndarray, np.ndarray] | None = None
         #: The motion model's arguments of the prediction kernels, in their order.
         self._motion = (
             self._substeps,
@@ -628,6 +629,8 @@ class BeliefFilter:
         if prior_cell is not None:
             self.point(*prior_cell)
             self._prior_cell = (int(prior_cell[0]), int(prior_cell[1]))
+        # The prior, computed on first use (every reset starts from a copy).
+        self._prior: np.ndarray | None = None
 
     @classmethod
     def from_config(cls, config: Config, city: City) -> BeliefFilter:
@@ -713,9 +716,13 @@ class BeliefFilter:
         """
         if self._prior_cell is None:
             return self.uniform()
-        belief = (1.0 - self._prior_share) * self.point(*self._prior_cell) + self._prior_share * self._uniform
-        _normalize(belief.ravel(), float(belief.sum()), self._floor, self._free_flat)
-        return belief
+        if self._prior is None:
+            point = self.point(*self._prior_cell)
+            belief = (1.0 - self._prior_share) * point + self._prior_share * self._uniform
+            _normalize(belief.ravel(), float(belief.sum()), self._floor, self._free_flat)
+            belief.setflags(write=False)
+            self._prior = belief
+        return self._prior.copy()
 
     def marginal(self, belief: np.ndarray) -> np.ndarray:
         """(rows, cols) cell probabilities of an (8, rows, cols) belief; (B, rows, cols) for a batch."""
@@ -1006,7 +1013,7 @@ def predict_update_batch(
         f._free_flat,
     )
     recovered = np.zeros(n, dtype=bool)
-    if not status.any():
+    if not np.count_nonzero(status):
         return out, marginal, recovered
     for b in np.flatnonzero(status).tolist():
         if status[b] == 3:
@@ -1020,15 +1027,11 @@ def predict_update_batch(
     return out, marginal, recovered
 
 
-#: Per filter, the scratch buffers of :func:`predict_update_batch` for the last batch size.
-_SCRATCH: weakref.WeakKeyDictionary[BeliefFilter, tuple[np.ndarray, np.ndarray]] = weakref.WeakKeyDictionary()
-
-
 def _batch_scratch(belief_filter: BeliefFilter, n: int) -> tuple[np.ndarray, np.ndarray]:
     """(n, 1, 8, R, C) and (n, R, C) scratch of ``belief_filter`` for n worlds, kept between
     calls (like the filter's own scratch, not for use by several threads at once)."""
-    held = _SCRATCH.get(belief_filter)
+    held = belief_filter._batch_buffers
     if held is None or held[0].shape[0] != n:
         held = (np.empty((n, 1, *belief_filter.shape)), np.empty((n, *belief_filter.shape[1:])))
-        _SCRATCH[belief_filter] = held
+        belief_filter._batch_buffers = held
     return held
