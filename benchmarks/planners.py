@@ -1,14 +1,17 @@
-"""Milliseconds per decision of the planners, against team size.
+"""Milliseconds per decision of the planners and of the shipped learned policy, against team size.
 
 Run: ``python benchmarks/planners.py``. Each figure is the best of a few repeats of the mean
 time of one ``act`` call from a fixed random state of the fig9 map (random starts, belief prior
-at the origin, after a few steps). Nothing is asserted.
+at the origin, after a few steps). The learned policy (the shipped model, one torch thread, one
+forward pass for the whole team) needs the ``training`` extra; without it its rows say so.
+Nothing is asserted.
 """
 
 from __future__ import annotations
 
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).parent))
@@ -16,15 +19,25 @@ from _timing import row
 
 import tracking_env
 from baselines import AuctionPlanner, CentralizedPlanner, IndependentPlanner
-from baselines.policies import Planner
+from baselines.policies import Planner, Policy, make_policy
+from tracking_env.env import UrbanTrackingEnv
+
+SHIPPED = Path(__file__).resolve().parents[1] / "training" / "models" / "mppo_mixed_dagger"
 
 
 def ms_per_decision(
-    planner_cls: type[Planner], n_uav: int, n_ugv: int, horizon: int = 3, calls: int = 20
+    planner_cls: type[Planner] | Callable[[UrbanTrackingEnv], Policy],
+    n_uav: int,
+    n_ugv: int,
+    horizon: int = 3,
+    calls: int = 20,
 ) -> float:
+    """Best-of-3 mean milliseconds of one ``act`` call of the team, for a planner class (built
+    with ``horizon``) or any policy factory ``env -> Policy``."""
     env = tracking_env.parallel_env(scenario="fig9", n_uav=n_uav, n_ugv=n_ugv)
     observations, _ = env.reset(seed=1)
-    planner = planner_cls(env, horizon=horizon)
+    is_planner = isinstance(planner_cls, type) and issubclass(planner_cls, Planner)
+    planner = planner_cls(env, horizon=horizon) if is_planner else planner_cls(env)
     for _ in range(5):
         observations, *_ = env.step(planner.act(observations))
     best = float("inf")
@@ -46,6 +59,14 @@ def main() -> None:
             print(
                 row(f"{cls.name}, {team}, horizon 3", ms_per_decision(cls, n_uav, n_ugv, calls=calls), "ms")
             )
+    for n in (1, 2, 4, 8):
+        label = f"learned ({SHIPPED.name}), {n} UAV + {n} UGV"
+        try:
+            ms = ms_per_decision(lambda env: make_policy(f"learned:{SHIPPED}", env), n, n)
+        except (ImportError, ValueError) as err:  # the training extra missing
+            print(f"{label}: skipped ({err})")
+            continue
+        print(row(label, ms, "ms"))
     for n, horizon in ((1, 3), (2, 3), (1, 2), (2, 2), (3, 2)):
         n_uav, n_ugv = (n + 1) // 2, n // 2
         team = f"{n_uav} UAV + {n_ugv} UGV"

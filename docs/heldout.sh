@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# The learned-against-planners comparison on the held-out scenarios (README, "Learned policies"):
+# every policy on the same seeds of heldout:cities (50 test cities x 2 seeds) and heldout:paper
+# (15 paper scenarios x 2 seeds), for 1 + 1, 2 + 2 and 4 + 4 teams, and fig12 (100 seeds).
+# The planners and the model run as separate commands (the planners' rows do not depend on the
+# model); the seeds are the same.
+# Usage: bash docs/heldout.sh [MODEL_DIR] [OUT_DIR]
+#   (default training/models/mppo_mixed_dagger and docs/results/heldout)
+set -euo pipefail
+model=${1:-training/models/mppo_mixed_dagger}
+out=${2:-docs/results/heldout}
+run() { python -m baselines.evaluate --workers 2 --quiet --no-gif "$@"; }
+for team in 1 2 4; do
+  for set in cities paper; do
+    teams=(--set n_uav=$team --set n_ugv=$team)
+    run --scenario "heldout:$set" --policy auction independent greedy random "${teams[@]}" --out "$out/$set-$team+$team/planners"
+    run --scenario "heldout:$set" --policy "learned:$model" "${teams[@]}" --out "$out/$set-$team+$team/learned"
+  done
+done
+# fig12's planners are docs/results/fig12 (docs/reproduce.sh), on the same seeds 0-99.
+run --scenario fig12 --policy "learned:$model" --episodes 100 --out "$out/fig12/learned"
