@@ -8,7 +8,8 @@
   ``python -m baselines.evaluate --policy learned:PATH`` runs it next to the planners.
 - :mod:`training.model_format`: the saved-model format (JSON settings + safetensors weights),
   which loads without unpickling anything.
-- ``python -m training.train``: the training CLI (see :mod:`training.train`);
+- ``python -m training.train``: the training CLI (see :mod:`training.train`; fine-tuning a
+  loaded clone with a value warm-up and a KL anchor: :mod:`training.anchor`);
   ``python -m training.convert``: a trusted stable-baselines3 zip into our format.
 
 The names load on first use, so ``import training`` works without the ``training`` extra

@@ -274,6 +274,14 @@ def init_from(model: BaseAlgorithm, directory: Path) -> dict[str, Any]:
     return {"directory": str(directory), "sha256": settings["weights"]["sha256"]}
 
 
+def fine_tuning_record(args: argparse.Namespace) -> dict[str, Any] | None:
+    """``--value-warmup`` and ``--anchor-kl`` as :meth:`training.anchor.AnchorMixin.set_fine_tuning`'s
+    arguments, or None when neither is set (plain PPO)."""
+    if args.value_warmup == 0 and args.anchor_kl == 0.0:
+        return None
+    return {"value_warmup": args.value_warmup, "anchor_coef": args.anchor_kl}
+
+
 def slots_of(configs: Sequence[Config], n_copies: int) -> int:
     """Vector-env slots of ``n_copies`` copies: copies x agents per copy."""
     return n_copies * (configs[0].n_uav + configs[0].n_ugv)
@@ -293,20 +301,28 @@ def make_vec_env(
 
 
 def make_model(
-    algo: str, env: Any, seed: int, hyper: Hyperparameters, tensorboard_dir: Path | None = None
+    algo: str,
+    env: Any,
+    seed: int,
+    hyper: Hyperparameters,
+    tensorboard_dir: Path | None = None,
+    fine_tuning: bool = False,
 ) -> BaseAlgorithm:
-    """A fresh PPO / MaskablePPO with the tracking feature extractor (CPU)."""
+    """A fresh PPO / MaskablePPO with the tracking feature extractor (CPU); with ``fine_tuning``
+    its :func:`training.anchor.anchored` subclass (value warm-up and KL anchor)."""
     if algo not in ALGORITHM_NAMES:
         raise ValueError(f"algo={algo!r} is not known: expected one of {sorted(ALGORITHM_NAMES)}")
     require_training_extra("training")
+    from training.anchor import anchored
     from training.features import TrackingExtractor
     from training.model_format import ALGORITHMS
 
+    algorithm = ALGORITHMS[algo][0]
     policy_kwargs = {
         "features_extractor_class": TrackingExtractor,
         "net_arch": {"pi": [64, 64], "vf": [64, 64]},
     }
-    return ALGORITHMS[algo][0](
+    return (anchored(algorithm) if fine_tuning else algorithm)(
         "MultiInputPolicy",
         env,
         policy_kwargs=policy_kwargs,
@@ -404,6 +420,7 @@ def train(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
             "scenarios": list(args.scenario) if args.scenario_distribution is None else [],
             "scenario_distribution": args.scenario_distribution,
             "init_from": None if args.init_from is None else str(args.init_from),
+            "fine_tuning": fine_tuning_record(args),
             "overrides": parse_overrides(args.overrides),
             "subprocess": args.subprocess,
             "start_method": args.start_method,
@@ -431,9 +448,13 @@ def train(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
         timer = StepTimer(vec_env)
         env = VecMonitor(timer)
         try:
-            model = make_model(args.algo, env, args.seed, hyper, staging / "tb")
+            model = make_model(
+                args.algo, env, args.seed, hyper, staging / "tb", record["fine_tuning"] is not None
+            )
             if args.init_from is not None:
                 record["init_from"] = init_from(model, args.init_from)
+            if record["fine_tuning"] is not None:
+                model.set_fine_tuning(**record["fine_tuning"])
             record["n_slots"] = vec_env.num_envs
             record["parameters"] = sum(p.numel() for p in model.policy.parameters())
             timing = Timing()
@@ -473,6 +494,7 @@ def train(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
                     "scenarios",
                     "scenario_distribution",
                     "init_from",
+                    "fine_tuning",
                     "overrides",
                 )
             },
@@ -559,6 +581,21 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
     )
     option(
+        "--value-warmup",
+        "with --init-from: env-agent steps during which PPO trains only the critic (the loaded actor "
+        "and features frozen, so the policy acts as loaded while its value head learns; "
+        "training.anchor)",
+        Range(0, integer=True),
+        default=0,
+    )
+    option(
+        "--anchor-kl",
+        "with --init-from: after each PPO update, one pass minimizing this coefficient x KL(loaded policy "
+        "|| policy) over the rollout (a behaviour-cloning term towards the loaded model; 0: none)",
+        Range(0.0),
+        default=0.0,
+    )
+    option(
         "--set",
         "config PATH=VALUE override of every scenario, repeatable (e.g. duration_s=300)",
         dest="overrides",
@@ -634,6 +671,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         copies = args.n_envs * max(1, args.num_env_runners) if args.backend == "rllib" else args.n_envs
         hyper.check_batch(slots_of(configs, copies))
         check_out(args.out)
+        if args.init_from is None and (args.value_warmup > 0 or args.anchor_kl > 0):
+            raise ValueError("--value-warmup and --anchor-kl fine-tune a loaded model: give --init-from")
         if args.init_from is not None and not (args.init_from / "policy.json").is_file():
             raise ValueError(
                 f"--init-from {args.init_from}: no policy.json there (a model directory of ours)"
