@@ -22,13 +22,16 @@ legal only when the straight segment between the two centres keeps that clearanc
 
 from __future__ import annotations
 
+from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import shapely
 
 from tracking_env.city import City, MapError, blocks_city
-from tracking_env.config import Config
+from tracking_env.config import CityConfig, Config
 from tracking_env.grid import Grid
 
 #: The moves between cells as (d_row, d_col), indexed like the UGV's actions: stay, N, E, S, W,
@@ -110,7 +113,29 @@ class RoadGraph:
         return best[2], best[3]
 
 
-_ROAD_GRAPHS: dict[tuple, RoadGraph] = {}
+#: Road graphs and street layouts kept in memory (each cache, least recently used dropped first):
+#: a run over a scenario distribution meets a few hundred maps, each reset building the same ones.
+CACHE_ENTRIES = 256
+_ROAD_GRAPHS: OrderedDict[tuple, RoadGraph] = OrderedDict()
+_STREET_LAYOUTS: OrderedDict[tuple, City] = OrderedDict()
+
+
+def _cached(cache: OrderedDict[tuple, Any], key: tuple, build: Callable[[], Any]) -> Any:
+    """``cache[key]``, built by ``build()`` on a miss; at most :data:`CACHE_ENTRIES` entries."""
+    if key in cache:
+        cache.move_to_end(key)
+        return cache[key]
+    value = build()
+    cache[key] = value
+    if len(cache) > CACHE_ENTRIES:
+        cache.popitem(last=False)
+    return value
+
+
+def _full_layout(config: Config) -> CityConfig:
+    """The blocks layout of ``config`` with every lot built, 1 m high: the seed then picks nothing
+    (every lot kept, every height 1 m), so it is set to 0 and equal layouts share one key."""
+    return config.city.replace(density=1.0, height_min_m=1.0, height_max_m=1.0, seed=0)
 
 
 def street_layout_city(config: Config, city: City) -> City:
@@ -121,8 +146,8 @@ def street_layout_city(config: Config, city: City) -> City:
     heights or density. Otherwise ``city`` itself.
     """
     if config.city.layout == "blocks":
-        full = config.city.replace(density=1.0, height_min_m=1.0, height_max_m=1.0)
-        return blocks_city(city.grid, full)
+        full = _full_layout(config)
+        return _cached(_STREET_LAYOUTS, (city.grid, full), lambda: blocks_city(city.grid, full))
     return city
 
 
@@ -140,15 +165,17 @@ def layout_city(config: Config, city: City) -> City:
 def road_graph(config: Config, city: City) -> RoadGraph:
     """The road graph of ``config`` on ``city``, the map as built from it (``build_city(config)``;
     on the blocks layout with ``ugv.road_cells="streets"`` the roads come from the config's
-    layout alone), built once per map and settings and shared.
+    layout alone, so every height and density of one layout shares them), built once per map and
+    settings and shared.
 
     Raises:
         MapError: the map has no road cell.
     """
-    key = (city.fingerprint, config.city, config.ugv.road_cells, config.ugv.clearance_m)
-    if key not in _ROAD_GRAPHS:
-        _ROAD_GRAPHS[key] = _build(config, city)
-    return _ROAD_GRAPHS[key]
+    if config.city.layout == "blocks" and config.ugv.road_cells == "streets":
+        key: tuple = ("layout", city.grid, _full_layout(config), config.ugv.clearance_m)
+    else:
+        key = (city.fingerprint, config.city, config.ugv.road_cells, config.ugv.clearance_m)
+    return _cached(_ROAD_GRAPHS, key, lambda: _build(config, city))
 
 
 def _build(config: Config, city: City) -> RoadGraph:

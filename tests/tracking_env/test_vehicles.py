@@ -446,6 +446,38 @@ def test_road_cells_of_the_paper_map_are_the_street_cells_worked_by_hand() -> No
     assert roads.n_cells == 1309
 
 
+def test_every_height_density_and_seed_of_a_layout_shares_its_roads_and_the_caches_are_bounded() -> None:
+    from tracking_env import roads as roads_module
+
+    base = make_config("fig6")
+    variants = [
+        make_config("fig6", city={"density": 0.6, "seed": 7, "height_min_m": 20.0, "height_max_m": 90.0}),
+        make_config(
+            "fig6", city={"density": 0.95, "seed": 123456, "height_min_m": 40.0, "height_max_m": 41.0}
+        ),
+    ]
+    shared = roads_module.road_graph(base, build_city(base))
+    for config in variants:
+        city = build_city(config)
+        assert roads_module.road_graph(config, city) is shared
+        assert roads_module.street_layout_city(config, city) is roads_module.street_layout_city(base, CITY)
+        # The shared graph is the one this very map would build for itself.
+        fresh = roads_module._build(config, city)
+        np.testing.assert_array_equal(fresh.cells, shared.cells)
+        np.testing.assert_array_equal(fresh.moves, shared.moves)
+    # Roads bounded by the map as built depend on its seed and density.
+    own = make_config("fig6", ugv={"road_cells": "free"}, city={"density": 0.6, "seed": 7})
+    assert roads_module.road_graph(own, build_city(own)) is not shared
+    # Each cache keeps its newest CACHE_ENTRIES entries: the oldest is built again.
+    oldest = roads_module.street_layout_city(base, CITY)
+    for width in np.linspace(10.0, 12.0, roads_module.CACHE_ENTRIES + 2):
+        config = make_config("fig6", city={"street_width_m": float(width)})
+        roads_module.street_layout_city(config, build_city(config))
+    assert len(roads_module._STREET_LAYOUTS) == roads_module.CACHE_ENTRIES
+    rebuilt = roads_module.street_layout_city(base, CITY)
+    assert rebuilt is not oldest and rebuilt.fingerprint == oldest.fingerprint
+
+
 def test_a_road_start_snaps_to_the_nearest_road_cell_centre_worked_by_hand() -> None:
     roads = road_ugv().roads
     # Cell (r, c) has its centre at ((r - 24) 5, (c - 24) 5) m. (1.2, -0.4) m lies in the
