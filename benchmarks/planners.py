@@ -22,7 +22,7 @@ from baselines import AuctionPlanner, CentralizedPlanner, IndependentPlanner
 from baselines.policies import Planner, Policy, make_policy
 from tracking_env.env import UrbanTrackingEnv
 
-SHIPPED = Path(__file__).resolve().parents[1] / "training" / "models" / "mppo_mixed_dagger"
+SHIPPED = Path(__file__).resolve().parents[1] / "training" / "models" / "mppo_mixed_dagger_ppo"
 
 
 def ms_per_decision(

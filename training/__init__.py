@@ -19,7 +19,7 @@ The names load on first use, so ``import training`` works without the ``training
 >>> import tracking_env
 >>> from training import LearnedPolicy
 >>> env = tracking_env.parallel_env(scenario="fig9")
->>> policy = LearnedPolicy.load("training/models/mppo_mixed_dagger", env)  # doctest: +SKIP
+>>> policy = LearnedPolicy.load("training/models/mppo_mixed_dagger_ppo", env)  # doctest: +SKIP
 >>> observations, infos = env.reset(seed=0)
 >>> actions = policy.act(observations)  # doctest: +SKIP
 """

@@ -15,7 +15,7 @@ from baselines.evaluate import main, run_episode
 from baselines.policies import AuctionPlanner, RandomPolicy
 from tracking_env.config import make_config
 
-MODEL = Path(__file__).resolve().parents[2] / "training" / "models" / "mppo_mixed_dagger"
+MODEL = Path(__file__).resolve().parents[2] / "training" / "models" / "mppo_mixed_dagger_ppo"
 
 
 def _assert_same(batched, single) -> None:

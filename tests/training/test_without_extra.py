@@ -14,7 +14,7 @@ import pytest
 from training.extra import INSTALL_HINT
 
 ROOT = Path(__file__).resolve().parents[2]
-SHIPPED = ROOT / "training" / "models" / "mppo_mixed_dagger"
+SHIPPED = ROOT / "training" / "models" / "mppo_mixed_dagger_ppo"
 BLOCKER = """
 import importlib.abc, sys
 class Block(importlib.abc.MetaPathFinder):
