@@ -94,8 +94,9 @@ def _buffer_kl(model) -> float:
     )
 
 
-def test_the_anchor_step_pulls_the_policy_back_to_the_anchor(fig9_env):
-    model = make_model("maskable_ppo", fig9_env, 2, SMALL, fine_tuning=True)
+@pytest.mark.parametrize("algo", ["maskable_ppo", "ppo"])
+def test_the_anchor_step_pulls_the_policy_back_to_the_anchor(fig9_env, algo):
+    model = make_model(algo, fig9_env, 2, SMALL, fine_tuning=True)
     model.set_fine_tuning(value_warmup=0, anchor_coef=1.0)
     model.learn(total_timesteps=32)  # fills the rollout buffer (and takes one anchored update)
     with torch.no_grad():
