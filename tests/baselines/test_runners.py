@@ -20,6 +20,14 @@ from baselines.runners import Terminated, run_jobs, sigterm_as_interrupt
 
 ROOT = Path(__file__).resolve().parents[2]
 linux_only = pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads /proc (Linux)")
+# ``python -m baselines.evaluate`` as a terminal starts it. Python leaves SIGINT ignored when it
+# starts with SIGINT ignored (a job that a non-interactive shell put in the background, as CI
+# runners may, passes that on), and Ctrl-C then cannot stop it; a terminal's foreground job starts
+# with the default disposition, which this restores before the CLI runs.
+EVALUATE_AS_IN_A_TERMINAL = (
+    "import runpy, signal; signal.signal(signal.SIGINT, signal.default_int_handler); "
+    "runpy.run_module('baselines.evaluate', run_name='__main__', alter_sys=True)"
+)
 
 
 def square_and_pid(x: int) -> tuple[int, int]:
@@ -145,7 +153,7 @@ def test_a_signal_stops_an_evaluation_with_its_workers_and_leaves_nothing(
     argv += ["--set", "duration_s=1000", "--no-gif", "--quiet", "--out", str(out)]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     parent = subprocess.Popen(
-        [sys.executable, "-m", "baselines.evaluate", *argv],
+        [sys.executable, "-c", EVALUATE_AS_IN_A_TERMINAL, *argv],
         env=env,
         cwd=tmp_path,
         stdout=subprocess.PIPE,
@@ -162,8 +170,7 @@ def test_a_signal_stops_an_evaluation_with_its_workers_and_leaves_nothing(
             parent.send_signal(signal.SIGTERM)
         else:  # Ctrl-C in a terminal signals the whole foreground group, workers included
             os.killpg(parent.pid, signal.SIGINT)
-        # A hang fails here; the exit code below says the signal, not the episodes' end, stopped
-        # it. No tighter time bound: on a loaded machine a stop took up to 10 s.
+        # A hang fails here; the exit code below says the signal, not the episodes' end, stopped it.
         _, err = parent.communicate(timeout=60)
     finally:
         parent.kill()
