@@ -149,9 +149,23 @@ class TrackingExtractor(BaseFeaturesExtractor):
         coarse = functional.adaptive_avg_pool2d(full, self.coarse_cells)
         return local, egocentric_view(coarse, vector, self.global_radius, self.view_px)
 
+    def stacked_views(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
+        """The (B, 2, C + 1, view_px, view_px) local and global views of a batch, stacked as
+        :func:`training.view_cache.cache_views` stores them in a rollout buffer's ``map``."""
+        return torch.stack(self.views(observations), dim=1)
+
     def forward(self, observations: dict[str, torch.Tensor]) -> torch.Tensor:
-        """(B, features_dim) features of a batch of observations."""
-        local, wide = self.views(observations)
+        """(B, features_dim) features of a batch of observations.
+
+        ``observations["map"]`` is the (B, C, H, W) maps, or the (B, 2, C + 1, view_px,
+        view_px) views :meth:`stacked_views` made of them (a rollout resampled once per update,
+        :mod:`training.view_cache`).
+        """
+        maps = observations["map"]
+        if maps.dim() == 5:
+            local, wide = maps[:, 0], maps[:, 1]
+        else:
+            local, wide = self.views(observations)
         cnn = self.cnn_head(torch.cat((self.local_cnn(local), self.global_cnn(wide)), dim=1))
         parts = [observations["vector"][:, self.keep]]
         if self.has_mask:

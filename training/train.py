@@ -308,16 +308,18 @@ def make_model(
     tensorboard_dir: Path | None = None,
     fine_tuning: bool = False,
 ) -> BaseAlgorithm:
-    """A fresh PPO / MaskablePPO with the tracking feature extractor (CPU); with ``fine_tuning``
-    its :func:`training.anchor.anchored` subclass (value warm-up and KL anchor)."""
+    """A fresh PPO / MaskablePPO with the tracking feature extractor (CPU), whose updates resample
+    each rollout's views once (:mod:`training.view_cache`); with ``fine_tuning`` its
+    :func:`training.anchor.anchored` subclass (value warm-up and KL anchor)."""
     if algo not in ALGORITHM_NAMES:
         raise ValueError(f"algo={algo!r} is not known: expected one of {sorted(ALGORITHM_NAMES)}")
     require_training_extra("training")
     from training.anchor import anchored
     from training.features import TrackingExtractor
     from training.model_format import ALGORITHMS
+    from training.view_cache import with_cached_views
 
-    algorithm = ALGORITHMS[algo][0]
+    algorithm = with_cached_views(ALGORITHMS[algo][0])
     policy_kwargs = {
         "features_extractor_class": TrackingExtractor,
         "net_arch": {"pi": [64, 64], "vf": [64, 64]},
