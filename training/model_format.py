@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 import safetensors
 import safetensors.torch
+import torch
 from gymnasium import spaces
 from sb3_contrib import MaskablePPO
 from sb3_contrib.common.maskable.policies import MaskableMultiInputActorCriticPolicy
@@ -184,6 +185,34 @@ def algorithm_name(policy: ActorCriticPolicy) -> str:
     )
 
 
+def unique_tensors(state: dict[str, torch.Tensor]) -> dict[str, torch.Tensor]:
+    """``state`` with each shared tensor once, under the first of its names in sorted order.
+
+    SB3's policy shares one feature extractor between its actor and critic, so its
+    ``state_dict`` holds each of those tensors three times (``features_extractor.*``,
+    ``pi_features_extractor.*``, ``vf_features_extractor.*``); the file keeps
+    ``features_extractor.*``, and ``safetensors.torch.load_model`` fills the aliases back in.
+    The file then needs no alias table in its header (safetensors writes that table in a
+    different order at every save), so the same weights always give the same bytes and SHA-256.
+    """
+    unique: dict[str, torch.Tensor] = {}
+    seen: set[tuple[Any, ...]] = set()
+    for name in sorted(state):
+        tensor = state[name]
+        key = (
+            tensor.untyped_storage().data_ptr(),
+            tensor.storage_offset(),
+            tuple(tensor.shape),
+            tuple(tensor.stride()),
+            tensor.dtype,
+        )
+        if tensor.numel() and key in seen:
+            continue
+        seen.add(key)
+        unique[name] = tensor.contiguous()
+    return unique
+
+
 def save_policy(
     policy: ActorCriticPolicy, directory: str | Path, training: dict[str, Any] | None = None
 ) -> Path:
@@ -202,7 +231,7 @@ def save_policy(
     directory.mkdir(parents=True, exist_ok=True)
     weights = directory / WEIGHTS_FILE
     partial = directory / f".{WEIGHTS_FILE}.partial"
-    safetensors.torch.save_model(policy, str(partial))
+    safetensors.torch.save_file(unique_tensors(policy.state_dict()), str(partial))
     mask = os.umask(0)
     os.umask(mask)
     partial.chmod(0o666 & ~mask)  # safetensors writes 0o600

@@ -13,6 +13,7 @@ from typing import Any
 import cloudpickle
 import numpy as np
 import pytest
+import safetensors
 import torch
 from gymnasium import spaces
 
@@ -88,6 +89,17 @@ def test_a_saved_policy_loads_back_with_identical_weights_and_probabilities(
     for obs in observations_of(env, range(2)):
         np.testing.assert_array_equal(before.probabilities(obs)[1], after.probabilities(obs)[1])
     assert after.masked == (algo == "maskable_ppo")
+
+
+def test_the_same_weights_always_give_the_same_file(tmp_path: Path) -> None:
+    # safetensors writes a header's alias table in a new order at every save; the file has none.
+    policy = fresh_model("maskable_ppo").policy
+    files = [save_policy(policy, tmp_path / str(k)) / "policy.safetensors" for k in range(4)]
+    assert len({f.read_bytes() for f in files}) == 1
+    with safetensors.safe_open(str(files[0]), "pt") as opened:
+        names = set(opened.keys())
+        assert opened.metadata() is None
+    assert names == {n for n in policy.state_dict() if not n.startswith(("pi_features", "vf_features"))}
 
 
 def test_the_load_path_unpickles_nothing(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
