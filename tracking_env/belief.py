@@ -609,8 +609,6 @@ class BeliefFilter:
         self._tmp = np.zeros((2, N_DIRECTIONS, rows, cols))
         self._scaled = np.zeros((rows, cols))
         self._flag = np.zeros(1, dtype=bool)
-        # The (B, 1, 8, R, C) and (B, R, C) scratch of predict_update_batch for the last B.
-        self._batch_buffers: tuple[np.ndarray, np.ndarray] | None = None
         #: The motion model's arguments of the prediction kernels, in their order.
         self._motion = (
             self._substeps,
@@ -925,8 +923,6 @@ def _predict_update_worlds(
     status: np.ndarray,
     n_sub: int,
     fraction: float,
-    work: np.ndarray,
-    scaled: np.ndarray,
     admissible: np.ndarray,
     coef: tuple[np.ndarray, np.ndarray],
     stay: np.ndarray,
@@ -937,10 +933,13 @@ def _predict_update_worlds(
 ) -> None:
     """:func:`_predict_update` of the worlds ``lo .. hi - 1`` (see :mod:`tracking_env.parallel`).
 
-    ``belief`` and ``out`` (B, 8, R, C), ``likelihood`` and ``marginal`` (B, R, C), the
-    scratch ``work`` (B, 1, 8, R, C) and ``scaled`` (B, R, C) one per world; ``status`` (B,)
-    receives each world's return code.
+    ``belief`` and ``out`` (B, 8, R, C), ``likelihood`` and ``marginal`` (B, R, C); ``status``
+    (B,) receives each world's return code. The chunk's worlds share one scratch, allocated
+    here, which stays in cache from one world to the next (every move overwrites all of it
+    before reading it).
     """
+    work = np.empty((1, belief.shape[1], belief.shape[2], belief.shape[3]), dtype=belief.dtype)
+    scaled = np.empty((belief.shape[2], belief.shape[3]), dtype=belief.dtype)
     for b in range(lo, hi):
         status[b] = _predict_update(
             belief[b],
@@ -949,8 +948,8 @@ def _predict_update_worlds(
             marginal[b],
             n_sub,
             fraction,
-            work[b],
-            scaled[b],
+            work,
+            scaled,
             admissible,
             coef,
             stay,
@@ -993,7 +992,6 @@ def predict_update_batch(
     out = np.empty_like(b4)
     marginal = np.empty((n, *grid_shape))
     status = np.empty(n, dtype=np.int64)
-    work, scaled = _batch_scratch(f, n)
     over_worlds(
         _predict_update_worlds,
         n,
@@ -1004,8 +1002,6 @@ def predict_update_batch(
         status,
         f._substeps,
         f._fraction,
-        work,
-        scaled,
         f._admissible,
         f._coef,
         f._stay,
@@ -1025,13 +1021,3 @@ def predict_update_batch(
         posterior, marginal[b], recovered[b] = f.predict_update(b4[b], lik[b])
         out[b] = posterior
     return out, marginal, recovered
-
-
-def _batch_scratch(belief_filter: BeliefFilter, n: int) -> tuple[np.ndarray, np.ndarray]:
-    """(n, 1, 8, R, C) and (n, R, C) scratch of ``belief_filter`` for n worlds, kept between
-    calls (like the filter's own scratch, not for use by several threads at once)."""
-    held = belief_filter._batch_buffers
-    if held is None or held[0].shape[0] != n:
-        held = (np.empty((n, 1, *belief_filter.shape)), np.empty((n, *belief_filter.shape[1:])))
-        belief_filter._batch_buffers = held
-    return held
