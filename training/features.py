@@ -42,6 +42,7 @@ from torch import nn
 from torch.nn import functional
 
 from tracking_env.env import VECTOR_FIELDS
+from training.extractor_settings import check_extractor_settings
 
 _NORTH, _EAST, _COS, _SIN, _IS_UAV, _TIME = (
     VECTOR_FIELDS.index(name) for name in ("north", "east", "cos_heading", "sin_heading", "is_uav", "time")
@@ -108,6 +109,9 @@ class TrackingExtractor(BaseFeaturesExtractor):
         view_px: side of each view (pixels).
         local_radius_cells: half-side of the local view (grid cells).
         global_radius: half-side of the global view (grid half-extents).
+
+    Raises:
+        ValueError: a setting outside :data:`training.extractor_settings.EXTRACTOR_SETTINGS`.
     """
 
     def __init__(
@@ -119,6 +123,15 @@ class TrackingExtractor(BaseFeaturesExtractor):
         local_radius_cells: float = 12.5,
         global_radius: float = 2.0,
     ) -> None:
+        check_extractor_settings(
+            {
+                "cnn_dim": cnn_dim,
+                "vector_dim": vector_dim,
+                "view_px": view_px,
+                "local_radius_cells": local_radius_cells,
+                "global_radius": global_radius,
+            }
+        )
         super().__init__(observation_space, features_dim=cnn_dim + vector_dim)
         channels, rows, _ = observation_space["map"].shape
         n_vector = observation_space["vector"].shape[0]

@@ -63,6 +63,7 @@ import numpy as np
 
 from baselines.evaluate import parse_overrides
 from training.extra import library_versions, require_training_extra
+from training.extractor_settings import extractor_help, parse_extractor_settings
 from training.run_dir import StagedRun, check_out
 
 #: The arrays of a dataset directory, by file stem.
@@ -313,11 +314,13 @@ def clone(
     argv: Sequence[str] = (),
     progress: bool = True,
     init_from: Path | None = None,
+    extractor: dict[str, int | float] | None = None,
 ) -> dict[str, Any]:
     """Fit a MaskablePPO policy to recorded datasets (see the module) and save it in ``out``.
 
     ``data`` is one dataset directory or several (joined); ``init_from`` a saved model whose
-    weights the fit starts from (a fresh network otherwise).
+    weights the fit starts from (a fresh network otherwise); ``extractor`` the feature
+    extractor's settings (:data:`training.extractor_settings.EXTRACTOR_SETTINGS`).
 
     Returns:
         The run record (also ``out/run.json``).
@@ -341,7 +344,9 @@ def clone(
     train_idx, val_idx = split_episodes(arrays["episode"], val_fraction, rng)
     vec_env = make_vec_env([make_config("fig9")], 1)
     try:
-        model = make_model("maskable_ppo", vec_env, seed, Hyperparameters(learning_rate=learning_rate))
+        model = make_model(
+            "maskable_ppo", vec_env, seed, Hyperparameters(learning_rate=learning_rate), extractor=extractor
+        )
         started_from = None if init_from is None else init_from_model(model, Path(init_from))
     finally:
         vec_env.close()
@@ -414,6 +419,7 @@ def clone(
                 "value_coef": value_coef,
                 "val_fraction": val_fraction,
                 "threads": threads,
+                "extractor": dict(extractor or {}),
                 "train_samples": len(train_idx),
                 "val_samples": len(val_idx),
             },
@@ -485,6 +491,14 @@ def build_parser() -> argparse.ArgumentParser:
     fit.add_argument(
         "--val-fraction", type=float, default=0.1, help="episodes held out (default: %(default)s)"
     )
+    fit.add_argument(
+        "--extractor",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="feature-extractor setting, repeatable (with --init-from they must be the loaded model's): "
+        + extractor_help(),
+    )
     fit.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
     fit.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s)")
     fit.add_argument("--out", type=Path, required=True, help="a new or empty directory: the model")
@@ -532,6 +546,7 @@ def _check(args: argparse.Namespace) -> None:
             raise ValueError(
                 f"--init-from {args.init_from}: no policy.json there (a model directory of ours)"
             )
+        parse_extractor_settings(args.extractor)
     check_out(args.out)
 
 
@@ -577,6 +592,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             argv,
             not args.quiet,
             args.init_from,
+            parse_extractor_settings(args.extractor),
         )
         last = rec["history"][-1]
         print(

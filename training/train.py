@@ -71,7 +71,7 @@ import os
 import platform
 import shlex
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -83,6 +83,7 @@ from tracking_env.config import SCENARIOS, Config, ConfigError
 from tracking_env.distributions import DISTRIBUTIONS, distribution
 from tracking_env.env import UrbanTrackingEnv
 from training.extra import library_versions, require_training_extra
+from training.extractor_settings import extractor_help, parse_extractor_settings
 from training.policy import ALGORITHM_NAMES
 from training.run_dir import StagedRun, check_out
 
@@ -307,10 +308,13 @@ def make_model(
     hyper: Hyperparameters,
     tensorboard_dir: Path | None = None,
     fine_tuning: bool = False,
+    extractor: Mapping[str, int | float] | None = None,
 ) -> BaseAlgorithm:
     """A fresh PPO / MaskablePPO with the tracking feature extractor (CPU), whose updates resample
     each rollout's views once (:mod:`training.view_cache`); with ``fine_tuning`` its
-    :func:`training.anchor.anchored` subclass (value warm-up and KL anchor)."""
+    :func:`training.anchor.anchored` subclass (value warm-up and KL anchor). ``extractor``: the
+    extractor's settings (:data:`training.extractor_settings.EXTRACTOR_SETTINGS`; its defaults
+    where not given)."""
     if algo not in ALGORITHM_NAMES:
         raise ValueError(f"algo={algo!r} is not known: expected one of {sorted(ALGORITHM_NAMES)}")
     require_training_extra("training")
@@ -320,10 +324,12 @@ def make_model(
     from training.view_cache import with_cached_views
 
     algorithm = with_cached_views(ALGORITHMS[algo][0])
-    policy_kwargs = {
+    policy_kwargs: dict[str, Any] = {
         "features_extractor_class": TrackingExtractor,
         "net_arch": {"pi": [64, 64], "vf": [64, 64]},
     }
+    if extractor:
+        policy_kwargs["features_extractor_kwargs"] = dict(extractor)
     return (anchored(algorithm) if fine_tuning else algorithm)(
         "MultiInputPolicy",
         env,
@@ -429,6 +435,7 @@ def train(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
             "threads": args.threads,
             "hyperparameters": vars(hyper),
             "features_extractor": TrackingExtractor.__name__,
+            "features_extractor_kwargs": parse_extractor_settings(args.extractor),
             "eval": {"every": args.eval_every, "episodes": args.eval_episodes, "seed": args.eval_seed},
             "checkpoint_every": args.checkpoint_every,
             "configs": [c.to_dict() for c in configs],
@@ -451,7 +458,13 @@ def train(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
         env = VecMonitor(timer)
         try:
             model = make_model(
-                args.algo, env, args.seed, hyper, staging / "tb", record["fine_tuning"] is not None
+                args.algo,
+                env,
+                args.seed,
+                hyper,
+                staging / "tb",
+                record["fine_tuning"] is not None,
+                record["features_extractor_kwargs"],
             )
             if args.init_from is not None:
                 record["init_from"] = init_from(model, args.init_from)
@@ -598,6 +611,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
     )
     option(
+        "--extractor",
+        "feature-extractor setting KEY=VALUE, repeatable (the extractor's default where not given; "
+        "with --init-from they must be the loaded model's): " + extractor_help(),
+        dest="extractor",
+        action="append",
+        default=[],
+    )
+    option(
         "--set",
         "config PATH=VALUE override of every scenario, repeatable (e.g. duration_s=300)",
         dest="overrides",
@@ -672,6 +693,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         hyper = hyperparameters(args)
         copies = args.n_envs * max(1, args.num_env_runners) if args.backend == "rllib" else args.n_envs
         hyper.check_batch(slots_of(configs, copies))
+        parse_extractor_settings(args.extractor)
         check_out(args.out)
         if args.init_from is None and (args.value_warmup > 0 or args.anchor_kl > 0):
             raise ValueError("--value-warmup and --anchor-kl fine-tune a loaded model: give --init-from")
@@ -682,9 +704,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.backend == "rllib":
             from training import rllib
 
-            if args.init_from is not None or args.scenario_distribution is not None:
+            if args.init_from is not None or args.scenario_distribution is not None or args.extractor:
                 raise ValueError(
-                    "--init-from and --scenario-distribution are SB3-backend options (--backend sb3)"
+                    "--init-from, --scenario-distribution and --extractor are SB3-backend options (--backend sb3)"
                 )
             rllib.check_rllib_args(args)
             rllib.require_rllib_extra()

@@ -42,14 +42,6 @@ def test_split_keeps_whole_episodes_apart():
     assert len(val) == 0 and len(train) == 70
 
 
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    """Two recorded episodes of the auction on the first test city, shortened to 40 s."""
-    out = tmp_path_factory.mktemp("data") / "auction"
-    record(steps=41, seed=3, out=out, heldout="heldout:cities", gamma=0.9, overrides=SHORT)
-    return out
-
-
 def test_a_recording_replays_to_the_same_observations_and_returns(dataset):
     arrays, info = load_dataset(dataset)
     assert info["samples"] == 80 and info["episodes"] == 2  # 2 agents x 20 steps, whole episodes
