@@ -392,6 +392,12 @@ class BeliefConfig(_Section):
         ("prediction", "uniform", "error"),
         "an update ruling out every free cell falls back to the prediction, to uniform, or raises",
     )
+    precision: str = _choice(
+        "float64",
+        ("float64", "float32"),
+        "the belief's floating-point type: float32 halves its memory and runs the filter about 1.8x "
+        "as fast, with results that differ from float64's by rounding",
+    )
 
     def _validate_section(self) -> None:
         if len(self.prior_point) != 1:

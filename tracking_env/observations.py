@@ -84,7 +84,7 @@ class ObservationBuilder:
         """Every agent's ``map`` channels.
 
         Args:
-            belief: (B, 8, rows, cols) float64 posterior of each world.
+            belief: (B, 8, rows, cols) float64 or float32 posterior of each world.
             pd_maps: (B, N, rows, cols) float64 each vehicle's P_D.
             positions: (B, N, 2) float64 (north, east) metres of each vehicle.
             out: optional (B, N, 8, rows, cols) float32 C-contiguous array to fill.

@@ -169,7 +169,8 @@ class Batch:
         vehicles: (B, N, 6) float64 vehicle states in agent order (UGV rows padded with zeros).
         targets: (B,) each world's true target (the motion model's state).
         target_position: (B, 2) float64 (north, east) metres of each target.
-        belief: (B, 8, rows, cols) float64 each world's posterior.
+        belief: (B, 8, rows, cols) each world's posterior, in the filter's dtype (float64, or float32
+            with ``belief.precision="float32"``).
         first_detection_step: (B,) int64 step of the first drawn detection, -1 before it.
     """
 
@@ -390,7 +391,7 @@ class World:
                 vehicles[b, i, : row.size] = row
         targets = tuple(target for _, target in worlds)
         size = len(worlds)
-        belief = np.empty((size, *self.belief.shape))
+        belief = np.empty((size, *self.belief.shape), dtype=self.belief.dtype)
         belief[:] = self.belief.prior()
         batch = Batch(
             step=np.zeros(size, dtype=np.int64),
@@ -550,7 +551,7 @@ class World:
             vehicles=vehicles,
             targets=(state.target,),
             target_position=np.array([state.target.position], dtype=np.float64),
-            belief=np.ascontiguousarray(state.belief, dtype=np.float64).reshape(1, *self.belief.shape),
+            belief=np.ascontiguousarray(state.belief, dtype=self.belief.dtype).reshape(1, *self.belief.shape),
             first_detection_step=np.array([state.first_detection_step], dtype=np.int64),
         )
 
