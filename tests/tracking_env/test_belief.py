@@ -602,9 +602,10 @@ OPS = st.lists(st.tuples(st.sampled_from(["predict", "update", "zero", "sparse"]
 
 
 def check_invariants(filt: BeliefFilter, free: np.ndarray, belief: np.ndarray) -> None:
-    assert not np.isnan(belief).any()
+    assert belief.dtype == filt.dtype and not np.isnan(belief).any()
     assert belief.min() >= 0.0
-    assert abs(belief.sum() - 1.0) < 1e-9
+    # float32 beliefs (test_belief_precision.py) round to about 6e-8 per operation.
+    assert abs(belief.sum(dtype=np.float64) - 1.0) < (1e-9 if belief.dtype == np.float64 else 1e-5)
     assert (belief[:, ~free] == 0).all()
     # Full support: every free entry keeps about the floor (lifted entries end at
     # floor / (1 + added), added <= 8 x free cells x floor).

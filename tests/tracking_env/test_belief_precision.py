@@ -5,26 +5,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from test_belief import admissible_of, run_ops
 
 import tracking_env
 from tracking_env.belief import BeliefFilter, predict_update_batch
 from tracking_env.city import build_city
 from tracking_env.config import ConfigError, make_config
-from tracking_env.grid import DIRECTIONS
 
 RTOL, ATOL = 1e-4, 1e-9  # float32 rounds to 6e-8; a step chains a few dozen operations
-
-
-def admissible_of(free: np.ndarray) -> np.ndarray:
-    """(8, R, C): move d from a free cell lands on a free cell of the grid."""
-    rows, cols = free.shape
-    adm = np.zeros((8, rows, cols), dtype=bool)
-    for d, (dr, dc) in enumerate(DIRECTIONS):
-        for r in range(rows):
-            for c in range(cols):
-                rr, cc = r + dr, c + dc
-                adm[d, r, c] = free[r, c] and 0 <= rr < rows and 0 <= cc < cols and free[rr, cc]
-    return adm
 
 
 def pair(free: np.ndarray, **kwargs) -> tuple[BeliefFilter, BeliefFilter]:
@@ -71,23 +59,9 @@ def test_float32_filter_matches_float64_to_rounding(seed, p_continue, moves, tur
 def test_float32_beliefs_stay_distributions_with_full_support(ops) -> None:
     config = make_config("fig6", belief={"precision": "float32"})
     filt = BeliefFilter.from_config(config, build_city(config))
-    free = filt.free
     belief = filt.prior()
-    for op, seed in ops:
-        rng = np.random.default_rng(seed)
-        if op == "predict":
-            belief = filt.predict(belief, steps=int(rng.integers(1, 3)))
-        else:
-            likelihood = rng.random(free.shape)
-            if op == "zero":
-                likelihood[:] = 0.0
-            elif op == "sparse":
-                likelihood *= rng.random(free.shape) < 0.02
-            belief, _ = filt.update(belief, likelihood)
-        assert belief.dtype == np.float32 and not np.isnan(belief).any()
-        assert belief.min() >= 0.0 and (belief[:, ~free] == 0).all()
-        assert abs(belief.sum(dtype=np.float64) - 1.0) < 1e-5
-        assert belief[:, free].min() >= np.float32(filt.floor) * (1 - 1e-5)
+    assert belief.dtype == np.float32
+    run_ops(filt, filt.free, belief, ops)
 
 
 def test_the_batched_kernel_gives_each_world_its_single_result() -> None:
