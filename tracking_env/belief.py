@@ -50,12 +50,15 @@ uniform belief (the track is declared lost); ``recovery="error"`` raises instead
 contradict the map.
 
 Precision: ``BeliefFilter(precision="float32")`` (``belief.precision`` in the config) keeps
-beliefs, the motion model's coefficients and every sum of the filter in float32, through the
-same kernels: half the memory, and a prediction and update about 1.8x as fast (twice as many
-numbers per vector instruction, half the bytes through the caches). Its beliefs differ from
-float64's by rounding (relative 1e-7 per operation), so its episodes are not float64's bit for
-bit; marginals are float64 either way. The floor (1e-12) is far above float32's smallest normal
-number, so the support and subnormal guarantees above hold as they are.
+beliefs, the motion model's coefficients and the filter's arithmetic in float32, through the
+same kernels: half the memory, and a prediction and update about 1.7x as fast (twice as many
+numbers per vector instruction, half the bytes through the caches). Marginals are float64
+either way (summed from the float32 entries). Its beliefs differ from float64's by rounding
+(about 1e-7 relative per operation); detections depend on the poses and the target only, so
+under the same actions an episode moves and detects as in float64, while what is read from the
+belief (observations, rewards, a planner's scores) rounds, and a planner may break a near-tie
+the other way. The floor (1e-12) is far above float32's smallest normal number, so the support
+and subnormal guarantees above hold as they are.
 
 A :class:`BeliefFilter` owns scratch buffers, so one instance must not be used by several
 threads at once.

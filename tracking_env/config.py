@@ -395,7 +395,7 @@ class BeliefConfig(_Section):
     precision: str = _choice(
         "float64",
         ("float64", "float32"),
-        "the belief's floating-point type: float32 halves its memory and runs the filter about 1.8x "
+        "the belief's floating-point type: float32 halves its memory and runs the filter about 1.7x "
         "as fast, with results that differ from float64's by rounding",
     )
 
