@@ -195,9 +195,10 @@ class ReturnModel:
         return Tree(tuple(states), tuple(legal), n_actions)
 
     def predicted_beliefs(self, knowledge: TeamKnowledge) -> np.ndarray:
-        """(n+1, rows, cols) marginals of the belief predicted 0..n steps ahead."""
+        """(n+1, rows, cols) float64 marginals of the belief predicted 0..n steps ahead (summed in
+        float64 whatever the belief's precision, so the scores are float64 sums)."""
         stack = self.world.belief.predict_many(knowledge.belief, self.horizon)
-        return stack.sum(axis=1)
+        return stack.sum(axis=1, dtype=np.float64)
 
     # ------------------------------------------------------------------ detection values
     def padded(self, weights: np.ndarray) -> np.ndarray:

@@ -57,8 +57,10 @@ either way (summed from the float32 entries). Its beliefs differ from float64's 
 (about 1e-7 relative per operation); detections depend on the poses and the target only, so
 under the same actions an episode moves and detects as in float64, while what is read from the
 belief (observations, rewards, a planner's scores) rounds, and a planner may break a near-tie
-the other way. The floor (1e-12) is far above float32's smallest normal number, so the support
-and subnormal guarantees above hold as they are.
+the other way. A float32 filter's floor must be 0 or at least 1e-30
+(:data:`~tracking_env.config.FLOAT32_LEAST_FLOOR`), far above float32's smallest normal number
+(1.2e-38), so the support and subnormal guarantees above hold as they are (the default 1e-12
+is).
 
 A :class:`BeliefFilter` owns scratch buffers, so one instance must not be used by several
 threads at once.
@@ -73,7 +75,7 @@ import numpy as np
 
 from tracking_env._jit import jit
 from tracking_env.city import City
-from tracking_env.config import Config
+from tracking_env.config import FLOAT32_LEAST_FLOOR, Config
 from tracking_env.grid import DIRECTIONS, Grid
 from tracking_env.parallel import over_worlds
 
@@ -594,6 +596,11 @@ class BeliefFilter:
         if precision not in PRECISIONS:
             raise ValueError(f"precision={precision!r} must be one of {tuple(PRECISIONS)}")
         self._dtype = np.dtype(PRECISIONS[precision])
+        if precision == "float32" and 0.0 < floor < FLOAT32_LEAST_FLOOR:
+            raise ValueError(
+                f"floor={floor!r} must be 0 or at least {FLOAT32_LEAST_FLOOR:g} with precision='float32': "
+                "a smaller floor would be a subnormal or zero float32"
+            )
         if not 0.0 <= prior_uniform_share <= 1.0:
             raise ValueError(f"prior_uniform_share={prior_uniform_share!r} must lie in [0, 1]")
         rows, cols = adm.shape[1:]

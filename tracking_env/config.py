@@ -366,6 +366,11 @@ class TargetConfig(_Section):
             self._fail("waypoints", self.waypoints, "at least 2 (north, east) points")
 
 
+#: The least nonzero ``belief.floor`` of a float32 belief: far above float32's smallest normal
+#: number (1.2e-38), so a lifted entry and its rescaling stay normal numbers.
+FLOAT32_LEAST_FLOOR = 1e-30
+
+
 @dataclass(frozen=True)
 class BeliefConfig(_Section):
     """The second-order occupancy-grid filter over (direction, cell)."""
@@ -402,6 +407,13 @@ class BeliefConfig(_Section):
     def _validate_section(self) -> None:
         if len(self.prior_point) != 1:
             self._fail("prior_point", self.prior_point, "exactly one (north, east) point")
+        if self.precision == "float32" and 0.0 < self.floor < FLOAT32_LEAST_FLOOR:
+            self._fail(
+                "floor",
+                self.floor,
+                f"0 or at least {FLOAT32_LEAST_FLOOR:g} with belief.precision='float32' (a smaller floor "
+                "would be a subnormal or zero float32)",
+            )
 
 
 @dataclass(frozen=True)
@@ -539,8 +551,8 @@ def table_bytes(config: Config) -> dict[str, int]:
 
     - ``uav_visibility``, ``ugv_visibility``: line of sight, ``rows * cols * S²`` bool (1 byte);
     - ``uav_pd``, ``ugv_pd``: the planners' P_D table, ``rows * cols * S²`` float32 (4 bytes);
-    - ``belief``: the (8, rows, cols) float64 belief and its work arrays, ``4 * 8 * rows * cols``
-      float64 (a bound).
+    - ``belief``: the (8, rows, cols) belief and its work arrays, ``4 * 8 * rows * cols`` entries
+      of ``belief.precision`` (8 or 4 bytes; a bound).
     """
     cells = config.grid.rows * config.grid.cols
     cell_m = config.grid.cell_size_m
@@ -550,7 +562,7 @@ def table_bytes(config: Config) -> dict[str, int]:
         entries = cells * camera_window_side(reach, cell_m) ** 2
         sizes[f"{kind}_visibility"] = entries
         sizes[f"{kind}_pd"] = 4 * entries
-    sizes["belief"] = 4 * 8 * cells * 8
+    sizes["belief"] = 4 * 8 * cells * (4 if config.belief.precision == "float32" else 8)
     return sizes
 
 

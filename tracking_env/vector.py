@@ -121,7 +121,7 @@ class VectorTrackingEnv:
         self.agents = list(self.possible_agents)
         grid = self.world.city.grid
         n = len(self.possible_agents)
-        self._check_memory(num_envs, n, grid.n_cells)
+        self._check_memory(num_envs, n, grid.n_cells, self.world.belief.dtype.itemsize)
         n_actions = [single.action_space(agent).n for agent in self.possible_agents]
         self._n_actions = np.array(n_actions, dtype=np.int64)
         width = max(n_actions)
@@ -150,11 +150,15 @@ class VectorTrackingEnv:
         single.close()
 
     @staticmethod
-    def _check_memory(num_envs: int, n_agents: int, n_cells: int) -> None:
-        """Refuse a batch whose per-step buffers would not fit in the machine's memory."""
-        # Per world: 4 belief-sized float64 buffers (state, posterior, scratch, the caller's
-        # last one), float64 P_D maps, float32 observation maps twice (returned and written).
-        per_world = 8 * n_cells * 8 * 4 + n_agents * n_cells * (8 * 2 + 4 * 8 * 2) + 8 * n_cells * 4
+    def _check_memory(num_envs: int, n_agents: int, n_cells: int, belief_bytes: int) -> None:
+        """Refuse a batch whose per-step buffers would not fit in the machine's memory
+        (``belief_bytes``: bytes per belief entry, 8 or 4)."""
+        # Per world: 4 belief-sized buffers (state, posterior, the caller's last one, and a
+        # margin for the filter's scratch), float64 P_D maps, float32 observation maps twice
+        # (returned and written).
+        per_world = (
+            8 * n_cells * belief_bytes * 4 + n_agents * n_cells * (8 * 2 + 4 * 8 * 2) + 8 * n_cells * 4
+        )
         need = num_envs * per_world
         try:
             total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")

@@ -42,7 +42,7 @@ from torch import nn
 from torch.nn import functional
 
 from tracking_env.env import VECTOR_FIELDS
-from training.extractor_settings import check_extractor_settings
+from training.extractor_settings import EXTRACTOR_DEFAULTS, check_extractor_settings
 
 _NORTH, _EAST, _COS, _SIN, _IS_UAV, _TIME = (
     VECTOR_FIELDS.index(name) for name in ("north", "east", "cos_heading", "sin_heading", "is_uav", "time")
@@ -117,11 +117,11 @@ class TrackingExtractor(BaseFeaturesExtractor):
     def __init__(
         self,
         observation_space: gymnasium.spaces.Dict,
-        cnn_dim: int = 128,
-        vector_dim: int = 64,
-        view_px: int = 25,
-        local_radius_cells: float = 12.5,
-        global_radius: float = 2.0,
+        cnn_dim: int = int(EXTRACTOR_DEFAULTS["cnn_dim"]),
+        vector_dim: int = int(EXTRACTOR_DEFAULTS["vector_dim"]),
+        view_px: int = int(EXTRACTOR_DEFAULTS["view_px"]),
+        local_radius_cells: float = EXTRACTOR_DEFAULTS["local_radius_cells"],
+        global_radius: float = EXTRACTOR_DEFAULTS["global_radius"],
     ) -> None:
         check_extractor_settings(
             {

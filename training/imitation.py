@@ -63,7 +63,7 @@ import numpy as np
 
 from baselines.evaluate import parse_overrides
 from training.extra import library_versions, require_training_extra
-from training.extractor_settings import extractor_help, parse_extractor_settings
+from training.extractor_settings import extractor_help, settings_for_run
 from training.run_dir import StagedRun, check_out
 
 #: The arrays of a dataset directory, by file stem.
@@ -405,6 +405,7 @@ def clone(
                 ],
             },
             "init_from": started_from,
+            "features_extractor_kwargs": dict(extractor or {}),
             "eval_data": [
                 {
                     "path": str(p),
@@ -419,7 +420,6 @@ def clone(
                 "value_coef": value_coef,
                 "val_fraction": val_fraction,
                 "threads": threads,
-                "extractor": dict(extractor or {}),
                 "train_samples": len(train_idx),
                 "val_samples": len(val_idx),
             },
@@ -496,7 +496,8 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="feature-extractor setting, repeatable (with --init-from they must be the loaded model's): "
+        help="feature-extractor setting, repeatable (the extractor's default where not given; with "
+        "--init-from the loaded model's, and settings that build another network are refused): "
         + extractor_help(),
     )
     fit.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
@@ -546,7 +547,7 @@ def _check(args: argparse.Namespace) -> None:
             raise ValueError(
                 f"--init-from {args.init_from}: no policy.json there (a model directory of ours)"
             )
-        parse_extractor_settings(args.extractor)
+        settings_for_run(args.extractor, args.init_from)
     check_out(args.out)
 
 
@@ -592,7 +593,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             argv,
             not args.quiet,
             args.init_from,
-            parse_extractor_settings(args.extractor),
+            settings_for_run(args.extractor, args.init_from),
         )
         last = rec["history"][-1]
         print(

@@ -24,7 +24,6 @@ Needs the ``training`` extra (import it after :func:`training.extra.require_trai
 from __future__ import annotations
 
 import hashlib
-import inspect
 import json
 import math
 import os
@@ -45,6 +44,7 @@ from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActor
 from torch import nn
 
 from training.extra import library_versions
+from training.extractor_settings import check_extractor_settings
 from training.features import TrackingExtractor
 from training.policy import SETTINGS_FILE, WEIGHTS_FILE, is_sb3_zip
 
@@ -320,18 +320,11 @@ def _check_net_arch(net_arch: Any, path: Path) -> None:
 
 
 def _check_extractor_kwargs(cls: type, kwargs: dict[str, Any], path: Path) -> None:
-    parameters = inspect.signature(cls).parameters
-    allowed = {name: p for name, p in parameters.items() if name != "observation_space"}
-    for name, value in kwargs.items():
-        if name not in allowed:
-            raise ModelFormatError(
-                f"{path}: {cls.__name__} takes no argument {name!r}: expected some of {sorted(allowed)}"
-            )
-        number = isinstance(value, int | float) and not isinstance(value, bool)
-        if not number or not math.isfinite(value) or not 0 < value <= MAX_LAYER:
-            raise ModelFormatError(
-                f"{path}: {cls.__name__} argument {name}={value!r} must be a number in (0, {MAX_LAYER}]"
-            )
+    """The saved settings of ``cls`` checked as ``--extractor`` checks them (names, types, ranges)."""
+    try:
+        check_extractor_settings(kwargs)
+    except ValueError as err:
+        raise ModelFormatError(f"{path}: {cls.__name__}: {err}") from None
 
 
 def load_policy(directory: str | Path) -> tuple[ActorCriticPolicy, dict[str, Any]]:

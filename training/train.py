@@ -83,7 +83,7 @@ from tracking_env.config import SCENARIOS, Config, ConfigError
 from tracking_env.distributions import DISTRIBUTIONS, distribution
 from tracking_env.env import UrbanTrackingEnv
 from training.extra import library_versions, require_training_extra
-from training.extractor_settings import extractor_help, parse_extractor_settings
+from training.extractor_settings import extractor_help, settings_for_run
 from training.policy import ALGORITHM_NAMES
 from training.run_dir import StagedRun, check_out
 
@@ -435,7 +435,7 @@ def train(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
             "threads": args.threads,
             "hyperparameters": vars(hyper),
             "features_extractor": TrackingExtractor.__name__,
-            "features_extractor_kwargs": parse_extractor_settings(args.extractor),
+            "features_extractor_kwargs": settings_for_run(args.extractor, args.init_from),
             "eval": {"every": args.eval_every, "episodes": args.eval_episodes, "seed": args.eval_seed},
             "checkpoint_every": args.checkpoint_every,
             "configs": [c.to_dict() for c in configs],
@@ -612,8 +612,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     option(
         "--extractor",
-        "feature-extractor setting KEY=VALUE, repeatable (the extractor's default where not given; "
-        "with --init-from they must be the loaded model's): " + extractor_help(),
+        "feature-extractor setting KEY=VALUE, repeatable, SB3 backend (the extractor's default where not "
+        "given; with --init-from the loaded model's, and settings that build another network are "
+        "refused): " + extractor_help(),
         dest="extractor",
         action="append",
         default=[],
@@ -693,7 +694,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         hyper = hyperparameters(args)
         copies = args.n_envs * max(1, args.num_env_runners) if args.backend == "rllib" else args.n_envs
         hyper.check_batch(slots_of(configs, copies))
-        parse_extractor_settings(args.extractor)
         check_out(args.out)
         if args.init_from is None and (args.value_warmup > 0 or args.anchor_kl > 0):
             raise ValueError("--value-warmup and --anchor-kl fine-tune a loaded model: give --init-from")
@@ -701,6 +701,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise ValueError(
                 f"--init-from {args.init_from}: no policy.json there (a model directory of ours)"
             )
+        settings_for_run(args.extractor, args.init_from)
         if args.backend == "rllib":
             from training import rllib
 

@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 from test_belief import admissible_of, run_ops
 
 import tracking_env
+from baselines.policies import AuctionPlanner
 from tracking_env.belief import BeliefFilter, predict_update_batch
 from tracking_env.city import build_city
 from tracking_env.config import ConfigError, make_config
@@ -35,8 +36,10 @@ def test_float32_filter_matches_float64_to_rounding(seed, p_continue, moves, tur
     f64, f32 = pair(free, p_continue=p_continue, moves_per_step=moves, floor=1e-12, turn_split=turn_split)
     belief = rng.random((8, *free.shape)) * free
     belief /= belief.sum()
-    likelihood = rng.random(free.shape) * (rng.random(free.shape) < 0.7) + 1e-3
+    # Zeros included, and now and then a likelihood that rules every cell out (recovery).
+    likelihood = rng.random(free.shape) * (rng.random(free.shape) < rng.choice([0.0, 0.7]))
     b32 = belief.astype(np.float32)
+    assert f32.update(b32, likelihood)[1] == f64.update(belief, likelihood)[1]
     for got, want in (
         (f32.predict(b32, steps=2), f64.predict(belief, steps=2)),
         (f32.update(b32, likelihood)[0], f64.update(belief, likelihood)[0]),
@@ -91,6 +94,15 @@ def test_the_wrong_type_and_an_unknown_precision_are_refused() -> None:
         BeliefFilter(admissible_of(free), free=free, precision="float16")
     with pytest.raises(ConfigError, match=r"belief.precision='half' is not allowed: expected one of"):
         make_config("fig6", belief={"precision": "half"})
+    # A float32 floor must be a normal float32 (or 0); float64 takes any floor in range.
+    with pytest.raises(
+        ConfigError, match=r"belief.floor=1e-35.*0 or at least 1e-30 with belief.precision='float32'"
+    ):
+        make_config("fig6", belief={"precision": "float32", "floor": 1e-35})
+    with pytest.raises(ValueError, match=r"floor=1e-40 must be 0 or at least 1e-30 with precision='float32'"):
+        BeliefFilter(admissible_of(free), free=free, floor=1e-40, precision="float32")
+    assert make_config("fig6", belief={"floor": 1e-35}).belief.floor == 1e-35
+    assert BeliefFilter(admissible_of(free), free=free, floor=0.0, precision="float32").floor == 0.0
 
 
 @pytest.mark.parametrize(
@@ -127,3 +139,14 @@ def test_a_float32_episode_is_the_float64_one_up_to_the_beliefs_rounding(kwargs)
             np.testing.assert_array_equal(row64, row32)
         assert state32.belief.dtype == np.float32
         assert np.abs(state32.belief - state64.belief).sum() < 1e-5
+
+
+def test_the_planners_score_a_float32_belief_in_float64() -> None:
+    env = tracking_env.parallel_env(scenario="fig12", belief={"precision": "float32"})
+    env.reset(seed=2)
+    planner = AuctionPlanner(env)
+    knowledge = env.team_knowledge()
+    weights = planner.model.predicted_beliefs(knowledge)
+    assert knowledge.belief.dtype == np.float32 and weights.dtype == np.float64
+    stack = env.world.belief.predict_many(knowledge.belief, planner.horizon)
+    np.testing.assert_array_equal(weights, stack.astype(np.float64).sum(axis=1))

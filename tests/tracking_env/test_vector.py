@@ -18,7 +18,7 @@ CASES = [
         {"scenario": "fig12", "n_uav": 0, "n_ugv": 2, "target": {"motion": "evasive"}}, 3, id="evasive-0+2"
     ),
     pytest.param({"scenario": "fig9", "n_uav": 2, "n_ugv": 0}, 8, id="fig9-2+0-B8"),
-    pytest.param({"scenario": "fig12", "belief": {"precision": "float32"}}, 3, id="fig12-float32-B3"),
+    pytest.param({"scenario": "fig12", "belief": {"precision": "float32"}}, 8, id="fig12-float32-B8"),
     pytest.param(
         {
             "scenario": "fig12",

@@ -7,11 +7,11 @@ import torch
 
 from tracking_env.config import make_config
 from tracking_env.env import UrbanTrackingEnv
-from training.extractor_settings import check_extractor_settings, parse_extractor_settings
+from training.extractor_settings import check_extractor_settings, parse_extractor_settings, settings_for_run
 from training.features import TrackingExtractor
 from training.imitation import clone
 from training.imitation import main as imitation_main
-from training.model_format import load_policy
+from training.model_format import ModelFormatError, load_policy
 from training.policy import LearnedPolicy
 from training.train import Hyperparameters, init_from, make_model, make_vec_env
 from training.train import main as train_main
@@ -39,6 +39,7 @@ def test_pairs_parse_to_typed_settings_and_the_last_pair_wins():
         (["local_radius_cells=0"], "local_radius_cells=0.0 must be a number in [0.5, 1000.0]"),
         (["global_radius=nan"], "global_radius=nan must be a number"),
         (["cnn_dim=big"], "cnn_dim must be an integer"),
+        (["foo=abc"], "'foo' is not known"),
     ],
 )
 def test_bad_pairs_name_the_setting_and_its_range(pairs, message):
@@ -69,7 +70,7 @@ def test_clone_with_other_settings_saves_a_model_that_loads_as_that_network(data
     # The first layer after the two views sees 32 channels of 11 x 11 pixels per view (49 -> 24 -> 11).
     assert extractor.cnn_head[0].in_features == 2 * 32 * 11 * 11
     run = json.loads((out / "run.json").read_text())
-    assert run["settings"]["extractor"] == {"view_px": 49, "local_radius_cells": 24.5}
+    assert run["features_extractor_kwargs"] == {"view_px": 49, "local_radius_cells": 24.5}
     env = UrbanTrackingEnv()
     observations, _ = env.reset(seed=0)
     actions = LearnedPolicy.load(out, env).act(observations)
@@ -107,3 +108,57 @@ def test_the_clis_refuse_a_bad_setting_before_writing(cli, tmp_path, capsys):
         "view_px=3 must be an integer" if cli == "train" else "'views' is not known"
     ) in capsys.readouterr().err
     assert not out.exists()
+
+
+def test_init_from_gives_the_loaded_models_settings_and_refuses_another_network(dataset, tmp_path, capsys):
+    wide = tmp_path / "wide"
+    clone(dataset, wide, epochs=1, progress=False, extractor={"cnn_dim": 32})
+    default = tmp_path / "default"
+    clone(dataset, default, epochs=1, progress=False)
+    assert settings_for_run([], wide) == {"cnn_dim": 32}
+    assert settings_for_run(["cnn_dim=32", "view_px=25"], wide) == {"cnn_dim": 32}  # the same network
+    assert settings_for_run(["view_px=25"], default) == {}
+    assert settings_for_run(["view_px=31"], None) == {"view_px": 31}
+    with pytest.raises(ValueError, match="builds another network than the --init-from model's"):
+        settings_for_run(["cnn_dim=64"], wide)
+    # The CLIs: without --extractor a refit of the wide clone is the wide network...
+    out = tmp_path / "refit"
+    argv = [
+        "clone",
+        "--data",
+        str(dataset),
+        "--epochs",
+        "1",
+        "--init-from",
+        str(wide),
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    assert imitation_main(argv) == 0
+    assert load_policy(out)[0].features_extractor.cnn_head[0].out_features == 32
+    assert json.loads((out / "run.json").read_text())["features_extractor_kwargs"] == {"cnn_dim": 32}
+    # ... and another network is refused before anything is built or written.
+    for main, args in (
+        (
+            imitation_main,
+            ["clone", "--data", str(dataset), "--init-from", str(wide), "--extractor", "cnn_dim=64"],
+        ),
+        (train_main, ["--timesteps", "64", "--init-from", str(wide), "--extractor", "cnn_dim=64"]),
+    ):
+        refused = tmp_path / "refused"
+        with pytest.raises(SystemExit) as exit_info:
+            main([*args, "--out", str(refused)])
+        assert exit_info.value.code == 2
+        assert "builds another network" in capsys.readouterr().err
+        assert not refused.exists()
+
+
+def test_a_saved_model_with_a_view_too_small_is_refused_when_read(dataset, tmp_path):
+    out = tmp_path / "bc"
+    clone(dataset, out, epochs=1, progress=False)
+    settings = json.loads((out / "policy.json").read_text())
+    settings["policy"]["features_extractor"]["kwargs"]["view_px"] = 5
+    (out / "policy.json").write_text(json.dumps(settings))
+    with pytest.raises(ModelFormatError, match="view_px=5 must be an integer in"):
+        load_policy(out)

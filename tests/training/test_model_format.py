@@ -188,7 +188,7 @@ def edit_settings(directory: Path, change: Any) -> None:
         ),
         (
             lambda s: s["policy"]["features_extractor"]["kwargs"].update(cmd="rm"),
-            "TrackingExtractor takes no argument 'cmd'",
+            "TrackingExtractor: extractor setting 'cmd' is not known",
         ),
         (lambda s: s["policy"].update(net_arch={"pi": [10**9]}), "net_arch"),
         (lambda s: s["observation_space"]["spaces"]["map"].update(dtype="object"), "not a numeric dtype"),
