@@ -61,6 +61,7 @@ import numpy as np
 
 from tracking_env.config import Config
 from training.extra import TrainingExtraMissingError, library_versions
+from training.extractor_settings import parse_extractor_settings
 
 #: The modules of the ``rllib`` extra, by import name.
 RLLIB_MODULES = ("ray", "ray.rllib", "torch", "safetensors", "stable_baselines3")
@@ -267,6 +268,7 @@ def train_rllib(args: argparse.Namespace, argv: Sequence[str], configs: Sequence
             "threads": args.threads,
             "hyperparameters": vars(hyper),
             "module": "training.rllib_module.TrackingRLModule",
+            "features_extractor_kwargs": parse_extractor_settings(args.extractor),
             "eval": {"every": args.eval_every, "episodes": args.eval_episodes, "seed": args.eval_seed},
             "configs": [c.to_dict() for c in configs],
             "versions": rllib_versions(),
@@ -282,7 +284,14 @@ def train_rllib(args: argparse.Namespace, argv: Sequence[str], configs: Sequence
             started_ray = True
         try:
             start = time.perf_counter()
-            algo = algorithm_config(configs, hyper, args.n_envs, args.num_env_runners, args.seed).build_algo()
+            algo = algorithm_config(
+                configs,
+                hyper,
+                args.n_envs,
+                args.num_env_runners,
+                args.seed,
+                record["features_extractor_kwargs"],
+            ).build_algo()
             built = time.perf_counter()
             net = trained_network(algo)
             record["parameters"] = sum(p.numel() for p in net.parameters())

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import os
 from collections.abc import Mapping
 from pathlib import Path
@@ -29,6 +28,7 @@ from typing import Any
 import safetensors
 import safetensors.torch
 
+from training.extractor_settings import EXTRACTOR_SETTINGS, check_extractor_settings
 from training.rllib_net import MaskedActorCritic
 from training.rllib_policy import FORMAT
 
@@ -38,7 +38,7 @@ SETTINGS_FILE, WEIGHTS_FILE = "policy.json", "policy.safetensors"
 #: Largest layer width, channel count or map side accepted in the settings.
 MAX_SIZE = 4096
 #: The encoder arguments a settings file may give.
-EXTRACTOR_ARGS = ("cnn_dim", "vector_dim", "view_px", "local_radius_cells", "global_radius")
+EXTRACTOR_ARGS = tuple(EXTRACTOR_SETTINGS)
 
 
 class RLlibFormatError(ValueError):
@@ -141,12 +141,10 @@ def build_network(settings: Mapping[str, Any], where: str = SETTINGS_FILE) -> Ma
         raise RLlibFormatError(
             f"{where}: network.extractor {extractor!r:.200} must be an object with some of {list(EXTRACTOR_ARGS)}"
         )
-    for name, value in extractor.items():
-        number = isinstance(value, int | float) and not isinstance(value, bool)
-        if not number or not math.isfinite(value) or not 0 < value <= MAX_SIZE:
-            raise RLlibFormatError(
-                f"{where}: network.extractor.{name}={value!r} must be a number in (0, {MAX_SIZE}]"
-            )
+    try:
+        check_extractor_settings(extractor)
+    except ValueError as err:
+        raise RLlibFormatError(f"{where}: network.extractor: {err}") from None
     try:
         return MaskedActorCritic(map_shape, n_vector, n_actions, hidden, extractor)
     except (RuntimeError, TypeError, ValueError) as err:

@@ -612,8 +612,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     option(
         "--extractor",
-        "feature-extractor setting KEY=VALUE, repeatable, SB3 backend (the extractor's default where not "
-        "given; with --init-from the loaded model's, and settings that build another network are "
+        "feature-extractor setting KEY=VALUE, repeatable, either backend (the extractor's default where "
+        "not given; with --init-from the loaded model's, and settings that build another network are "
         "refused): " + extractor_help(),
         dest="extractor",
         action="append",
@@ -705,9 +705,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.backend == "rllib":
             from training import rllib
 
-            if args.init_from is not None or args.scenario_distribution is not None or args.extractor:
+            if args.init_from is not None or args.scenario_distribution is not None:
                 raise ValueError(
-                    "--init-from, --scenario-distribution and --extractor are SB3-backend options (--backend sb3)"
+                    "--init-from and --scenario-distribution are SB3-backend options (--backend sb3)"
                 )
             rllib.check_rllib_args(args)
             rllib.require_rllib_extra()

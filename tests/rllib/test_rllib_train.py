@@ -60,6 +60,16 @@ def test_the_run_writes_every_output_and_counts_whole_iterations(run: tuple[Path
     check_out(out)
 
 
+def test_extractor_settings_reach_the_rllib_network(local_ray: None, tmp_path: Path) -> None:
+    out = tmp_path / "narrow"
+    assert train_main([*ARGV, "--extractor", "cnn_dim=32", "--out", str(out)]) == 0
+    net, settings = load_network(out)
+    assert net.extractor_kwargs == {"cnn_dim": 32}
+    assert settings["network"]["extractor"] == {"cnn_dim": 32}
+    assert json.loads((out / "run.json").read_text())["features_extractor_kwargs"] == {"cnn_dim": 32}
+    assert net.encoder.cnn_head[0].out_features == 32
+
+
 def test_the_safe_copy_is_the_checkpoint_s_module(run: tuple[Path, str]) -> None:
     out, _ = run
     ours, settings = load_network(out)
