@@ -284,9 +284,11 @@ def _fill_world_maps(
             before[i, k] = before[i - 1, k] * (1.0 - pd[i - 1, k])
     after = np.ones(n_cells)
     for i in range(n - 1, -1, -1):
-        # One loop per channel: each is a contiguous stream that vectorizes.
+        # One loop per channel: each is a contiguous stream that vectorizes. A float32 belief
+        # may sum to 1 + 1e-7, so a certain cell's marginal is capped at 1 (a float64 marginal
+        # never rounds to a float32 above 1, so its maps are unchanged).
         for k in range(n_cells):
-            flat[i, 0, k] = marginal[k]
+            flat[i, 0, k] = min(marginal[k], 1.0)
         for k in range(n_cells):
             flat[i, 1, k] = marginal[k] * scale
         for k in range(n_cells):

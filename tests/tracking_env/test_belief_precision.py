@@ -133,6 +133,8 @@ def test_a_float32_episode_is_the_float64_one_up_to_the_beliefs_rounding(kwargs)
             np.testing.assert_array_equal(info64[agent]["target_position"], info32[agent]["target_position"])
             np.testing.assert_array_equal(obs64[agent]["vector"], obs32[agent]["vector"])
             np.testing.assert_allclose(obs32[agent]["map"], obs64[agent]["map"], rtol=RTOL, atol=1e-6)
+            # A float32 marginal may sum past 1 by a rounding: the map still lies in its space.
+            assert envs[1].observation_space(agent).contains(obs32[agent])
             assert rew32[agent] == pytest.approx(rew64[agent], rel=RTOL, abs=1e-9)
         state64, state32 = (env.world_state for env in envs)
         for row64, row32 in zip(state64.vehicles, state32.vehicles, strict=True):
