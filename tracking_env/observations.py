@@ -285,8 +285,8 @@ def _fill_world_maps(
     after = np.ones(n_cells)
     for i in range(n - 1, -1, -1):
         # One loop per channel: each is a contiguous stream that vectorizes. A float32 belief
-        # may sum to 1 + 1e-7, so a certain cell's marginal is capped at 1 (a float64 marginal
-        # never rounds to a float32 above 1, so its maps are unchanged).
+        # sums to 1 within a few millionths, so a certain cell's marginal is capped at 1 (a
+        # float64 marginal never rounds to a float32 above 1, so its maps are unchanged).
         for k in range(n_cells):
             flat[i, 0, k] = min(marginal[k], 1.0)
         for k in range(n_cells):
