@@ -114,13 +114,22 @@ class Tree:
         return leaf // self.n_actions ** (self.horizon - depth)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class PathValue:
-    """The best path of one tree against weights: its return and actions."""
+    """The best path of one tree against weights: its return and actions.
+
+    Attributes:
+        value: the path's return (units of J, a sum of detection probabilities).
+        sequence: its actions (length n).
+        leaf: its leaf index.
+        first_values: (A,) float64, for each first action the return of the best legal path
+            that starts with it (-inf where none is legal); ``value`` is their maximum.
+    """
 
     value: float
     sequence: tuple[int, ...]
     leaf: int
+    first_values: np.ndarray
 
 
 class ReturnModel:
@@ -277,7 +286,8 @@ class ReturnModel:
                 total = np.repeat(total, tree.n_actions)
             total = np.where(legal, total + values, -np.inf)
         leaf = int(np.argmax(total)) if tie_break is None else tie_break.pick(total)
-        return PathValue(float(total[leaf]), tree.sequence(leaf), leaf)
+        first_values = total.reshape(tree.n_actions, -1).max(axis=1)
+        return PathValue(float(total[leaf]), tree.sequence(leaf), leaf, first_values)
 
     def discount(self, kind: str, tree: Tree, leaf: int, weights: np.ndarray) -> float:
         """Fix a vehicle's path: multiply ``weights`` (n+1, rows, cols) in place by 1 - P_D along it.

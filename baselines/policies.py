@@ -108,6 +108,11 @@ class Planner(Policy):
         self.tie_break = TieBreak(tie_break, tie_tolerance)
         #: Single-vehicle tree optimizations run by the last ``plan`` call, per agent.
         self.optimizations: dict[str, int] = {}
+        #: The last ``plan`` call's value of each first action, per agent: (A,) float64, the
+        #: return of the best legal path starting with it against the weights that agent's path
+        #: was chosen against (for the auction, those of the round it won; -inf where no legal
+        #: path starts with it). Empty for planners that optimize the team jointly.
+        self.action_values: dict[str, np.ndarray] = {}
 
     def reset(self, seed: int | None = None) -> None:
         self.tie_break.reset(seed)
@@ -122,6 +127,7 @@ class Planner(Policy):
         weights = self.model.predicted_beliefs(knowledge)
         trees = self.model.trees(knowledge)
         self.optimizations = dict.fromkeys(knowledge.agents, 0)
+        self.action_values = {}
         return self._plan(knowledge, trees, weights)
 
     def joint_return(self, observations: Observations, sequences: Mapping[str, tuple[int, ...]]) -> float:
@@ -159,9 +165,9 @@ class LookaheadPlanner(Planner):
         plans = {}
         for agent, tree in trees.items():
             self.optimizations[agent] += 1
-            plans[agent] = self.model.best_path(
-                self._kind(knowledge, agent), tree, weights, self.tie_break
-            ).sequence
+            path = self.model.best_path(self._kind(knowledge, agent), tree, weights, self.tie_break)
+            plans[agent] = path.sequence
+            self.action_values[agent] = path.first_values
         return plans
 
 
@@ -223,6 +229,7 @@ class AuctionPlanner(Planner):
                 self._kind(knowledge, winner), trees[winner], path.leaf, weights
             )
             plans[winner] = path.sequence
+            self.action_values[winner] = path.first_values
             unassigned.remove(winner)
         return plans
 

@@ -28,6 +28,7 @@ in them can run code) and ``dataset.json`` (the command, seed, source, counts, t
 | ``vector.npy`` | float32 (S, 11) | the observation's vector |
 | ``action_mask.npy`` | int8 (S, 5) | the legal actions |
 | ``action.npy`` | int64 (S,) | the auction's action |
+| ``action_values.npy`` | float32 (S, 5) | the auction's value of each first action: the return J of the best legal path starting with it, against the weights of the round the agent won (-inf where no legal path starts with it); the action is their first maximum |
 | ``returns.npy`` | float32 (S,) | discounted team return from this step to the episode's end (``--gamma``) |
 | ``episode.npy`` | int32 (S,) | the episode each sample comes from |
 
@@ -36,7 +37,12 @@ in them can run code) and ``dataset.json`` (the command, seed, source, counts, t
 (``--init-from``), and minimizes, over the samples of one or more datasets (``--data A B …``) in mini-batches, the cross-entropy
 of its masked action logits against the auction's actions plus ``--value-coef`` times the squared
 error of its value against the recorded returns (so that PPO fine-tuning starts from a value
-head that fits the cloned behaviour). Whole episodes are held out for validation
+head that fits the cloned behaviour). With ``--soft-labels TEMPERATURE`` the policy term is
+instead the cross-entropy against :func:`soft_targets` of the auction's recorded action values
+(a softmax of each first action's best return, at a temperature relative to the best one): the
+network then learns how much worse each alternative is, not only which one the auction took,
+and near-ties between equally good moves (a quarter of the decisions are within 1 % of the
+best) no longer count as mistakes. Whole episodes are held out for validation
 (``--val-fraction``). It reports the accuracy (the policy's most probable legal action equals the
 auction's) on the training, validation and every ``--eval-data`` set, and writes the model in our
 format (``policy.json``, ``policy.safetensors``: ``--policy learned:OUT``,
@@ -68,6 +74,8 @@ from training.run_dir import StagedRun, check_out
 
 #: The arrays of a dataset directory, by file stem.
 ARRAYS = ("map", "vector", "action_mask", "action", "returns", "episode")
+#: Arrays that datasets recorded before they existed lack (``--soft-labels`` needs them).
+OPTIONAL_ARRAYS = ("action_values",)
 DATASET_FILE = "dataset.json"
 
 
@@ -127,7 +135,7 @@ def record(
     else:
         members = heldout_configs(heldout or "", {"n_uav": n_uav, "n_ugv": n_ugv, **(overrides or {})})
     check_out(out)
-    columns: dict[str, list[np.ndarray]] = {name: [] for name in ARRAYS}
+    columns: dict[str, list[np.ndarray]] = {name: [] for name in ARRAYS + OPTIONAL_ARRAYS}
     start = time.perf_counter()
     total, episode, map_seeds = 0, 0, []
     run = StagedRun(out)
@@ -154,6 +162,7 @@ def record(
                     columns["vector"].append(obs["vector"].astype(np.float32))
                     columns["action_mask"].append(obs["action_mask"].astype(np.int8))
                     columns["action"].append(np.int64(actions[agent]))
+                    columns["action_values"].append(planner.action_values[agent].astype(np.float32))
                     columns["episode"].append(np.int32(episode))
                 observations, step_rewards, _, _, _ = env.step(executed)
                 rewards.append(float(step_rewards[agents[0]]))
@@ -161,7 +170,7 @@ def record(
             columns["returns"].extend(np.repeat(returns, len(agents)))
             total += len(rewards) * len(agents)
             episode += 1
-        for name in ARRAYS:
+        for name in ARRAYS + OPTIONAL_ARRAYS:
             np.save(staging / f"{name}.npy", np.stack(columns[name]), allow_pickle=False)
         info = {
             "command": "python -m training.imitation " + shlex.join(argv),
@@ -203,7 +212,8 @@ def _load_learner(spec: str) -> Any:
 
 def load_datasets(directories: Sequence[Path]) -> tuple[dict[str, np.ndarray], list[dict[str, Any]]]:
     """The arrays of several datasets end to end, with their records; episode numbers are
-    renumbered so that no two datasets share one (0 … E_1 - 1, then E_1 …).
+    renumbered so that no two datasets share one (0 … E_1 - 1, then E_1 …). An array of
+    :data:`OPTIONAL_ARRAYS` is kept only when every dataset has it.
 
     Raises:
         ValueError: no directory, or datasets whose arrays differ in shape (other observations).
@@ -211,15 +221,16 @@ def load_datasets(directories: Sequence[Path]) -> tuple[dict[str, np.ndarray], l
     if not directories:
         raise ValueError("--data: give at least one dataset directory")
     loaded = [load_dataset(directory) for directory in directories]
+    names = ARRAYS + tuple(name for name in OPTIONAL_ARRAYS if all(name in arrays for arrays, _ in loaded))
     for (arrays, _), directory in zip(loaded[1:], directories[1:], strict=True):
-        for name in ARRAYS:
+        for name in names:
             if arrays[name].shape[1:] != loaded[0][0][name].shape[1:]:
                 raise ValueError(
                     f"{directory}: {name}.npy has samples of shape {arrays[name].shape[1:]}, "
                     f"{directories[0]} of {loaded[0][0][name].shape[1:]}"
                 )
     if len(loaded) == 1:
-        return loaded[0][0], [loaded[0][1]]
+        return {name: loaded[0][0][name] for name in names}, [loaded[0][1]]
     offsets = np.cumsum([0] + [int(arrays["episode"].max()) + 1 for arrays, _ in loaded[:-1]])
     merged = {
         name: np.concatenate(
@@ -228,14 +239,14 @@ def load_datasets(directories: Sequence[Path]) -> tuple[dict[str, np.ndarray], l
                 for (arrays, _), offset in zip(loaded, offsets, strict=True)
             ]
         )
-        for name in ARRAYS
+        for name in names
     }
     return merged, [info for _, info in loaded]
 
 
 def load_dataset(directory: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
     """The arrays (memory-mapped: read from disk as they are indexed) and the record of a dataset
-    directory (no pickles are read).
+    directory (no pickles are read); those of :data:`OPTIONAL_ARRAYS` when present.
 
     Raises:
         FileNotFoundError: a missing file; ValueError: arrays of different lengths or dtypes.
@@ -247,7 +258,8 @@ def load_dataset(directory: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]
             f"no {DATASET_FILE} in {directory}: not a dataset of training.imitation record"
         )
     info = json.loads(info_path.read_text())
-    arrays = {name: np.load(directory / f"{name}.npy", mmap_mode="r", allow_pickle=False) for name in ARRAYS}
+    present = ARRAYS + tuple(name for name in OPTIONAL_ARRAYS if (directory / f"{name}.npy").is_file())
+    arrays = {name: np.load(directory / f"{name}.npy", mmap_mode="r", allow_pickle=False) for name in present}
     lengths = {name: len(a) for name, a in arrays.items()}
     if len(set(lengths.values())) != 1:
         raise ValueError(f"{directory}: the arrays have different lengths {lengths}")
@@ -267,6 +279,30 @@ def _batch(arrays: dict[str, np.ndarray], index: np.ndarray) -> tuple[dict[str, 
     actions = torch.from_numpy(arrays["action"][index])
     returns = torch.from_numpy(arrays["returns"][index])
     return obs, actions, masks, returns
+
+
+def soft_targets(
+    values: np.ndarray, masks: np.ndarray, actions: np.ndarray, temperature: float
+) -> np.ndarray:
+    """Target distributions (S, A) float32 from the auction's first-action values.
+
+    ``q_a ∝ exp((v_a - v*) / (temperature v*))`` over the legal actions ``a`` (``masks`` (S, A)
+    bool) of finite value ``v_a`` (``values`` (S, A), units of J), ``v*`` the best of them: the
+    temperature is relative to the best return, so an action ``temperature`` x 100 % worse than
+    the best weighs ``1/e`` of it whatever the scale of the returns (which spans orders of
+    magnitude between a lost and a tracked target). A sample whose best value is not positive
+    and finite gets the one-hot of its recorded action (``actions`` (S,)).
+    """
+    legal = masks & np.isfinite(values)
+    best = np.where(legal, values, -np.inf).max(axis=1)
+    usable = np.isfinite(best) & (best > 0.0)
+    scale = np.where(usable, temperature * best, 1.0)
+    shift = np.where(usable, best, 0.0)
+    logits = np.where(legal, (values - shift[:, None]) / scale[:, None], -np.inf)
+    logits[~usable] = -np.inf
+    logits[~usable, actions[~usable]] = 0.0
+    weights = np.exp(logits)
+    return (weights / weights.sum(axis=1, keepdims=True)).astype(np.float32)
 
 
 def accuracy(policy: Any, arrays: dict[str, np.ndarray], index: np.ndarray, batch_size: int = 1024) -> float:
@@ -315,12 +351,15 @@ def clone(
     progress: bool = True,
     init_from: Path | None = None,
     extractor: dict[str, int | float] | None = None,
+    soft_labels: float | None = None,
 ) -> dict[str, Any]:
     """Fit a MaskablePPO policy to recorded datasets (see the module) and save it in ``out``.
 
     ``data`` is one dataset directory or several (joined); ``init_from`` a saved model whose
     weights the fit starts from (a fresh network otherwise); ``extractor`` the feature
-    extractor's settings (:data:`training.extractor_settings.EXTRACTOR_SETTINGS`).
+    extractor's settings (:data:`training.extractor_settings.EXTRACTOR_SETTINGS`);
+    ``soft_labels`` a temperature (> 0): fit :func:`soft_targets` of the recorded action
+    values instead of the recorded actions (every dataset must hold ``action_values.npy``).
 
     Returns:
         The run record (also ``out/run.json``).
@@ -337,6 +376,8 @@ def clone(
     check_out(out)
     directories = [Path(data)] if isinstance(data, (str, Path)) else [Path(d) for d in data]
     arrays, infos = load_datasets(directories)
+    if soft_labels is not None:
+        _check_soft_labels(soft_labels, arrays, directories)
     extra = [load_dataset(path) for path in eval_data]
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
@@ -361,9 +402,17 @@ def clone(
             order = rng.permutation(train_idx)
             losses = []
             for begin in range(0, len(order), batch_size):
-                obs, actions, masks, returns = _batch(arrays, order[begin : begin + batch_size])
-                values, log_prob, _ = policy.evaluate_actions(obs, actions, action_masks=masks)
-                policy_loss = -log_prob.mean()
+                index = order[begin : begin + batch_size]
+                obs, actions, masks, returns = _batch(arrays, index)
+                if soft_labels is None:
+                    values, log_prob, _ = policy.evaluate_actions(obs, actions, action_masks=masks)
+                    policy_loss = -log_prob.mean()
+                else:
+                    targets = soft_targets(
+                        arrays["action_values"][index], masks, arrays["action"][index], soft_labels
+                    )
+                    values, log_probs = _values_and_log_probs(policy, obs, masks)
+                    policy_loss = -(torch.from_numpy(targets) * log_probs).sum(dim=1).mean()
                 value_loss = functional.mse_loss(values.flatten(), returns)
                 loss = policy_loss + value_coef * value_loss
                 optimizer.zero_grad()
@@ -414,6 +463,8 @@ def clone(
                 for p, (_, i) in zip(eval_data, extra, strict=True)
             ],
             "settings": {
+                "labels": "actions" if soft_labels is None else "soft",
+                "soft_label_temperature": soft_labels,
                 "epochs": epochs,
                 "batch_size": batch_size,
                 "learning_rate": learning_rate,
@@ -439,6 +490,43 @@ def clone(
         (staging / "history.csv").write_text("\n".join(lines) + "\n")
         run.commit()
     return record
+
+
+def _check_soft_labels(
+    temperature: float, arrays: dict[str, np.ndarray], directories: Sequence[Path]
+) -> None:
+    """Refuse a temperature that is not a finite number > 0, or data without action values.
+
+    Raises:
+        ValueError: naming the value or the datasets that lack ``action_values.npy``.
+    """
+    if isinstance(temperature, bool) or not 0.0 < float(temperature) < float("inf"):
+        raise ValueError(f"--soft-labels {temperature!r}: the temperature must be a finite number > 0")
+    if "action_values" not in arrays:
+        lacking = [str(d) for d in directories if not (Path(d) / "action_values.npy").is_file()]
+        raise ValueError(
+            f"--soft-labels needs the auction's action values, and {lacking} hold none "
+            "(recorded before action_values.npy existed: record them again)"
+        )
+    if arrays["action_values"].shape != arrays["action_mask"].shape:
+        raise ValueError(
+            f"action_values.npy has shape {arrays['action_values'].shape}, "
+            f"expected that of action_mask.npy {arrays['action_mask'].shape}"
+        )
+
+
+def _values_and_log_probs(policy: Any, obs: dict[str, Any], masks: np.ndarray) -> tuple[Any, Any]:
+    """The value (B, 1) and the masked log-probabilities (B, A) of every action, in one pass
+    through the features (as ``evaluate_actions``, which gives one action's)."""
+    features = policy.extract_features(obs)
+    if policy.share_features_extractor:
+        latent_pi, latent_vf = policy.mlp_extractor(features)
+    else:
+        latent_pi = policy.mlp_extractor.forward_actor(features[0])
+        latent_vf = policy.mlp_extractor.forward_critic(features[1])
+    distribution = policy.action_dist.proba_distribution(action_logits=policy.action_net(latent_pi))
+    distribution.apply_masking(masks)
+    return policy.value_net(latent_vf), distribution.distribution.logits
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -500,6 +588,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--init-from the loaded model's, and settings that build another network are refused): "
         + extractor_help(),
     )
+    fit.add_argument(
+        "--soft-labels",
+        type=float,
+        metavar="TEMPERATURE",
+        help="fit the auction's action values (a softmax of temperature TEMPERATURE x the best "
+        "value, > 0) instead of its actions; the data must hold action_values.npy (default: the actions)",
+    )
     fit.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
     fit.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s)")
     fit.add_argument("--out", type=Path, required=True, help="a new or empty directory: the model")
@@ -548,6 +643,8 @@ def _check(args: argparse.Namespace) -> None:
                 f"--init-from {args.init_from}: no policy.json there (a model directory of ours)"
             )
         settings_for_run(args.extractor, args.init_from)
+        if args.soft_labels is not None and not 0.0 < args.soft_labels < float("inf"):
+            raise ValueError(f"--soft-labels={args.soft_labels} must be a finite number > 0")
     check_out(args.out)
 
 
@@ -594,6 +691,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             not args.quiet,
             args.init_from,
             settings_for_run(args.extractor, args.init_from),
+            args.soft_labels,
         )
         last = rec["history"][-1]
         print(

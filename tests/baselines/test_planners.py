@@ -646,6 +646,43 @@ def test_auction_bids_are_the_brute_force_conditional_returns(monkeypatch: pytes
         assert auction.joint_return({}, plan) == pytest.approx(last.bids[last.winner], rel=1e-9)
 
 
+def test_auction_action_values_are_the_brute_force_best_path_per_first_action(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    # Each agent's value of first action a: max over its sequences starting with a of
+    # J(Θ_K ∪ {i}) - J(Θ_K), K the vehicles assigned before it won; -inf when none is legal.
+    env = small_env(2, 1)
+    auction = AuctionPlanner(env, horizon=2)
+    ref = Reference(env.world, 2)
+    rng = np.random.default_rng(903)
+    for _ in range(4):
+        knowledge = random_knowledge(env.world, rng)
+        use_knowledge(monkeypatch, env, knowledge)
+        marginals = ref.marginals(knowledge.belief)
+        plan = auction.plan({})
+        assigned: Sequences = {}
+        for round_ in auction.rounds:
+            agent = round_.winner
+            kind = knowledge.kinds[knowledge.agents.index(agent)]
+            base = ref.joint(knowledge, assigned, marginals) if assigned else 0.0
+            values = auction.action_values[agent]
+            assert values.shape == (env.world.dynamics[kind].n_actions,)
+            for first, value in enumerate(values):
+                returns = [
+                    ref.joint(knowledge, {**assigned, agent: seq}, marginals) - base
+                    for seq in ref.sequences(kind)
+                    if seq[0] == first
+                ]
+                expected = max(returns)
+                if expected == -math.inf:
+                    assert value == -math.inf, (agent, first)
+                else:
+                    assert value == pytest.approx(expected, rel=1e-9, abs=1e-12), (agent, first)
+            # The executed first action is the first best one.
+            assert plan[agent][0] == int(np.argmax(values))
+            assigned[agent] = round_.sequence
+
+
 # --------------------------------------------------------------------------- 6. fig9 and the target
 
 #: Seeds of the fig9 comparison. Over 1000 s the auction observes the target 8-17 % of the time

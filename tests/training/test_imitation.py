@@ -18,6 +18,7 @@ from training.imitation import (
     load_datasets,
     main,
     record,
+    soft_targets,
     split_episodes,
 )
 from training.model_format import load_policy
@@ -58,6 +59,9 @@ def test_a_recording_replays_to_the_same_observations_and_returns(dataset):
         for agent in env.possible_agents:
             np.testing.assert_array_equal(arrays["map"][k], observations[agent]["map"].astype(np.float16))
             assert arrays["action"][k] == chosen[agent]
+            np.testing.assert_array_equal(
+                arrays["action_values"][k], planner.action_values[agent].astype(np.float32)
+            )
             assert arrays["action_mask"][k][arrays["action"][k]] == 1
             actions[agent] = int(arrays["action"][k])
             k += 1
@@ -125,6 +129,8 @@ def test_init_from_copies_the_weights_and_refuses_another_algorithm(dataset, tmp
         ),
         (["clone", "--data", "d", "--learning-rate", "0"], "--learning-rate=0.0 must be > 0"),
         (["clone", "--data", "d", "--init-from", "nowhere"], "--init-from nowhere: no policy.json there"),
+        (["clone", "--data", "d", "--soft-labels", "0"], "--soft-labels=0.0 must be a finite number > 0"),
+        (["clone", "--data", "d", "--soft-labels", "nan"], "--soft-labels=nan must be a finite number > 0"),
         (
             ["record", "--heldout", "heldout:cities", "--steps", "5", "--expert-share", "0.5"],
             "--expert-share needs --act-with",
@@ -247,6 +253,77 @@ def test_dagger_with_expert_share_one_is_the_plain_recording(dataset, cloned, tm
     mixed, _ = load_dataset(out)
     for name in plain:
         np.testing.assert_array_equal(mixed[name], plain[name])
+
+
+def test_soft_targets_by_hand():
+    values = np.array(
+        [
+            [1.0, 0.98, -np.inf, 0.5, 1.0],  # the last action is masked: its value is ignored
+            [2e-9, 1e-9, 2e-9, -np.inf, -np.inf],  # relative: the scale of the returns drops out
+            [0.0, 0.0, 0.0, 0.0, 0.0],  # nothing to detect: the recorded action
+            [-np.inf, -np.inf, -np.inf, -np.inf, -np.inf],  # no finite value: the recorded action
+        ]
+    )
+    masks = np.array([[1, 1, 1, 1, 0], [1, 1, 1, 1, 1], [1, 1, 1, 1, 1], [1, 1, 0, 1, 1]], dtype=bool)
+    actions = np.array([0, 2, 3, 1])
+    got = soft_targets(values, masks, actions, 0.02)
+    first = np.array([1.0, np.exp(-1.0), 0.0, np.exp(-25.0), 0.0])
+    second = np.array([1.0, np.exp(-25.0), 1.0, 0.0, 0.0])
+    expected = np.stack([first / first.sum(), second / second.sum(), np.eye(5)[3], np.eye(5)[1]])
+    assert got.dtype == np.float32
+    np.testing.assert_allclose(got, expected, rtol=1e-6, atol=1e-12)
+    # A temperature near 0 is the one-hot of the (unique) best action.
+    np.testing.assert_array_equal(soft_targets(values[:1], masks[:1], actions[:1], 1e-9), np.eye(5)[:1])
+
+
+def test_soft_label_loss_reads_the_same_network_as_evaluate_actions(dataset):
+    from training.imitation import _batch, _values_and_log_probs
+
+    arrays, _ = load_dataset(dataset)
+    vec_env = make_vec_env([make_config("fig9")], 1)
+    try:
+        policy = make_model("maskable_ppo", vec_env, 0, Hyperparameters()).policy
+    finally:
+        vec_env.close()
+    obs, actions, masks, _ = _batch(arrays, np.arange(16))
+    with torch.no_grad():
+        values, log_probs = _values_and_log_probs(policy, obs, masks)
+        expected_values, expected_log_prob, _ = policy.evaluate_actions(obs, actions, action_masks=masks)
+    torch.testing.assert_close(values, expected_values)
+    torch.testing.assert_close(log_probs.gather(1, actions[:, None])[:, 0], expected_log_prob)
+    assert torch.allclose(log_probs.exp().sum(dim=1), torch.ones(16))
+    assert (log_probs[torch.from_numpy(~masks)] < -1e6).all()
+
+
+def test_clone_with_soft_labels_fits_the_action_values(dataset, tmp_path):
+    out = tmp_path / "soft"
+    result = clone(
+        dataset, out, epochs=8, learning_rate=1e-3, val_fraction=0.0, progress=False, soft_labels=0.02
+    )
+    history = result["history"]
+    assert history[-1]["cross_entropy"] < history[0]["cross_entropy"]
+    assert result["settings"]["labels"] == "soft" and result["settings"]["soft_label_temperature"] == 0.02
+    assert json.loads((out / "run.json").read_text())["settings"]["labels"] == "soft"
+    load_policy(out)
+
+
+def test_soft_labels_refuse_data_without_action_values_and_bad_temperatures(dataset, tmp_path):
+    old = tmp_path / "old"
+    old.mkdir()
+    for path in dataset.iterdir():
+        if path.name != "action_values.npy":
+            (old / path.name).write_bytes(path.read_bytes())
+    arrays, _ = load_dataset(old)
+    assert "action_values" not in arrays
+    joined, _ = load_datasets([dataset, old])
+    assert "action_values" not in joined and len(joined["action"]) == 160
+    clone(old, tmp_path / "hard", epochs=1, progress=False)  # actions only: still fine
+    with pytest.raises(ValueError, match="record them again"):
+        clone([dataset, old], tmp_path / "soft", epochs=1, progress=False, soft_labels=0.02)
+    assert not (tmp_path / "soft").exists()
+    for bad in (0.0, -1.0, float("inf"), float("nan")):
+        with pytest.raises(ValueError, match="temperature must be a finite number > 0"):
+            clone(dataset, tmp_path / "soft", epochs=1, progress=False, soft_labels=bad)
 
 
 def test_datasets_join_end_to_end_with_episodes_renumbered(dataset):
