@@ -305,21 +305,45 @@ def soft_targets(
     return (weights / weights.sum(axis=1, keepdims=True)).astype(np.float32)
 
 
+def choices(
+    policy: Any, arrays: dict[str, np.ndarray], index: np.ndarray, batch_size: int = 1024
+) -> np.ndarray:
+    """The policy's most probable legal action (int64 (len(index),)) on the samples ``index``."""
+    import torch
+
+    policy.set_training_mode(False)
+    picked = [np.empty(0, dtype=np.int64)]
+    with torch.no_grad():
+        for begin in range(0, len(index), batch_size):
+            obs, _, masks, _ = _batch(arrays, index[begin : begin + batch_size])
+            probs = policy.get_distribution(obs, action_masks=masks).distribution.probs
+            picked.append(probs.argmax(dim=1).numpy().astype(np.int64))
+    return np.concatenate(picked)
+
+
 def accuracy(policy: Any, arrays: dict[str, np.ndarray], index: np.ndarray, batch_size: int = 1024) -> float:
     """Fraction of the samples ``index`` where the policy's most probable legal action is the
     recorded one (NaN for no sample)."""
-    import torch
-
     if len(index) == 0:
         return float("nan")
-    policy.set_training_mode(False)
-    hits = 0
-    with torch.no_grad():
-        for begin in range(0, len(index), batch_size):
-            obs, actions, masks, _ = _batch(arrays, index[begin : begin + batch_size])
-            probs = policy.get_distribution(obs, action_masks=masks).distribution.probs
-            hits += int((probs.argmax(dim=1) == actions).sum())
-    return hits / len(index)
+    return float(np.mean(choices(policy, arrays, index, batch_size) == arrays["action"][index]))
+
+
+def value_regret(arrays: dict[str, np.ndarray], index: np.ndarray, picked: np.ndarray) -> float:
+    """Mean relative return given up by the actions ``picked`` on the samples ``index``:
+    ``(v* - v_picked) / v*`` from the recorded action values, over the samples whose best value
+    is positive and finite (NaN when there is none, or no ``action_values``). 0 for the auction's
+    own choices; unlike the accuracy, picking either of two equally good moves costs nothing."""
+    if "action_values" not in arrays or len(index) == 0:
+        return float("nan")
+    values = np.asarray(arrays["action_values"][index], dtype=np.float64)
+    masks = arrays["action_mask"][index].astype(bool)
+    best = np.where(masks, values, -np.inf).max(axis=1)
+    usable = np.isfinite(best) & (best > 0.0)
+    if not usable.any():
+        return float("nan")
+    got = values[np.arange(len(index)), picked]
+    return float(np.mean((best[usable] - got[usable]) / best[usable]))
 
 
 def split_episodes(
@@ -425,9 +449,13 @@ def clone(
                 "seconds": time.perf_counter() - start,
                 "cross_entropy": float(np.mean([p for p, _ in losses])),
                 "value_mse": float(np.mean([v for _, v in losses])),
-                "train_accuracy": accuracy(policy, arrays, train_idx),
-                "val_accuracy": accuracy(policy, arrays, val_idx),
             }
+            for split, index in (("train", train_idx), ("val", val_idx)):
+                picked = choices(policy, arrays, index)
+                row[f"{split}_accuracy"] = (
+                    float(np.mean(picked == arrays["action"][index])) if len(index) else float("nan")
+                )
+                row[f"{split}_regret"] = value_regret(arrays, index, picked)
             for k, (extra_arrays, _) in enumerate(extra):
                 row[f"eval{k}_accuracy"] = accuracy(
                     policy, extra_arrays, np.arange(len(extra_arrays["action"]))

@@ -20,6 +20,7 @@ from training.imitation import (
     record,
     soft_targets,
     split_episodes,
+    value_regret,
 )
 from training.model_format import load_policy
 from training.policy import LearnedPolicy
@@ -276,6 +277,20 @@ def test_soft_targets_by_hand():
     np.testing.assert_array_equal(soft_targets(values[:1], masks[:1], actions[:1], 1e-9), np.eye(5)[:1])
 
 
+def test_value_regret_by_hand_and_of_the_auctions_own_choices(dataset):
+    arrays = {
+        "action_values": np.array([[1.0, 0.9, 0.5], [0.2, 0.1, 0.4], [0.0, 0.0, 0.0]]),
+        "action_mask": np.array([[1, 1, 1], [1, 1, 0], [1, 1, 1]], dtype=np.int8),
+    }
+    # Sample 1's best legal value is 0.2 (the 0.4 is masked); sample 2 has nothing to detect.
+    assert value_regret(arrays, np.arange(3), np.array([1, 1, 2])) == pytest.approx((0.1 + 0.5) / 2)
+    assert np.isnan(value_regret(arrays, np.array([2]), np.array([0])))
+    recorded, _ = load_dataset(dataset)
+    index = np.arange(len(recorded["action"]))
+    assert 0.0 <= value_regret(recorded, index, recorded["action"][index]) < 1e-6
+    assert np.isnan(value_regret({"action_mask": arrays["action_mask"]}, np.arange(3), np.zeros(3, int)))
+
+
 def test_soft_label_loss_reads_the_same_network_as_evaluate_actions(dataset):
     from training.imitation import _batch, _values_and_log_probs
 
@@ -303,6 +318,16 @@ def test_clone_with_soft_labels_fits_the_action_values(dataset, tmp_path):
     history = result["history"]
     assert history[-1]["cross_entropy"] < history[0]["cross_entropy"]
     assert result["settings"]["labels"] == "soft" and result["settings"]["soft_label_temperature"] == 0.02
+    # Eight steps of the fit already give up less of the best return than random legal moves.
+    arrays, _ = load_dataset(dataset)
+    values = np.asarray(arrays["action_values"], dtype=np.float64)
+    masks = arrays["action_mask"].astype(bool)
+    best = np.where(masks, values, -np.inf).max(axis=1)
+    usable = best > 0
+    random_regret = np.mean(
+        [np.mean((b - v[m]) / b) for b, v, m in zip(best[usable], values[usable], masks[usable], strict=True)]
+    )
+    assert 0.0 <= history[-1]["train_regret"] < random_regret
     assert json.loads((out / "run.json").read_text())["settings"]["labels"] == "soft"
     load_policy(out)
 
