@@ -28,7 +28,7 @@ in them can run code) and ``dataset.json`` (the command, seed, source, counts, t
 | ``vector.npy`` | float32 (S, 11) | the observation's vector |
 | ``action_mask.npy`` | int8 (S, 5) | the legal actions |
 | ``action.npy`` | int64 (S,) | the auction's action |
-| ``action_values.npy`` | float32 (S, 5) | the auction's value of each first action: the return J of the best legal path starting with it, against the weights of the round the agent won (-inf where no legal path starts with it); the action is their first maximum |
+| ``action_values.npy`` | float32 (S, 5) | the auction's value of each first action: the return J of the best legal path starting with it, against the weights of the round the agent won (-inf where no legal path starts with it); the action is their first maximum in float64 (float32 rounding ties 0.3 % of them) |
 | ``returns.npy`` | float32 (S,) | discounted team return from this step to the episode's end (``--gamma``) |
 | ``episode.npy`` | int32 (S,) | the episode each sample comes from |
 
