@@ -103,6 +103,7 @@ def record(
     overrides: dict[str, Any] | None = None,
     act_with: str | None = None,
     expert_share: float = 0.0,
+    threads: int = 1,
 ) -> dict[str, Any]:
     """Record at least ``steps`` env-agent steps of the auction planner (whole episodes) into ``out``.
 
@@ -112,7 +113,9 @@ def record(
     ``act_with`` (a learned-policy spec, ``learned:DIR``) makes that model drive the episodes:
     at each env step the team executes the auction's actions with probability ``expert_share``
     and the model's (deterministic) otherwise, drawn from a stream of ``seed``; the labels are
-    always the auction's.
+    always the auction's. ``threads``: torch intra-op threads of the model's forward passes (one
+    is the fastest for one team's batch, and recordings side by side would otherwise each start
+    a thread per core and contend for them).
 
     Returns:
         The dataset record (also written to ``out/dataset.json``).
@@ -127,7 +130,7 @@ def record(
         raise ValueError("give exactly one of --distribution and --heldout")
     if not 0.0 <= expert_share <= 1.0:
         raise ValueError(f"expert_share={expert_share} must be in [0, 1]")
-    learner = None if act_with is None else _load_learner(act_with)
+    learner = None if act_with is None else _load_learner(act_with, threads)
     mixing = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
     source: Any
     if distribution is not None:
@@ -177,6 +180,7 @@ def record(
             "policy": "auction",
             "acted_by": act_with or "auction",
             "expert_share": 1.0 if act_with is None else expert_share,
+            "threads": threads,
             "horizon": horizon,
             "seed": seed,
             "distribution": distribution,
@@ -194,8 +198,11 @@ def record(
     return info
 
 
-def _load_learner(spec: str) -> Any:
-    """A factory ``env -> LearnedPolicy`` of the model ``spec`` (``learned:DIR``), loaded once."""
+def _load_learner(spec: str, threads: int = 1) -> Any:
+    """A factory ``env -> LearnedPolicy`` of the model ``spec`` (``learned:DIR``), loaded once,
+    with ``threads`` torch threads in this process."""
+    import torch
+
     from baselines.policies import is_learned_spec
     from training.model_format import load_policy
     from training.policy import LearnedPolicy
@@ -205,6 +212,7 @@ def _load_learner(spec: str) -> Any:
     directory = Path(spec.split(":", 1)[1])
     if not (directory / "policy.json").is_file():
         raise FileNotFoundError(f"--act-with {spec!r}: no policy.json in {directory}")
+    torch.set_num_threads(threads)
     policy, _ = load_policy(directory)
     policy.set_training_mode(False)
     return lambda env: LearnedPolicy(env, policy, deterministic=True)
@@ -589,6 +597,9 @@ def build_parser() -> argparse.ArgumentParser:
         default=0.0,
         help="with --act-with: probability per env step of executing the auction's actions (default: %(default)s)",
     )
+    rec.add_argument(
+        "--threads", type=int, default=1, help="with --act-with: torch threads (default: %(default)s)"
+    )
     rec.add_argument("--out", type=Path, required=True, help="a new or empty directory")
     fit = commands.add_parser("clone", help="fit the policy to a recorded dataset")
     fit.add_argument(
@@ -632,7 +643,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _check(args: argparse.Namespace) -> None:
     """Raise ``ValueError`` naming the first option out of range."""
-    positive = ["steps"] if args.command == "record" else ["epochs", "batch_size", "threads"]
+    positive = ["steps", "threads"] if args.command == "record" else ["epochs", "batch_size", "threads"]
     for name in positive:
         if getattr(args, name) < 1:
             raise ValueError(f"--{name.replace('_', '-')}={getattr(args, name)} must be at least 1")
@@ -699,6 +710,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             argv=argv,
             act_with=args.act_with,
             expert_share=args.expert_share,
+            threads=args.threads,
         )
         print(
             f"recorded {info['samples']:,} env-agent steps ({info['episodes']} episodes) in {info['seconds']:.0f} s into {args.out}/"

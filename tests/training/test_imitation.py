@@ -130,6 +130,10 @@ def test_init_from_copies_the_weights_and_refuses_another_algorithm(dataset, tmp
         ),
         (["clone", "--data", "d", "--learning-rate", "0"], "--learning-rate=0.0 must be > 0"),
         (["clone", "--data", "d", "--init-from", "nowhere"], "--init-from nowhere: no policy.json there"),
+        (
+            ["record", "--heldout", "heldout:cities", "--steps", "5", "--threads", "0"],
+            "--threads=0 must be at least 1",
+        ),
         (["clone", "--data", "d", "--soft-labels", "0"], "--soft-labels=0.0 must be a finite number > 0"),
         (["clone", "--data", "d", "--soft-labels", "nan"], "--soft-labels=nan must be a finite number > 0"),
         (
@@ -216,10 +220,21 @@ def cloned(dataset, tmp_path_factory):
 
 def test_dagger_recording_follows_the_model_and_labels_with_the_auction(cloned, tmp_path):
     out = tmp_path / "dagger"
-    info = record(
-        steps=20, seed=3, out=out, heldout="heldout:cities", overrides=SHORT, act_with=f"learned:{cloned}"
-    )
-    assert info["acted_by"] == f"learned:{cloned}" and info["expert_share"] == 0.0
+    try:
+        info = record(
+            steps=20,
+            seed=3,
+            out=out,
+            heldout="heldout:cities",
+            overrides=SHORT,
+            act_with=f"learned:{cloned}",
+            threads=2,
+        )
+        # The model's forward passes run on the threads asked for, not on one per core.
+        assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(1)
+    assert info["acted_by"] == f"learned:{cloned}" and info["expert_share"] == 0.0 and info["threads"] == 2
     arrays, _ = load_dataset(out)
     # Replay independently: the auction labels every state, the model's actions move the team.
     env = UrbanTrackingEnv(config=heldout_configs("heldout:cities", SHORT)[0])
