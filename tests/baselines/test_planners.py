@@ -618,16 +618,23 @@ def test_auction_winner_has_the_highest_bid_and_ties_go_to_the_first_agent(
         assert first.winner == "uav_0"
 
 
-def test_auction_bids_are_the_brute_force_conditional_returns(monkeypatch: pytest.MonkeyPatch) -> None:
+def auction_decisions(
+    monkeypatch: pytest.MonkeyPatch, seed: int, count: int
+) -> Iterator[tuple[AuctionPlanner, Reference, TeamKnowledge, list, Sequences]]:
+    """``count`` decisions of a horizon-2 auction of 2 UAVs + 1 UGV on the small map, each from
+    random knowledge: (auction, reference, knowledge, its predicted marginals, the plan)."""
     env = small_env(2, 1)
     auction = AuctionPlanner(env, horizon=2)
     ref = Reference(env.world, 2)
-    rng = np.random.default_rng(901)
-    for _ in range(5):
+    rng = np.random.default_rng(seed)
+    for _ in range(count):
         knowledge = random_knowledge(env.world, rng)
         use_knowledge(monkeypatch, env, knowledge)
-        marginals = ref.marginals(knowledge.belief)
-        plan = auction.plan({})
+        yield auction, ref, knowledge, ref.marginals(knowledge.belief), auction.plan({})
+
+
+def test_auction_bids_are_the_brute_force_conditional_returns(monkeypatch: pytest.MonkeyPatch) -> None:
+    for auction, ref, knowledge, marginals, plan in auction_decisions(monkeypatch, 901, 5):
         assigned: Sequences = {}
         for rank, round_ in enumerate(auction.rounds, start=1):
             for agent, bid in round_.bids.items():
@@ -651,22 +658,14 @@ def test_auction_action_values_are_the_brute_force_best_path_per_first_action(
 ) -> None:
     # Each agent's value of first action a: max over its sequences starting with a of
     # J(Θ_K ∪ {i}) - J(Θ_K), K the vehicles assigned before it won; -inf when none is legal.
-    env = small_env(2, 1)
-    auction = AuctionPlanner(env, horizon=2)
-    ref = Reference(env.world, 2)
-    rng = np.random.default_rng(903)
-    for _ in range(4):
-        knowledge = random_knowledge(env.world, rng)
-        use_knowledge(monkeypatch, env, knowledge)
-        marginals = ref.marginals(knowledge.belief)
-        plan = auction.plan({})
+    for auction, ref, knowledge, marginals, plan in auction_decisions(monkeypatch, 903, 4):
         assigned: Sequences = {}
         for round_ in auction.rounds:
             agent = round_.winner
             kind = knowledge.kinds[knowledge.agents.index(agent)]
             base = ref.joint(knowledge, assigned, marginals) if assigned else 0.0
             values = auction.action_values[agent]
-            assert values.shape == (env.world.dynamics[kind].n_actions,)
+            assert values.shape == (ref.world.dynamics[kind].n_actions,)
             for first, value in enumerate(values):
                 returns = [
                     ref.joint(knowledge, {**assigned, agent: seq}, marginals) - base
