@@ -314,10 +314,13 @@ def make_model(
     each rollout's views once (:mod:`training.view_cache`); with ``fine_tuning`` its
     :func:`training.anchor.anchored` subclass (value warm-up and KL anchor). ``extractor``: the
     extractor's settings (:data:`training.extractor_settings.EXTRACTOR_SETTINGS`; its defaults
-    where not given)."""
+    where not given). Without ``tensorboard_dir`` the model logs nowhere: SB3's default logger
+    would make an empty ``SB3-<time>`` folder in the system's temporary folder on every ``learn``."""
     if algo not in ALGORITHM_NAMES:
         raise ValueError(f"algo={algo!r} is not known: expected one of {sorted(ALGORITHM_NAMES)}")
     require_training_extra("training")
+    from stable_baselines3.common.logger import Logger
+
     from training.anchor import anchored
     from training.features import TrackingExtractor
     from training.model_format import ALGORITHMS
@@ -330,7 +333,7 @@ def make_model(
     }
     if extractor:
         policy_kwargs["features_extractor_kwargs"] = dict(extractor)
-    return (anchored(algorithm) if fine_tuning else algorithm)(
+    model = (anchored(algorithm) if fine_tuning else algorithm)(
         "MultiInputPolicy",
         env,
         policy_kwargs=policy_kwargs,
@@ -340,6 +343,9 @@ def make_model(
         verbose=0,
         **vars(hyper),
     )
+    if tensorboard_dir is None:
+        model.set_logger(Logger(folder=None, output_formats=[]))
+    return model
 
 
 def write_csv(path: Path, header: Sequence[str], rows: Sequence[Sequence[Any]]) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import json
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -78,6 +79,18 @@ def test_training_changes_the_weights_and_the_saved_model_loads_back(trained: tu
         np.testing.assert_array_equal(saved_actions, loaded_actions)
         obs, _, _, _ = env.step(saved_actions)
     env.close()
+
+
+def test_a_model_without_tensorboard_writes_nothing_into_the_temporary_folder(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """SB3's default logger would make an empty ``SB3-<time>`` folder there on every ``learn``
+    (``torchinductor_<user>`` is torch's per-user cache, made by any optimizer's first step)."""
+    monkeypatch.delenv("SB3_LOGDIR", raising=False)
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    model = train_tiny("ppo", 0, timesteps=64)
+    model.learn(total_timesteps=32, reset_num_timesteps=False)
+    assert [p.name for p in tmp_path.iterdir() if not p.name.startswith("torchinductor_")] == []
 
 
 @pytest.mark.parametrize("algo", ["ppo", "maskable_ppo"])
