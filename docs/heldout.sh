@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # The learned-against-planners comparison on the held-out scenarios (README, "Learned policies"):
 # every policy on the same seeds of heldout:cities (50 test cities x 2 seeds) and heldout:paper
-# (15 paper scenarios x 2 seeds), for 1 + 1, 2 + 2 and 4 + 4 teams, and fig12 (100 seeds).
+# (15 paper scenarios x 7 seeds: 105 episodes), for 1 + 1, 2 + 2 and 4 + 4 teams, and fig12 (100 seeds).
 # The planners and the model run as separate commands (the planners' rows do not depend on the
 # model); the seeds are the same.
 # Usage: bash docs/heldout.sh [MODEL_DIR] [OUT_DIR] [learned [SUBDIR]]
@@ -21,11 +21,13 @@ fi
 run() { python -m baselines.evaluate --workers 2 --quiet --no-gif "$@"; }
 for team in 1 2 4; do
   for set in cities paper; do
-    teams=(--set n_uav=$team --set n_ugv=$team)
+    # heldout:cities has 50 members, heldout:paper 15: 2 and 7 seeds each give 100 and 105 episodes.
+    seeds=$([[ $set == cities ]] && echo 2 || echo 7)
+    args=(--set n_uav=$team --set n_ugv=$team --episodes "$seeds")
     if [[ $only == all ]]; then
-      run --scenario "heldout:$set" --policy auction independent greedy random "${teams[@]}" --out "$out/$set-$team+$team/planners"
+      run --scenario "heldout:$set" --policy auction independent greedy random "${args[@]}" --out "$out/$set-$team+$team/planners"
     fi
-    run --scenario "heldout:$set" --policy "learned:$model" "${teams[@]}" --out "$out/$set-$team+$team/$subdir"
+    run --scenario "heldout:$set" --policy "learned:$model" "${args[@]}" --out "$out/$set-$team+$team/$subdir"
   done
 done
 # fig12's planners are docs/results/fig12 (docs/reproduce.sh), on the same seeds 0-99.
