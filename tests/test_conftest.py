@@ -22,11 +22,15 @@ def ours(folder: Path) -> list[str]:
     return sorted(p.name for p in folder.iterdir() if not p.name.startswith("torchinductor_"))
 
 
-def test_a_test_run_leaves_the_temporary_folder_as_it_found_it(tmp_path: Path) -> None:
-    temporary = tmp_path / "tmp"
+def test_a_test_run_leaves_the_temporary_folder_and_the_home_cache_as_it_found_them(tmp_path: Path) -> None:
+    """Neither the system's temporary folder nor the user's cache (``~/.cache/tracking_env``, the
+    tables' default) gets anything from a test run that did not set the variables itself."""
+    temporary, home = tmp_path / "tmp", tmp_path / "home"
     temporary.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in ("TRACKING_ENV_CACHE_DIR", "SB3_LOGDIR")}
-    env["TMPDIR"] = str(temporary)
+    home.mkdir()
+    unset = ("TRACKING_ENV_CACHE_DIR", "SB3_LOGDIR", "PYTEST_ADDOPTS")
+    env = {k: v for k, v in os.environ.items() if k not in unset}
+    env.update(TMPDIR=str(temporary), HOME=str(home))
     run = subprocess.run(
         [sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider", "-p", "no:xdist", TEST],
         cwd=ROOT,
@@ -38,3 +42,4 @@ def test_a_test_run_leaves_the_temporary_folder_as_it_found_it(tmp_path: Path) -
     assert run.returncode == 0, run.stdout + run.stderr
     assert "1 passed" in run.stdout
     assert ours(temporary) == []
+    assert not (home / ".cache" / "tracking_env").exists()

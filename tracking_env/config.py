@@ -658,7 +658,8 @@ def make_config(scenario: str | None = "fig6", **overrides: Any) -> Config:
 
     Overrides are root fields (``n_uav=2``) or section dicts (``uav={"speed_mps": 12}``),
     applied on top of the scenario's own overrides. Changing the team size of a scenario
-    with fixed starts (fig6, fig10) makes the starts random unless new ones are given.
+    with fixed starts (fig6, fig10) makes the starts random unless new ones are given; an
+    override that names the scenario's own team size keeps them.
     """
     base = Config()
     if scenario is not None:
@@ -668,8 +669,8 @@ def make_config(scenario: str | None = "fig6", **overrides: Any) -> Config:
             )
         base = base.replace(**SCENARIOS[scenario].overrides)
     if overrides:
-        counts_change = {"n_uav", "n_ugv"} & set(overrides)
-        if counts_change and scenario is not None:
+        team_changes = any(k in overrides and overrides[k] != getattr(base, k) for k in ("n_uav", "n_ugv"))
+        if team_changes and scenario is not None:
             for key in ("uav_starts", "ugv_starts"):
                 if key not in overrides and getattr(base, key):
                     overrides[key] = ()

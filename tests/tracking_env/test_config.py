@@ -16,6 +16,7 @@ from tracking_env.config import (
     sweep_point,
     table_bytes,
 )
+from tracking_env.distributions import heldout_configs
 from tracking_env.world import World
 
 
@@ -95,6 +96,16 @@ def test_team_size_override_drops_fixed_starts_of_the_scenario() -> None:
     cfg = make_config("fig6", n_uav=2)
     assert cfg.n_uav == 2 and cfg.uav_starts == ()
     assert make_config("fig6").uav_starts == ((-75.0, 0.0, 0.0),)
+    assert make_config("fig10", n_ugv=2).ugv_starts == () and make_config("fig10", n_ugv=2).uav_starts == ()
+
+
+def test_an_override_naming_the_scenarios_own_team_keeps_its_fixed_starts() -> None:
+    """``--set n_uav=1 --set n_ugv=1`` on fig10 is fig10, starts included (as the held-out set's 1 + 1 runs ask)."""
+    fig10 = make_config("fig10")
+    assert make_config("fig10", n_uav=1, n_ugv=1) == fig10
+    assert fig10.uav_starts == ((-75.0, 0.0, 0.0),) and fig10.ugv_starts == ((-37.5, 0.0),)
+    (member,) = [c for c in heldout_configs("heldout:paper", {"n_uav": 1, "n_ugv": 1}) if c == fig10]
+    assert member.uav_starts == fig10.uav_starts
 
 
 def test_integers_given_for_floats_are_stored_as_floats() -> None:

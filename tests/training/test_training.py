@@ -88,8 +88,11 @@ def test_a_model_without_tensorboard_writes_nothing_into_the_temporary_folder(
     (``torchinductor_<user>`` is torch's per-user cache, made by any optimizer's first step)."""
     monkeypatch.delenv("SB3_LOGDIR", raising=False)
     monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
-    model = train_tiny("ppo", 0, timesteps=64)
+    env = make_vec_env([CONFIG], n_copies=2)
+    model = make_model("ppo", env, 0, TINY)
+    model.learn(total_timesteps=64)
     model.learn(total_timesteps=32, reset_num_timesteps=False)
+    env.close()
     assert [p.name for p in tmp_path.iterdir() if not p.name.startswith("torchinductor_")] == []
 
 
