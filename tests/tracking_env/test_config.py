@@ -104,8 +104,7 @@ def test_an_override_naming_the_scenarios_own_team_keeps_its_fixed_starts() -> N
     fig10 = make_config("fig10")
     assert make_config("fig10", n_uav=1, n_ugv=1) == fig10
     assert fig10.uav_starts == ((-75.0, 0.0, 0.0),) and fig10.ugv_starts == ((-37.5, 0.0),)
-    (member,) = [c for c in heldout_configs("heldout:paper", {"n_uav": 1, "n_ugv": 1}) if c == fig10]
-    assert member.uav_starts == fig10.uav_starts
+    assert sum(c == fig10 for c in heldout_configs("heldout:paper", {"n_uav": 1, "n_ugv": 1})) == 1
 
 
 def test_integers_given_for_floats_are_stored_as_floats() -> None:
