@@ -130,6 +130,8 @@ def record(
         raise ValueError("give exactly one of --distribution and --heldout")
     if not 0.0 <= expert_share <= 1.0:
         raise ValueError(f"expert_share={expert_share} must be in [0, 1]")
+    if threads < 1:
+        raise ValueError(f"threads={threads} must be at least 1")
     learner = None if act_with is None else _load_learner(act_with, threads)
     mixing = np.random.default_rng(np.random.SeedSequence(seed).spawn(1)[0])
     source: Any

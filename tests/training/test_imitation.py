@@ -405,3 +405,18 @@ def test_clone_from_a_saved_model_starts_at_its_weights(dataset, cloned, tmp_pat
     assert result["data"]["samples"] == 160 and result["data"]["episodes"] == 4
     # A step of 1e-12 leaves every decision where the saved weights put it.
     assert result["history"][0]["train_accuracy"] == pytest.approx(start)
+
+
+def test_record_refuses_no_threads_before_loading_or_writing(tmp_path):
+    out = tmp_path / "never"
+    with pytest.raises(ValueError, match="threads=0 must be at least 1"):
+        record(
+            steps=5,
+            seed=0,
+            out=out,
+            heldout="heldout:cities",
+            overrides=SHORT,
+            act_with="learned:x",
+            threads=0,
+        )
+    assert not out.exists()
