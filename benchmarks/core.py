@@ -12,9 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _timing import per_call_us, row
-
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from benchmarks._timing import per_call_us, row
 from tracking_env.belief import BeliefFilter
 from tracking_env.city import build_city
 from tracking_env.config import make_config

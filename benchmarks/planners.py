@@ -2,7 +2,8 @@
 
 Run: ``python benchmarks/planners.py``. Each figure is the best of a few repeats of the mean
 time of one ``act`` call from a fixed random state of the fig9 map (random starts, belief prior
-at the origin, after a few steps). The learned policy (the shipped model, one torch thread, one
+at the origin, after a few steps). :func:`decision_ms_in_rollout` times every decision of a
+planner driving real episodes instead (``python -m benchmarks`` prints the auction's median). The learned policy (the shipped model, one torch thread, one
 forward pass for the whole team) needs the ``training`` extra; without it its rows say so.
 Nothing is asserted.
 """
@@ -14,12 +15,11 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).parent))
-from _timing import row
-
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import tracking_env
 from baselines import AuctionPlanner, CentralizedPlanner, IndependentPlanner
 from baselines.policies import Planner, Policy, make_policy
+from benchmarks._timing import row
 from tracking_env.env import UrbanTrackingEnv
 
 SHIPPED = Path(__file__).resolve().parents[1] / "training" / "models" / "mppo_mixed_dagger_ppo"
@@ -47,6 +47,35 @@ def ms_per_decision(
             planner.act(observations)
         best = min(best, (time.perf_counter() - start) / calls)
     return best * 1e3
+
+
+def decision_ms_in_rollout(
+    planner_cls: type[Planner] = AuctionPlanner,
+    n_uav: int = 1,
+    n_ugv: int = 1,
+    horizon: int = 3,
+    decisions: int = 300,
+    episodes: int = 3,
+    scenario: str = "fig9",
+) -> list[float]:
+    """Milliseconds of each of ``decisions`` ``act`` calls of a planner driving ``episodes``
+    real episodes (seeds 0, 1, ...; an even share of the decisions each, from its start), after
+    one untimed call."""
+    env = tracking_env.parallel_env(scenario=scenario, n_uav=n_uav, n_ugv=n_ugv)
+    planner = planner_cls(env, horizon=horizon)
+    times: list[float] = []
+    for episode in range(episodes):
+        observations, _ = env.reset(seed=episode)
+        planner.reset(seed=episode)
+        if episode == 0:
+            planner.act(observations)
+        share = decisions * (episode + 1) // episodes
+        while env.agents and len(times) < share:
+            start = time.perf_counter()
+            actions = planner.act(observations)
+            times.append((time.perf_counter() - start) * 1e3)
+            observations, *_ = env.step(actions)
+    return times
 
 
 def main() -> None:
