@@ -17,7 +17,7 @@ What it prints, as Markdown tables (aligned, so they read as text too):
 3. the machine's bandwidth per cache level and, at one thread, each kernel of the batched
    step per world-step next to its memory floor (:mod:`benchmarks.kernels`);
 4. the peak resident memory of a process holding 1,024 fig9 worlds, each precision;
-5. the issue's figures (ratios, floors, memory, decision time) against their goals.
+5. every figure that has a goal (ratios, floors, memory, decision time) against it.
 
 DSSE 1.1.9 pins matplotlib 3.8.4 and pulls pygame (which would replace pygame-ce), so it is not in
 the ``bench`` extra: ``--install-dsse`` runs ``pip install --no-deps --target DIR DSSE==1.1.9``
@@ -43,7 +43,6 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks import report
-from benchmarks.kernels import FILTER, MAPS
 from benchmarks.rates import DSSE_VERSION
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -57,6 +56,7 @@ MODES: dict[str, dict[str, Any]] = {
         "warm_steps": 10,
         "decisions": 300,
         "memory_steps": 50,
+        "moved": 1 << 30,
     },
     "quick": {
         "seconds": 0.25,
@@ -65,6 +65,7 @@ MODES: dict[str, dict[str, Any]] = {
         "warm_steps": 3,
         "decisions": 60,
         "memory_steps": 10,
+        "moved": 1 << 28,
     },
 }
 #: Batches above this many worlds take the second repeat count of a mode in the breakdown.
@@ -95,6 +96,9 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
     )
     parser.add_argument("--markdown", type=Path, help="also write the report to this file")
     parser.add_argument("--json", type=Path, help="also write every raw figure to this file")
+    parser.add_argument(
+        "--from-json", type=Path, help="print the report of a --json file instead of measuring"
+    )
     args = parser.parse_args(argv)
     for name in ("threads", "sizes", "kernel_sizes"):
         if min(getattr(args, name)) < 1:
@@ -167,8 +171,8 @@ def _version(name: str) -> str:
         return "not installed"
 
 
-def header(args: argparse.Namespace, mode: str) -> str:
-    """What was run, where and when."""
+def header(mode: str) -> dict[str, Any]:
+    """What is run, where and when."""
     try:
         commit = subprocess.run(
             ["git", "-C", str(ROOT), "rev-parse", "--short", "HEAD"],
@@ -178,14 +182,15 @@ def header(args: argparse.Namespace, mode: str) -> str:
         ).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         commit = "unknown"
-    versions = ", ".join(f"{name} {_version(name)}" for name in ("numpy", "numba", "gymnasium", "pettingzoo"))
-    load = " ".join(f"{x:.1f}" for x in os.getloadavg())
-    when = datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z")
-    return (
-        f"# tracking-env benchmarks ({mode} run)\n\n"
-        f"{when}, commit {commit}, Python {platform.python_version()}, {versions}, "
-        f"{os.cpu_count()} CPUs, load average {load} at the start"
-    )
+    return {
+        "mode": mode,
+        "when": datetime.datetime.now().astimezone().strftime("%Y-%m-%d %H:%M %Z"),
+        "commit": commit,
+        "python": platform.python_version(),
+        "versions": {name: _version(name) for name in ("numpy", "numba", "gymnasium", "pettingzoo")},
+        "cpus": os.cpu_count(),
+        "load": os.getloadavg(),
+    }
 
 
 class Document:
@@ -210,8 +215,76 @@ def _timed(label: str, call: Callable[[], Any]) -> Any:
     return value
 
 
+def collect_rates(args: argparse.Namespace, settings: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """One rates worker per thread count (a failed one as {"threads", "error"})."""
+    parameters = {
+        "sizes": args.sizes,
+        "precisions": args.precisions,
+        "seconds": settings["seconds"],
+        "rounds": settings["rounds"],
+        "vmas_worlds": args.vmas_worlds,
+        "peers": not args.no_peers,
+        "decisions": settings["decisions"],
+        "episodes": 3 if settings["decisions"] >= 100 else 1,
+    }
+    return [
+        _timed(f"rates, {t} thread(s)", lambda t=t: run_worker("rates", parameters, t, args.dsse_dir))
+        for t in args.threads
+    ]
+
+
+def collect_kernels(args: argparse.Namespace, settings: Mapping[str, Any]) -> dict[str, Any]:
+    """The machine and the breakdown, in one worker at one thread."""
+    parameters = {
+        "sizes": args.kernel_sizes,
+        "precisions": args.precisions,
+        "repeats": {str(b): settings["repeats"][b > LARGE_BATCH] for b in args.kernel_sizes},
+        "warm_steps": settings["warm_steps"],
+        "moved": settings["moved"],
+    }
+    figures = _timed("kernels, 1 thread", lambda: run_worker("kernels", parameters, 1, args.dsse_dir))
+    return figures | {"repeats": parameters["repeats"]}
+
+
+def collect_memory(args: argparse.Namespace, settings: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """One memory worker per precision, at 2 threads."""
+    measurements = []
+    for precision in args.precisions:
+        parameters = {
+            "num_envs": args.memory_worlds,
+            "steps": settings["memory_steps"],
+            "precision": precision,
+        }
+        result = _timed(
+            f"memory, {precision}", lambda p=parameters: run_worker("memory", p, 2, args.dsse_dir)
+        )
+        measurements.append(result | parameters)
+    return measurements
+
+
+#: Each section: how its figures are collected and how they are shown.
+SECTIONS: dict[
+    str, tuple[Callable[[argparse.Namespace, Mapping[str, Any]], Any], Callable[[Mapping[str, Any]], str]]
+] = {
+    "rates": (collect_rates, report.rates_section),
+    "kernels": (collect_kernels, report.kernels_section),
+    "memory": (collect_memory, report.memory_section),
+}
+
+
 def main(argv: Sequence[str] | None = None) -> None:
     args = parse(argv)
+    if args.from_json:
+        figures = json.loads(args.from_json.read_text())
+        doc = Document()
+        doc.add(report.header_section(figures))
+        for name, (_, show) in SECTIONS.items():
+            if name in figures:
+                doc.add(show(figures))
+        doc.add(report.goals_section(figures))
+        if args.markdown:
+            args.markdown.write_text(doc.text())
+        return
     mode = "quick" if args.quick else "full"
     settings = dict(MODES[mode])
     for name in ("seconds", "rounds", "decisions"):
@@ -220,106 +293,23 @@ def main(argv: Sequence[str] | None = None) -> None:
     if args.install_dsse:
         install_dsse(args.dsse_dir)
     started = time.perf_counter()
-    doc = Document()
-    doc.add(header(args, mode))
     arguments = {name: str(value) if isinstance(value, Path) else value for name, value in vars(args).items()}
-    figures: dict[str, Any] = {"mode": mode, "settings": settings, "arguments": arguments}
-    runs: list[dict[str, Any]] = []
-    if "rates" in args.only:
-        parameters = {
-            "sizes": args.sizes,
-            "precisions": args.precisions,
-            "seconds": settings["seconds"],
-            "rounds": settings["rounds"],
-            "vmas_worlds": args.vmas_worlds,
-            "peers": not args.no_peers,
-            "decisions": settings["decisions"],
-            "episodes": 3 if settings["decisions"] >= 100 else 1,
-        }
-        for threads in args.threads:
-            run = _timed(
-                f"rates, {threads} thread(s)",
-                lambda t=threads: run_worker("rates", parameters, t, args.dsse_dir),
-            )
-            if "error" in run:
-                doc.add(f"Env-steps/s with {threads} thread(s): not measured: {run['error']}")
-                continue
-            runs.append(run)
-        if runs:
-            versions = ", ".join(f"{name} {version}" for name, version in runs[0]["versions"].items())
-            doc.add(
-                f"## Env-steps per second\n\nUniform random legal actions, episodes resetting as they end; each "
-                f"figure the median of {settings['rounds']} runs of about {settings['seconds']:g} s, every "
-                f"case of a thread count in one process, round-robin. Packages: {versions}.\n\n"
-                + report.rates_tables(runs)
-            )
-            doc.add("## Auction decisions\n\n" + report.planner_table(runs, settings["decisions"]))
-        figures["rates"] = runs
-    breakdowns: dict[str, Any] = {}
-    if "kernels" in args.only:
-        repeats = {str(b): settings["repeats"][b > LARGE_BATCH] for b in args.kernel_sizes}
-        parameters = {
-            "sizes": args.kernel_sizes,
-            "precisions": args.precisions,
-            "repeats": repeats,
-            "warm_steps": settings["warm_steps"],
-        }
-        result = _timed("kernels, 1 thread", lambda: run_worker("kernels", parameters, 1, args.dsse_dir))
-        figures["kernels"] = result
-        if "error" in result:
-            doc.add(f"## The step, kernel by kernel\n\nnot measured: {result['error']}")
-        else:
-            doc.add("## The machine\n\n" + report.machine_table(result["machine"]))
-            breakdowns = result["breakdown"]
-            parts = [
-                "## The step, kernel by kernel\n\nOne thread; each kernel timed on its own on the inputs of a "
-                "running vector env, the caches flushed before each call, median of the repeats "
-                f"({', '.join(f'B={b}: {n}' for b, n in repeats.items())}), per world-step. The floor: the bytes "
-                "the kernel must touch over the bandwidth of the level they live in (docs/speed.md)."
-            ]
-            for key, rows in breakdowns.items():
-                size, precision = key.split()
-                parts.append(f"### B = {int(size):,}, {precision} belief\n\n" + report.breakdown_table(rows))
-            doc.add("\n\n".join(parts))
-    memory: list[dict[str, Any]] = []
-    if "memory" in args.only:
-        for precision in args.precisions:
-            parameters = {
-                "num_envs": args.memory_worlds,
-                "steps": settings["memory_steps"],
-                "precision": precision,
-            }
-            result = _timed(
-                f"memory, {precision}", lambda p=parameters: run_worker("memory", p, 2, args.dsse_dir)
-            )
-            if "error" in result:
-                result["label"] = f"{args.memory_worlds:,} fig9 worlds, {precision} belief"
-            memory.append(result)
-        doc.add(
-            "## Memory\n\nPeak resident memory of a process (2 threads).\n\n" + report.memory_table(memory)
-        )
-        figures["memory"] = memory
-    goals = ["## Figures it must reach"]
-    if runs:
-        goals.append(
-            "Paired ratios of env-steps/s (the median over the rounds of the two cases' ratio, both "
-            "measured in the same process):\n\n" + report.goals_table(runs, args.precisions, args.vmas_worlds)
-        )
-    if breakdowns:
-        goals.append(report.kernels_goal(breakdowns, [FILTER, MAPS]))
-    if memory:
-        goals.append(report.memory_table(memory))
-    if runs:
-        goals.append(report.planner_table(runs, settings["decisions"]))
-    doc.add("\n\n".join(goals))
+    figures: dict[str, Any] = {"header": header(mode), "settings": settings, "arguments": arguments}
+    doc = Document()
+    doc.add(report.header_section(figures))
+    for name, (collect, show) in SECTIONS.items():
+        if name not in args.only:
+            continue
+        figures[name] = collect(args, settings)
+        if args.json:
+            args.json.write_text(json.dumps(figures, indent=1))
+        doc.add(show(figures))
+    doc.add(report.goals_section(figures))
     minutes = (time.perf_counter() - started) / 60
-    doc.add(
-        f"Whole run: {minutes:.1f} min; load average {' '.join(f'{x:.1f}' for x in os.getloadavg())} at the end."
-    )
+    load = " ".join(f"{x:.1f}" for x in os.getloadavg())
+    doc.add(f"Whole run: {minutes:.1f} min; load average {load} at the end.")
     if args.markdown:
         args.markdown.write_text(doc.text())
-    if args.json:
-        args.json.write_text(json.dumps(figures, indent=1))
 
 
 if __name__ == "__main__":

@@ -7,7 +7,8 @@ of uniform random legal actions its batch (``VectorTrackingEnv.batch``) is stepp
 timed call starts with the step's state where the floor below says it lives: the caches
 smaller than that level are flushed (a buffer of twice their size is read and written), as the
 step's other data would evict them; each figure is the median of the repeats, divided by B:
-microseconds per world-step.
+microseconds per world-step, of CPU time (the calling thread's, so that other processes' time
+slices on a shared machine do not count) and of wall-clock time.
 
 A :class:`Probe` is one kernel: how to call it on the snapshot and which bytes it must touch
 per world. Rows named "the rest" are differences (the core's step less its probed kernels, the
@@ -351,29 +352,34 @@ class Flusher:
             self.buffer += 1.0
 
 
-def time_cold(prepare: Callable[[], Any], call: Callable[[Any], Any], repeats: int, flush: Flusher) -> float:
-    """Median seconds of ``call(prepare())`` over ``repeats``, the caches flushed before each
-    (after one untimed call, which pays any lazy set-up)."""
+def time_cold(
+    prepare: Callable[[], Any], call: Callable[[Any], Any], repeats: int, flush: Flusher
+) -> tuple[float, float]:
+    """Median (CPU, wall) seconds of ``call(prepare())`` over ``repeats``, the caches flushed
+    before each (after one untimed call, which pays any lazy set-up). CPU time is the calling
+    thread's: the kernels run on it at one thread, and other processes' time slices on a shared
+    machine do not count."""
     call(prepare())
-    times = []
+    cpu, wall = [], []
     for _ in range(repeats):
         inputs = prepare()
         flush()
-        start = time.perf_counter()
+        start_wall, start_cpu = time.perf_counter(), time.thread_time()
         call(inputs)
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        cpu.append(time.thread_time() - start_cpu)
+        wall.append(time.perf_counter() - start_wall)
+    return statistics.median(cpu), statistics.median(wall)
 
 
 def time_warm(call: Callable[[], Any], repeats: int, number: int = 20) -> float:
-    """Median over ``repeats`` of the mean seconds of ``number`` back-to-back calls."""
+    """Median over ``repeats`` of the mean CPU seconds of ``number`` back-to-back calls."""
     call()
     times = []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = time.thread_time()
         for _ in range(number):
             call()
-        times.append((time.perf_counter() - start) / number)
+        times.append((time.thread_time() - start) / number)
     return statistics.median(times)
 
 
@@ -384,7 +390,8 @@ class Row:
     Attributes:
         label: the kernel.
         via: the function timed, or how the row is computed.
-        us: measured time per world-step (None when it could not be measured).
+        us: CPU time per world-step (None when it could not be measured).
+        wall_us: wall-clock time per world-step (None when it could not be measured).
         floor_us: the memory floor per world-step (None when no bytes are counted).
         levels: where its data live ("state in L3, step data in L2").
         in_cache_us: world 0 alone with its data in cache, per call (None when not measured).
@@ -394,6 +401,7 @@ class Row:
     label: str
     via: str
     us: float | None
+    wall_us: float | None = None
     floor_us: float | None = None
     levels: str = ""
     in_cache_us: float | None = None
@@ -438,25 +446,29 @@ def breakdown(machine: Machine, num_envs: int, precision: str, repeats: int, war
         floor, levels = floors[probe.label]
         try:
             prepare, call = probe.build(snap)
-            us = time_cold(prepare, call, repeats, flush) / b * 1e6
+            cpu, wall = time_cold(prepare, call, repeats, flush)
             in_cache = None if probe.in_cache is None else time_warm(probe.in_cache(snap), repeats) * 1e6
         except Exception as err:  # a kernel renamed or rewritten: say so, keep the rest
             rows[probe.label] = Row(
-                probe.label, probe.via, None, floor, levels, error=f"{type(err).__name__}: {err}"
+                probe.label, probe.via, None, None, floor, levels, error=f"{type(err).__name__}: {err}"
             )
             continue
-        rows[probe.label] = Row(probe.label, probe.via, us, floor, levels, in_cache)
+        rows[probe.label] = Row(
+            probe.label, probe.via, cpu / b * 1e6, wall / b * 1e6, floor, levels, in_cache
+        )
     for row in derived():
         floor, levels = floors[row.label]
         via = f"difference: {row.whole} less the kernels timed in it"
         missing = [label for label in (row.whole, *row.parts) if rows[label].us is None]
         if missing:
             rows[row.label] = Row(
-                row.label, via, None, floor, levels, error=f"not measured: {', '.join(missing)}"
+                row.label, via, None, None, floor, levels, error=f"not measured: {', '.join(missing)}"
             )
             continue
-        rest = rows[row.whole].us - sum(rows[label].us for label in row.parts)  # type: ignore[operator]
-        rows[row.label] = Row(row.label, via, rest, floor, levels)
+        whole, parts = rows[row.whole], [rows[label] for label in row.parts]
+        cpu = whole.us - sum(part.us for part in parts)  # type: ignore[operator,misc]
+        wall = whole.wall_us - sum(part.wall_us for part in parts)  # type: ignore[operator,misc]
+        rows[row.label] = Row(row.label, via, cpu, wall, floor, levels)
     for whole in (CORE_STEP, ENV_STEP):
         rows[whole].floor_us = sum(rows[part].floor_us or 0.0 for part in PARTS[whole])
     snap.env.close()

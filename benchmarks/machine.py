@@ -1,13 +1,14 @@
 """What this machine can move at most: its cache sizes and the bandwidth of each level, and the
 floor of a kernel that must read and write so many bytes from a given level.
 
-The bandwidth figures are those of ``shared/tools/machine_floor.py``, measured the same way
-(the same three numba loops, best of 5, about 1 GiB moved per figure): a plain copy (bytes read
-and bytes written both counted), a read summed with reassociation (so that the compiler splits it
-into vector lanes: the read floor) and the same read as one exact-order sum (what a kernel that
-keeps the exact order of a long sum pays). The working sets are sized from the caches this
-machine reports: half of L1d, half of L2, a quarter of L3, and a main-memory block of at least
-256 MiB and 8x L3.
+Three figures per level, each from a numba loop over a float32 working set, best of 5, about
+1 GiB moved per figure: a plain copy (bytes read and bytes written both counted), a read summed
+with reassociation (so that the compiler splits it into vector lanes: the read floor) and the
+same read as one exact-order sum (what a kernel that keeps the exact order of a long sum pays,
+unless it keeps explicit lane sums). They are timed in the CPU time of the measuring thread, so
+that other processes' time slices on a shared machine do not count (on a quiet machine that is
+the wall-clock time). The working sets are sized from the caches this machine reports: half of
+L1d, half of L2, a quarter of L3, and a main-memory block of at least 256 MiB and 8x L3.
 
 A kernel's floor is (bytes it must touch) / (the bandwidth of the level those bytes live in),
 with a written byte costing what a copy costs beyond its read: a kernel reading ``R`` bytes and
@@ -26,7 +27,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-#: Bytes moved per bandwidth figure (as machine_floor.py).
+#: Bytes moved per bandwidth figure.
 MOVED_PER_FIGURE = 1 << 30
 
 
@@ -158,15 +159,15 @@ def bandwidth(nbytes: int, repeats: int = 5, moved: int = MOVED_PER_FIGURE) -> t
     _read_chain(a, 1)
     best = {"copy": np.inf, "read": np.inf, "chain": np.inf}
     for _ in range(repeats):
-        start = time.perf_counter()
+        start = time.thread_time()
         _copy(a, b, reps)
-        best["copy"] = min(best["copy"], time.perf_counter() - start)
-        start = time.perf_counter()
+        best["copy"] = min(best["copy"], time.thread_time() - start)
+        start = time.thread_time()
         _read(a, reps)
-        best["read"] = min(best["read"], time.perf_counter() - start)
-        start = time.perf_counter()
+        best["read"] = min(best["read"], time.thread_time() - start)
+        start = time.thread_time()
         _read_chain(a, chain_reps)
-        best["chain"] = min(best["chain"], (time.perf_counter() - start) * reps / chain_reps)
+        best["chain"] = min(best["chain"], (time.thread_time() - start) * reps / chain_reps)
     gigabytes = nbytes * reps / 1e9
     return 2 * gigabytes / best["copy"], gigabytes / best["read"], gigabytes / best["chain"]
 

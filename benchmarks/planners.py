@@ -57,25 +57,27 @@ def decision_ms_in_rollout(
     decisions: int = 300,
     episodes: int = 3,
     scenario: str = "fig9",
-) -> list[float]:
-    """Milliseconds of each of ``decisions`` ``act`` calls of a planner driving ``episodes``
-    real episodes (seeds 0, 1, ...; an even share of the decisions each, from its start), after
-    one untimed call."""
+) -> tuple[list[float], list[float]]:
+    """Wall-clock and CPU milliseconds (the calling thread's) of each of ``decisions`` ``act``
+    calls of a planner driving ``episodes`` real episodes (seeds 0, 1, ...; an even share of the
+    decisions each, from its start), after one untimed call."""
     env = tracking_env.parallel_env(scenario=scenario, n_uav=n_uav, n_ugv=n_ugv)
     planner = planner_cls(env, horizon=horizon)
-    times: list[float] = []
+    wall: list[float] = []
+    cpu: list[float] = []
     for episode in range(episodes):
         observations, _ = env.reset(seed=episode)
         planner.reset(seed=episode)
         if episode == 0:
             planner.act(observations)
         share = decisions * (episode + 1) // episodes
-        while env.agents and len(times) < share:
-            start = time.perf_counter()
+        while env.agents and len(wall) < share:
+            start_wall, start_cpu = time.perf_counter(), time.thread_time()
             actions = planner.act(observations)
-            times.append((time.perf_counter() - start) * 1e3)
+            cpu.append((time.thread_time() - start_cpu) * 1e3)
+            wall.append((time.perf_counter() - start_wall) * 1e3)
             observations, *_ = env.step(actions)
-    return times
+    return wall, cpu
 
 
 def main() -> None:

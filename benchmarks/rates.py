@@ -50,7 +50,9 @@ class Result:
     Attributes:
         label: what was measured.
         group: "ours" or "peer".
-        rates: env-steps/s of each round.
+        rates: env-steps/s of each round (wall clock).
+        cpu_rates: env-steps per second of this process's CPU time (every thread's) of each
+            round: on a machine shared with other work, what the process did while it ran.
         ended: episodes that ended during the timed runs.
         calls: step calls per run.
         env_steps: env-steps per run.
@@ -60,6 +62,7 @@ class Result:
     label: str
     group: str
     rates: list[float] = field(default_factory=list)
+    cpu_rates: list[float] = field(default_factory=list)
     ended: int = 0
     calls: int = 0
     env_steps: int = 0
@@ -368,13 +371,16 @@ def measure(
     for round_index in range(rounds):
         for label in list(cases):
             try:
+                cpu = time.process_time()
                 elapsed, env_steps, ended = cases[label].advance(calls[label])
+                cpu = time.process_time() - cpu
             except Exception as err:  # keep the reason, stop measuring this case
                 results[label].error = f"failed in round {round_index + 1}: {type(err).__name__}: {err}"
                 cases.pop(label).close()
                 continue
             result = results[label]
             result.rates.append(env_steps / elapsed)
+            result.cpu_rates.append(env_steps / max(cpu, 1e-9))
             result.ended += ended
             result.env_steps = env_steps
         log(f"  round {round_index + 1}/{rounds} done, load {os.getloadavg()[0]:.1f}")

@@ -11,7 +11,7 @@ from typing import Any
 
 from benchmarks.rates import DSSE_LABEL, VMAS_SCENARIO
 
-#: The issue's memory limit for B = 1,024 fig9 worlds.
+#: The memory goal for a process holding B = 1,024 fig9 worlds (MiB).
 MEMORY_LIMIT_MIB = 2048.0
 #: The auction's decision-time goal (ms).
 DECISION_GOAL_MS = 2.0
@@ -51,7 +51,7 @@ def _median(values: Sequence[float]) -> float:
 
 @dataclass(frozen=True)
 class Ratio:
-    """A figure of the issue: the paired ratio of two cases' env-steps/s and its goal.
+    """A goal: the paired ratio of two cases' env-steps/s and the least it should be.
 
     ``numerator`` and ``denominator`` are case labels, ``{p}`` standing for the precision."""
 
@@ -63,7 +63,7 @@ class Ratio:
 
 
 def ratios(vmas_worlds: int) -> tuple[Ratio, ...]:
-    """The ratios the issue asks for, for a VMAS peer of ``vmas_worlds`` worlds."""
+    """The ratios that have goals, for a VMAS peer of ``vmas_worlds`` worlds."""
     vmas = f"VMAS {VMAS_SCENARIO}, {vmas_worlds} CPU worlds"
     return (
         Ratio(
@@ -91,58 +91,62 @@ def _results(run: Mapping[str, Any]) -> dict[str, Mapping[str, Any]]:
     return {result["label"]: result for result in run["results"]}
 
 
-def paired(run: Mapping[str, Any], numerator: str, denominator: str) -> float:
-    """Median over the rounds both cases ran of their rates' ratio (nan when either is missing)."""
+def paired(run: Mapping[str, Any], numerator: str, denominator: str, key: str = "rates") -> float:
+    """Median over the rounds both cases ran of the ratio of their ``key`` figures ("rates":
+    wall clock, "cpu_rates": per CPU second); nan when either is missing."""
     results = _results(run)
     a, b = results.get(numerator), results.get(denominator)
-    if not a or not b or not a["rates"] or not b["rates"]:
+    if not a or not b or not a[key] or not b[key]:
         return math.nan
-    return _median([x / y for x, y in zip(a["rates"], b["rates"], strict=False)])
+    return _median([x / y for x, y in zip(a[key], b[key], strict=False)])
 
 
 def rates_tables(runs: Sequence[Mapping[str, Any]]) -> str:
-    """Env-steps/s of every case per thread count (ours, then the peers), and what was not measured."""
-    threads = [run["threads"] for run in runs]
+    """Env-steps/s of every case per thread count, wall clock and per CPU second (ours, then the
+    peers), and what was not measured."""
     labels: list[str] = []
     for run in runs:
         labels += [result["label"] for result in run["results"] if result["label"] not in labels]
     out = []
     for group, title in (("ours", "tracking-env"), ("peer", "peers, same processes")):
-        headers = (
-            [title]
-            + [f"{t} thread{'s' * (t > 1)}" for t in threads]
-            + ["episodes ended", "env-steps per run"]
-        )
+        headers = [title]
+        for run in runs:
+            t = run["threads"]
+            headers += [f"{t} thread{'s' * (t > 1)}", f"{t} thr, per CPU s"]
+        headers += ["episodes ended", "env-steps per run"]
         rows = []
         for label in labels:
             cells = [_results(run).get(label) for run in runs]
-            if not any(cell and cell["group"] == group for cell in cells):
+            if not any(cell and cell["group"] == group and cell["rates"] for cell in cells):
                 continue
-            measured = [cell for cell in cells if cell and cell["rates"]]
-            if not measured:
-                continue
-            rows.append(
-                [label]
-                + [count(_median(cell["rates"])) if cell and cell["rates"] else "–" for cell in cells]
-                + [
-                    " / ".join(str(cell["ended"]) if cell else "–" for cell in cells),
-                    " / ".join(count(cell["env_steps"]) if cell else "–" for cell in cells),
+            row = [label]
+            for cell in cells:
+                measured = bool(cell and cell["rates"])
+                row += [
+                    count(_median(cell["rates"])) if measured else "–",  # type: ignore[index]
+                    count(_median(cell["cpu_rates"])) if measured else "–",  # type: ignore[index]
                 ]
-            )
+            row += [
+                " / ".join(str(cell["ended"]) if cell else "–" for cell in cells),
+                " / ".join(count(cell["env_steps"]) if cell else "–" for cell in cells),
+            ]
+            rows.append(row)
         if rows:
             out.append(table(headers, rows))
-    missing = []
-    for run in runs:
-        for result in run["results"]:
-            if result["error"]:
-                missing.append(
-                    f"- not measured with {run['threads']} thread(s): {result['label']}: {result['error']}"
-                )
+    missing = [
+        f"- not measured with {run['threads']} thread(s): {result['label']}: {result['error']}"
+        for run in runs
+        for result in run["results"]
+        if result["error"]
+    ]
     return "\n\n".join(out + (["\n".join(missing)] if missing else []))
 
 
-def goals_table(runs: Sequence[Mapping[str, Any]], precisions: Sequence[str], vmas_worlds: int) -> str:
-    """Each ratio per precision and thread count, against its goal (✓ where reached)."""
+def goals_table(
+    runs: Sequence[Mapping[str, Any]], precisions: Sequence[str], vmas_worlds: int, key: str = "rates"
+) -> str:
+    """Each ratio of ``key`` figures per precision and thread count, against its goal (✓ where
+    reached)."""
     columns = [(p, run) for p in precisions for run in runs]
     headers = ["figure", "goal"] + [f"{p}, {run['threads']} thr" for p, run in columns]
     rows = []
@@ -150,7 +154,9 @@ def goals_table(runs: Sequence[Mapping[str, Any]], precisions: Sequence[str], vm
         goal = f">= {ratio.goal:g}x" + (f" ({ratio.note})" if ratio.note else "")
         cells = []
         for precision, run in columns:
-            value = paired(run, ratio.numerator.format(p=precision), ratio.denominator.format(p=precision))
+            value = paired(
+                run, ratio.numerator.format(p=precision), ratio.denominator.format(p=precision), key
+            )
             cells.append(
                 "–" if math.isnan(value) else f"{value:.2f}x" + (" ✓" if value >= ratio.goal else "")
             )
@@ -163,20 +169,20 @@ def planner_table(runs: Sequence[Mapping[str, Any]], decisions: int) -> str:
     rows = []
     for run in runs:
         planner = run.get("planner") or {}
-        times = planner.get("times_ms")
-        if not times:
+        wall, cpu = planner.get("wall_ms"), planner.get("cpu_ms")
+        if not wall:
             rows.append(
-                [str(run["threads"]), "–", f"not measured: {planner.get('error', 'no decisions')}", "–"]
+                [str(run["threads"]), "–", f"not measured: {planner.get('error', 'no decisions')}", "–", "–"]
             )
             continue
-        ordered = sorted(times)
+        ordered = sorted(wall)
         p90 = ordered[min(len(ordered) - 1, int(0.9 * len(ordered)))]
-        median = _median(times)
         rows.append(
             [
                 str(run["threads"]),
-                str(len(times)),
-                f"{median:.2f}" + (" ✓" if median <= DECISION_GOAL_MS else ""),
+                str(len(wall)),
+                f"{_median(wall):.2f}" + (" ✓" if _median(wall) <= DECISION_GOAL_MS else ""),
+                f"{_median(cpu):.2f}",
                 f"{p90:.2f}",
             ]
         )
@@ -184,8 +190,8 @@ def planner_table(runs: Sequence[Mapping[str, Any]], decisions: int) -> str:
         "threads",
         "decisions",
         f"median ms (goal <= {DECISION_GOAL_MS:g})",
+        "median CPU ms",
         "90th percentile ms",
-        "note",
     ]
     return (
         f"Auction planner, 1 UAV + 1 UGV, horizon 3, fig9: every decision of real episodes "
@@ -222,17 +228,18 @@ def machine_table(machine: Mapping[str, Any]) -> str:
 
 
 def breakdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
-    """One breakdown: µs per world-step of each kernel, its floor and where its data live."""
+    """One breakdown: CPU and wall µs per world-step of each kernel, its floor and where its
+    data live."""
     lines = []
     for row in rows:
         us, floor = row["us"], row["floor_us"]
-        factor = "–"
-        if us is not None and floor:
-            factor = f"{us / floor:.1f}x"
+        factor = f"{us / floor:.1f}x" if us is not None and floor else "–"
+        measured = count(us, 1) if us is not None else f"not measured: {row['error']}"
         lines.append(
             [
                 row["label"],
-                count(us, 1) if us is not None else f"not measured: {row['error']}",
+                measured,
+                count(row["wall_us"], 1),
                 count(floor, 1),
                 factor,
                 count(row["in_cache_us"], 1),
@@ -242,18 +249,19 @@ def breakdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
         )
     headers = [
         "part of the step",
-        "µs per world-step",
+        "CPU µs per world-step",
+        "wall µs",
         "floor µs",
-        "x floor",
-        "one world in cache µs",
+        "CPU x floor",
+        "one world in cache, CPU µs",
         "data in",
         "timed",
     ]
-    return table(headers, lines, [False, True, True, True, True, False, False])
+    return table(headers, lines, [False, True, True, True, True, True, False, False])
 
 
 def kernels_goal(breakdowns: Mapping[str, Sequence[Mapping[str, Any]]], labels: Sequence[str]) -> str:
-    """The filter's and the maps' distance to their floors, per B and precision."""
+    """The filter's and the maps' CPU time against their floors, per B and precision."""
     headers = ["B, precision", *(f"{label}: x floor" for label in labels)]
     rows = []
     for key, rows_of in breakdowns.items():
@@ -274,13 +282,14 @@ def memory_table(measurements: Sequence[Mapping[str, Any]]) -> str:
     """Peak resident memory of each process, against the limit."""
     rows = []
     for m in measurements:
+        label = f"{m['num_envs']:,} fig9 worlds, {m['precision']} belief, after {m['steps']} steps"
         if "error" in m:
-            rows.append([m.get("label", "?"), "–", "–", m["error"]])
+            rows.append([label, "–", "–", f"not measured: {m['error']}"])
             continue
         peak = m["peak_mib"]
         rows.append(
             [
-                f"{m['num_envs']:,} fig9 worlds, {m['precision']} belief, after {m['steps']} steps",
+                label,
                 count(peak),
                 count(m["before_mib"]),
                 f"{peak / MEMORY_LIMIT_MIB:.0%}" + (" ✓" if peak <= MEMORY_LIMIT_MIB else ""),
@@ -293,3 +302,95 @@ def memory_table(measurements: Sequence[Mapping[str, Any]]) -> str:
         f"of the {MEMORY_LIMIT_MIB:,.0f} MiB limit",
     ]
     return table(headers, rows)
+
+
+def _measured_runs(figures: Mapping[str, Any]) -> list[Mapping[str, Any]]:
+    return [run for run in figures.get("rates", []) if "error" not in run]
+
+
+def header_section(figures: Mapping[str, Any]) -> str:
+    """Title, date, commit, versions and load."""
+    head = figures["header"]
+    versions = ", ".join(f"{name} {version}" for name, version in head["versions"].items())
+    load = " ".join(f"{x:.1f}" for x in head["load"])
+    return (
+        f"# tracking-env benchmarks ({head['mode']} run)\n\n"
+        f"{head['when']}, commit {head['commit']}, Python {head['python']}, {versions}, "
+        f"{head['cpus']} CPUs, load average {load} at the start"
+    )
+
+
+def rates_section(figures: Mapping[str, Any]) -> str:
+    """Env-steps/s of every case, the peers' versions and the auction's decision times."""
+    settings = figures["settings"]
+    runs = _measured_runs(figures)
+    failed = [
+        f"- {run['threads']} thread(s): not measured: {run['error']}"
+        for run in figures["rates"]
+        if "error" in run
+    ]
+    parts = ["## Env-steps per second"]
+    if runs:
+        versions = ", ".join(f"{name} {version}" for name, version in runs[0]["versions"].items())
+        parts.append(
+            "Uniform random legal actions, episodes resetting as they end; each figure the median of "
+            f"{settings['rounds']} runs of about {settings['seconds']:g} s, every case of a thread count "
+            f"in one process, round-robin. Packages: {versions}.\n\n" + rates_tables(runs)
+        )
+    parts += failed
+    if runs:
+        parts.append("## Auction decisions\n\n" + planner_table(runs, settings["decisions"]))
+    return "\n\n".join(parts)
+
+
+def kernels_section(figures: Mapping[str, Any]) -> str:
+    """The machine's bandwidth and every breakdown."""
+    kernels = figures["kernels"]
+    if "error" in kernels:
+        return f"## The step, kernel by kernel\n\nnot measured: {kernels['error']}"
+    repeats = ", ".join(f"B={b}: {n}" for b, n in kernels["repeats"].items())
+    parts = [
+        "## The machine\n\n" + machine_table(kernels["machine"]),
+        "## The step, kernel by kernel\n\n"
+        f"One thread; each kernel timed on its own on the inputs of a running vector env, with the "
+        f"step's state in the cache level the floor assumes (the caches below it flushed), median of "
+        f"the repeats ({repeats}), per world-step. The floor: the bytes the kernel must touch over the "
+        f"bandwidth of the level they live in (docs/speed.md).",
+    ]
+    for key, rows in kernels["breakdown"].items():
+        size, precision = key.split()
+        parts.append(f"### B = {int(size):,}, {precision} belief\n\n" + breakdown_table(rows))
+    return "\n\n".join(parts)
+
+
+def memory_section(figures: Mapping[str, Any]) -> str:
+    """Peak resident memory per precision."""
+    return "## Memory\n\nPeak resident memory of a process (2 threads).\n\n" + memory_table(figures["memory"])
+
+
+def goals_section(figures: Mapping[str, Any]) -> str:
+    """Every figure that has a goal, against it."""
+    from benchmarks.kernels import FILTER, MAPS
+
+    arguments, settings = figures["arguments"], figures["settings"]
+    runs = _measured_runs(figures)
+    parts = ["## Goals"]
+    if runs:
+        parts.append(
+            "Paired ratios of env-steps/s, wall clock (the median over the rounds of the two cases' "
+            "ratio, both measured in the same process):\n\n"
+            + goals_table(runs, arguments["precisions"], arguments["vmas_worlds"])
+        )
+        parts.append(
+            "The same per CPU second (time other processes took on a shared machine not counted; "
+            "with 2 threads a process may use up to 2 CPU seconds a second):\n\n"
+            + goals_table(runs, arguments["precisions"], arguments["vmas_worlds"], "cpu_rates")
+        )
+    kernels = figures.get("kernels", {})
+    if "breakdown" in kernels:
+        parts.append(kernels_goal(kernels["breakdown"], [FILTER, MAPS]))
+    if figures.get("memory"):
+        parts.append(memory_table(figures["memory"]))
+    if runs:
+        parts.append(planner_table(runs, settings["decisions"]))
+    return "\n\n".join(parts)

@@ -46,18 +46,20 @@ def rates(
     from benchmarks.rates import measure, our_cases, peer_cases, peer_versions
 
     count = threads()
-    try:
-        import torch
+    if peers:
+        try:
+            import torch  # VMAS's
 
-        torch.set_num_threads(count)
-    except ImportError:
-        pass
+            torch.set_num_threads(count)
+        except ImportError:  # VMAS then reports itself missing
+            pass
     specs = our_cases(sizes, precisions) + (peer_cases(vmas_worlds) if peers else [])
     results = measure(specs, seconds, rounds, _log)
     planner: dict[str, Any] = {}
     if decisions > 0:
         try:
-            planner = {"times_ms": decision_ms_in_rollout(decisions=decisions, episodes=episodes)}
+            wall, cpu = decision_ms_in_rollout(decisions=decisions, episodes=episodes)
+            planner = {"wall_ms": wall, "cpu_ms": cpu}
         except Exception as err:  # reported with the reason
             planner = {"error": f"{type(err).__name__}: {err}"}
     return {
@@ -69,14 +71,15 @@ def rates(
 
 
 def kernels(
-    sizes: list[int], precisions: list[str], repeats: dict[str, int], warm_steps: int
+    sizes: list[int], precisions: list[str], repeats: dict[str, int], warm_steps: int, moved: int
 ) -> dict[str, Any]:
-    """The machine's bandwidth, then the step's breakdown at every B and precision."""
+    """The machine's bandwidth (``moved`` bytes per figure), then the step's breakdown at every B
+    and precision."""
     from benchmarks import kernels as breakdown
     from benchmarks import machine
 
     _log("  measuring the machine's bandwidth")
-    facts = machine.measure()
+    facts = machine.measure(moved=moved)
     out: dict[str, Any] = {"threads": threads(), "machine": dataclasses.asdict(facts), "breakdown": {}}
     for precision in precisions:
         for size in sizes:
