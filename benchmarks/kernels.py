@@ -34,6 +34,7 @@ the marginal instead of the belief for the maps.
 from __future__ import annotations
 
 import copy
+import gc
 import statistics
 import time
 from collections.abc import Callable
@@ -355,14 +356,16 @@ class Flusher:
 def time_cold(
     prepare: Callable[[], Any], call: Callable[[Any], Any], repeats: int, flush: Flusher
 ) -> tuple[float, float]:
-    """Median (CPU, wall) seconds of ``call(prepare())`` over ``repeats``, the caches flushed
-    before each (after one untimed call, which pays any lazy set-up). CPU time is the calling
+    """Median (CPU, wall) seconds of ``call(prepare())`` over ``repeats``, after a garbage
+    collection and with the caches flushed before each (after one untimed call, which pays any
+    lazy set-up). CPU time is the calling
     thread's: the kernels run on it at one thread, and other processes' time slices on a shared
     machine do not count."""
     call(prepare())
     cpu, wall = [], []
     for _ in range(repeats):
         inputs = prepare()
+        gc.collect()  # what the preparation allocated is not the call's to collect
         flush()
         start_wall, start_cpu = time.perf_counter(), time.thread_time()
         call(inputs)
