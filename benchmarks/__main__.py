@@ -43,10 +43,9 @@ from pathlib import Path
 from typing import Any
 
 from benchmarks import report
-from benchmarks.rates import DSSE_VERSION
+from benchmarks.rates import DEFAULT_DSSE_DIR, DSSE_VERSION
 
 ROOT = Path(__file__).resolve().parents[1]
-DEFAULT_DSSE_DIR = ROOT / ".peers" / f"DSSE-{DSSE_VERSION}"
 #: (full, quick) settings.
 MODES: dict[str, dict[str, Any]] = {
     "full": {
@@ -116,8 +115,11 @@ def parse(argv: Sequence[str] | None) -> argparse.Namespace:
 
 
 def install_dsse(target: Path) -> None:
-    """``pip install --no-deps --target target DSSE==<version>`` (pip leaves an existing
-    install in ``target`` as it is)."""
+    """``pip install --no-deps --target target DSSE==<version>``, unless ``target`` holds DSSE
+    already (pip's output goes to stderr, the report alone to stdout)."""
+    if (target / "DSSE").is_dir():
+        print(f"DSSE is installed in {target} already", file=sys.stderr, flush=True)
+        return
     command = [
         sys.executable,
         "-m",
@@ -129,7 +131,7 @@ def install_dsse(target: Path) -> None:
         f"DSSE=={DSSE_VERSION}",
     ]
     print(f"installing DSSE: {' '.join(command)}", file=sys.stderr, flush=True)
-    subprocess.run(command, check=True)
+    subprocess.run(command, check=True, stdout=sys.stderr)
 
 
 def worker_env(threads: int, dsse_dir: Path) -> dict[str, str]:

@@ -360,7 +360,7 @@ def time_cold(
     collection and with the caches flushed before each (after one untimed call, which pays any
     lazy set-up). CPU time is the calling
     thread's: the kernels run on it at one thread, and other processes' time slices on a shared
-    machine do not count."""
+    machine do not count. The call's outputs are freed after the timing."""
     call(prepare())
     cpu, wall = [], []
     for _ in range(repeats):
@@ -368,9 +368,10 @@ def time_cold(
         gc.collect()  # what the preparation allocated is not the call's to collect
         flush()
         start_wall, start_cpu = time.perf_counter(), time.thread_time()
-        call(inputs)
+        outputs = call(inputs)
         cpu.append(time.thread_time() - start_cpu)
         wall.append(time.perf_counter() - start_wall)
+        del outputs  # freed outside the timing: a step frees its outputs when the next replaces them
     return statistics.median(cpu), statistics.median(wall)
 
 

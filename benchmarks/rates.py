@@ -5,9 +5,9 @@ calls of its step with uniform random legal actions (the observation's action ma
 is one, else the action space's own ``sample``), episodes resetting as they end, and returns the
 seconds, the env-steps (one world advanced one step: a batched step of B worlds counts B) and
 the episodes that ended. :func:`measure` calibrates each case to about ``seconds`` per run,
-then runs every case once per round for ``rounds`` rounds, so that cases compared with each
-other are measured minutes apart at most, under the same load; each figure is the median of
-its rounds. A case that cannot be built or fails is kept with the reason, never dropped.
+then runs every case once per round for ``rounds`` rounds, so that two cases compared are
+measured less than a round apart (well under a minute), under the same load; each figure is
+the median of its rounds. A case that cannot be built or fails is kept with the reason, never dropped.
 """
 
 from __future__ import annotations
@@ -16,10 +16,12 @@ import contextlib
 import io
 import math
 import os
+import sys
 import time
 import warnings
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -29,6 +31,9 @@ VMAS_SCENARIO = "transport"
 VMAS_MAX_STEPS = 500
 #: DSSE's release measured (its pins keep it out of the ``bench`` extra).
 DSSE_VERSION = "1.1.9"
+#: Where ``python -m benchmarks --install-dsse`` puts DSSE by default (searched when DSSE is not
+#: importable otherwise).
+DEFAULT_DSSE_DIR = Path(__file__).resolve().parents[1] / ".peers" / f"DSSE-{DSSE_VERSION}"
 
 
 class Case(Protocol):
@@ -67,11 +72,6 @@ class Result:
     calls: int = 0
     env_steps: int = 0
     error: str | None = None
-
-    @property
-    def median(self) -> float:
-        """The median env-steps/s of the rounds (nan without any)."""
-        return float(np.median(self.rates)) if self.rates else math.nan
 
 
 class ParallelCase:
@@ -204,8 +204,15 @@ def pursuit() -> tuple[str, Any]:
 
 def dsse() -> Callable[[], Any]:
     """DSSE's DroneSwarmSearch with its README's settings: 2 drones, a 40 x 40 map (its
-    construction prints to stdout; that is swallowed)."""
-    from DSSE import DroneSwarmSearch
+    construction prints to stdout; that is swallowed), from the import path or
+    :data:`DEFAULT_DSSE_DIR`."""
+    try:
+        from DSSE import DroneSwarmSearch
+    except ImportError:
+        if not DEFAULT_DSSE_DIR.is_dir():
+            raise
+        sys.path.append(str(DEFAULT_DSSE_DIR))
+        from DSSE import DroneSwarmSearch
 
     def make() -> Any:
         with contextlib.redirect_stdout(io.StringIO()):
@@ -242,6 +249,21 @@ def version(distribution: str) -> str:
 CaseSpec = tuple[str, str, Callable[[], Case]]
 
 
+def vector_label(num_envs: int, precision: str) -> str:
+    """The label of the vector env's case at B = ``num_envs``."""
+    return f"vector_env fig9 B={num_envs} {precision}"
+
+
+def parallel_label(scenario: str, precision: str) -> str:
+    """The label of ``parallel_env``'s case in ``scenario`` ("fig6" is the default)."""
+    return f"parallel_env {'default (fig6)' if scenario == 'fig6' else scenario} {precision}"
+
+
+def vmas_label(num_envs: int) -> str:
+    """The label of VMAS's case at ``num_envs`` worlds."""
+    return f"VMAS {VMAS_SCENARIO}, {num_envs} CPU worlds"
+
+
 def our_cases(sizes: Sequence[int], precisions: Sequence[str]) -> list[CaseSpec]:
     """The vector env at every B and precision, and ``parallel_env`` (fig9 and the default)."""
     import tracking_env
@@ -249,18 +271,11 @@ def our_cases(sizes: Sequence[int], precisions: Sequence[str]) -> list[CaseSpec]
     specs: list[CaseSpec] = []
     for precision in precisions:
         for b in sizes:
-            specs.append(
-                (
-                    f"vector_env fig9 B={b} {precision}",
-                    "ours",
-                    lambda b=b, p=precision: VectorCase(b, p),
-                )
-            )
+            specs.append((vector_label(b, precision), "ours", lambda b=b, p=precision: VectorCase(b, p)))
         for scenario in ("fig9", "fig6"):
-            name = "default (fig6)" if scenario == "fig6" else scenario
             specs.append(
                 (
-                    f"parallel_env {name} {precision}",
+                    parallel_label(scenario, precision),
                     "ours",
                     lambda s=scenario, p=precision: ParallelCase(
                         lambda: tracking_env.parallel_env(scenario=s, belief={"precision": p})
@@ -326,7 +341,7 @@ def peer_cases(vmas_worlds: int) -> list[CaseSpec]:
             raise ImportError(f"{err}: pip install -e '.[bench]' (torch==2.13.0 first)") from err
         return VmasCase(vmas_worlds)
 
-    specs: list[CaseSpec] = [(f"VMAS {VMAS_SCENARIO}, {vmas_worlds} CPU worlds", "peer", vmas_case)]
+    specs: list[CaseSpec] = [(vmas_label(vmas_worlds), "peer", vmas_case)]
     peers, missing = parallel_peers()
     for label, make, render in peers:
         specs.append((label, "peer", lambda make=make, render=render: ParallelCase(make, render=render)))

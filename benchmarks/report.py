@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import math
 import statistics
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from benchmarks.rates import DSSE_LABEL, VMAS_SCENARIO
+from benchmarks.rates import DSSE_LABEL, parallel_label, vector_label, vmas_label
 
 #: The memory goal for a process holding B = 1,024 fig9 worlds (MiB).
 MEMORY_LIMIT_MIB = 2048.0
@@ -51,39 +51,41 @@ def _median(values: Sequence[float]) -> float:
 
 @dataclass(frozen=True)
 class Ratio:
-    """A goal: the paired ratio of two cases' env-steps/s and the least it should be.
-
-    ``numerator`` and ``denominator`` are case labels, ``{p}`` standing for the precision."""
+    """A goal: the paired ratio of two cases' env-steps/s and the least it should be;
+    ``numerator`` and ``denominator`` give the cases' labels for a precision."""
 
     label: str
-    numerator: str
-    denominator: str
+    numerator: Callable[[str], str]
+    denominator: Callable[[str], str]
     goal: float
     note: str = ""
 
 
 def ratios(vmas_worlds: int) -> tuple[Ratio, ...]:
     """The ratios that have goals, for a VMAS peer of ``vmas_worlds`` worlds."""
-    vmas = f"VMAS {VMAS_SCENARIO}, {vmas_worlds} CPU worlds"
+
+    def vector(num_envs: int) -> Callable[[str], str]:
+        return lambda precision: vector_label(num_envs, precision)
+
+    def single(scenario: str) -> Callable[[str], str]:
+        return lambda precision: parallel_label(scenario, precision)
+
+    def peer(label: str) -> Callable[[str], str]:
+        return lambda _: label
+
     return (
+        Ratio("vector_env B=64 / parallel_env() fig9", vector(64), single("fig9"), 6.0),
+        Ratio("vector_env B=64 / parallel_env() default", vector(64), single("fig6"), 6.0),
+        Ratio("vector_env B=64 / DSSE", vector(64), peer(DSSE_LABEL), 2.5),
+        Ratio("vector_env B=1024 / B=64 (flat scaling)", vector(1024), vector(64), 0.9),
         Ratio(
-            "vector_env B=64 / parallel_env() fig9", "vector_env fig9 B=64 {p}", "parallel_env fig9 {p}", 6.0
+            f"vector_env B=1024 / {vmas_label(vmas_worlds)}",
+            vector(1024),
+            peer(vmas_label(vmas_worlds)),
+            0.5,
+            "moonshot 1x",
         ),
-        Ratio(
-            "vector_env B=64 / parallel_env() default",
-            "vector_env fig9 B=64 {p}",
-            "parallel_env default (fig6) {p}",
-            6.0,
-        ),
-        Ratio("vector_env B=64 / DSSE", "vector_env fig9 B=64 {p}", DSSE_LABEL, 2.5),
-        Ratio(
-            "vector_env B=1024 / B=64 (flat scaling)",
-            "vector_env fig9 B=1024 {p}",
-            "vector_env fig9 B=64 {p}",
-            0.9,
-        ),
-        Ratio(f"vector_env B=1024 / {vmas}", "vector_env fig9 B=1024 {p}", vmas, 0.5, "moonshot 1x"),
-        Ratio("parallel_env() default / DSSE", "parallel_env default (fig6) {p}", DSSE_LABEL, 1.0),
+        Ratio("parallel_env() default / DSSE", single("fig6"), peer(DSSE_LABEL), 1.0),
     )
 
 
@@ -154,9 +156,7 @@ def goals_table(
         goal = f">= {ratio.goal:g}x" + (f" ({ratio.note})" if ratio.note else "")
         cells = []
         for precision, run in columns:
-            value = paired(
-                run, ratio.numerator.format(p=precision), ratio.denominator.format(p=precision), key
-            )
+            value = paired(run, ratio.numerator(precision), ratio.denominator(precision), key)
             cells.append(
                 "–" if math.isnan(value) else f"{value:.2f}x" + (" ✓" if value >= ratio.goal else "")
             )

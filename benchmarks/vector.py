@@ -44,7 +44,7 @@ def memory(num_envs: int = 1024, steps: int = 50, precision: str = "float64") ->
     random legal steps of ``num_envs`` fig9 worlds), MiB."""
     import tracking_env
 
-    before = peak_rss_mib()
+    before = peak_rss_mib()  # the imports' share
     env = tracking_env.vector_env(num_envs=num_envs, scenario="fig9", belief={"precision": precision})
     observations, _ = env.reset(seed=0)
     rng = np.random.default_rng(0)
@@ -55,10 +55,10 @@ def memory(num_envs: int = 1024, steps: int = 50, precision: str = "float64") ->
 
 
 def main(num_envs: int = 64, precision: str = "float64") -> None:
-    rate = vector_rate(num_envs, 20 * num_envs, 5, precision)
-    print(f"vector_env fig9 B={num_envs} {precision}: {rate:,.0f} env-steps/s")
     before, after = memory(num_envs, 50, precision)
     print(f"peak RSS after 50 steps: {after:,.0f} MiB ({before:,.0f} MiB before the env was built)")
+    rate = vector_rate(num_envs, 20 * num_envs, 5, precision)
+    print(f"vector_env fig9 B={num_envs} {precision}: {rate:,.0f} env-steps/s")
 
 
 if __name__ == "__main__":
