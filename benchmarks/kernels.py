@@ -6,14 +6,15 @@ of uniform random legal actions its batch (``VectorTrackingEnv.batch``) is stepp
 (beliefs, P_D maps, vehicles, targets, legal actions) are what each kernel is timed on. Every
 timed call starts with the step's state where the floor below says it lives: the caches
 smaller than that level are flushed (a buffer of twice their size is read and written), as the
-step's other data would evict them; each figure is the median of the repeats, divided by B:
-microseconds per world-step, of CPU time (the calling thread's, so that other processes' time
-slices on a shared machine do not count) and of wall-clock time.
+step's other data would evict them. The kernels are timed round-robin, one call each per
+round; each figure is the median of the rounds, divided by B: microseconds per world-step, of
+CPU time (the calling thread's, so that other processes' time slices on a shared machine do not
+count) and of wall-clock time.
 
-A :class:`Probe` is one kernel: how to call it on the snapshot and which bytes it must touch
-per world. Rows named "the rest" are differences (the core's step less its probed kernels, the
-env's step less the core's step and the maps), so the rows add up to the env's step. To follow a
-rewrite of the step, edit :func:`probes` (and :func:`derived_rows`); nothing else depends on the
+A :class:`Probe` is one kernel, or a whole step: how to call it on the snapshot and which
+bytes it must touch per world. The rows "the rest" are :class:`Derived`: a whole step less
+its probed parts, computed within each round, so the rows add up to the env's step. To follow
+a rewrite of the step, edit :func:`probes` and :func:`derived`; nothing else depends on the
 kernels' names.
 
 The floor of a kernel is (bytes it must touch) / (bandwidth of the level they live in), with the
@@ -353,26 +354,20 @@ class Flusher:
             self.buffer += 1.0
 
 
-def time_cold(
-    prepare: Callable[[], Any], call: Callable[[Any], Any], repeats: int, flush: Flusher
-) -> tuple[float, float]:
-    """Median (CPU, wall) seconds of ``call(prepare())`` over ``repeats``, after a garbage
-    collection and with the caches flushed before each (after one untimed call, which pays any
-    lazy set-up). CPU time is the calling
-    thread's: the kernels run on it at one thread, and other processes' time slices on a shared
-    machine do not count. The call's outputs are freed after the timing."""
-    call(prepare())
-    cpu, wall = [], []
-    for _ in range(repeats):
-        inputs = prepare()
-        gc.collect()  # what the preparation allocated is not the call's to collect
-        flush()
-        start_wall, start_cpu = time.perf_counter(), time.thread_time()
-        outputs = call(inputs)
-        cpu.append(time.thread_time() - start_cpu)
-        wall.append(time.perf_counter() - start_wall)
-        del outputs  # freed outside the timing: a step frees its outputs when the next replaces them
-    return statistics.median(cpu), statistics.median(wall)
+def time_once(prepare: Callable[[], Any], call: Callable[[Any], Any], flush: Flusher) -> tuple[float, float]:
+    """(CPU, wall) seconds of one ``call(prepare())``, after a garbage collection and with the
+    caches flushed. CPU time is the calling thread's: the kernels run on it at one thread, and
+    other processes' time slices on a shared machine do not count. The call's outputs are freed
+    after the timing (a step frees its outputs when the next one replaces them)."""
+    inputs = prepare()
+    gc.collect()  # what the preparation allocated is not the call's to collect
+    flush()
+    start_wall, start_cpu = time.perf_counter(), time.thread_time()
+    outputs = call(inputs)
+    cpu = time.thread_time() - start_cpu
+    wall = time.perf_counter() - start_wall
+    del outputs
+    return cpu, wall
 
 
 def time_warm(call: Callable[[], Any], repeats: int, number: int = 20) -> float:
@@ -446,32 +441,47 @@ def breakdown(machine: Machine, num_envs: int, precision: str, repeats: int, war
     flush = Flusher(machine.capacity_below(machine.level_holding(state_bytes)))
     floors = {label: _floor(machine, t, state_bytes) for label, t in traffic.items()}
     rows: dict[str, Row] = {}
+    calls: dict[str, tuple[Callable[[], Any], Callable[[Any], Any]]] = {}
     for probe in probes():
-        floor, levels = floors[probe.label]
         try:
             prepare, call = probe.build(snap)
-            cpu, wall = time_cold(prepare, call, repeats, flush)
-            in_cache = None if probe.in_cache is None else time_warm(probe.in_cache(snap), repeats) * 1e6
+            call(prepare())  # pays any lazy set-up
+            calls[probe.label] = (prepare, call)
         except Exception as err:  # a kernel renamed or rewritten: say so, keep the rest
+            floor, levels = floors[probe.label]
             rows[probe.label] = Row(
                 probe.label, probe.via, None, None, floor, levels, error=f"{type(err).__name__}: {err}"
             )
+    # Round-robin over the probes, so that a row and the rows it is compared with are timed
+    # within one round of each other, under the same load.
+    samples: dict[str, list[tuple[float, float]]] = {label: [] for label in calls}
+    for _ in range(repeats):
+        for label, (prepare, call) in calls.items():
+            samples[label].append(time_once(prepare, call, flush))
+    for probe in probes():
+        if probe.label not in calls:
             continue
-        rows[probe.label] = Row(
-            probe.label, probe.via, cpu / b * 1e6, wall / b * 1e6, floor, levels, in_cache
+        floor, levels = floors[probe.label]
+        cpu, wall = (
+            statistics.median(values) / b * 1e6 for values in zip(*samples[probe.label], strict=True)
         )
+        in_cache = None if probe.in_cache is None else time_warm(probe.in_cache(snap), repeats) * 1e6
+        rows[probe.label] = Row(probe.label, probe.via, cpu, wall, floor, levels, in_cache)
     for row in derived():
         floor, levels = floors[row.label]
         via = f"difference: {row.whole} less the kernels timed in it"
-        missing = [label for label in (row.whole, *row.parts) if rows[label].us is None]
+        missing = [label for label in (row.whole, *row.parts) if label not in samples]
         if missing:
             rows[row.label] = Row(
                 row.label, via, None, None, floor, levels, error=f"not measured: {', '.join(missing)}"
             )
             continue
-        whole, parts = rows[row.whole], [rows[label] for label in row.parts]
-        cpu = whole.us - sum(part.us for part in parts)  # type: ignore[operator,misc]
-        wall = whole.wall_us - sum(part.wall_us for part in parts)  # type: ignore[operator,misc]
+        # The difference within each round, then the median of the rounds.
+        rounds = [
+            [whole[k] - sum(samples[part][r][k] for part in row.parts) for k in (0, 1)]
+            for r, whole in enumerate(samples[row.whole])
+        ]
+        cpu, wall = (statistics.median(values) / b * 1e6 for values in zip(*rounds, strict=True))
         rows[row.label] = Row(row.label, via, cpu, wall, floor, levels)
     for whole in (CORE_STEP, ENV_STEP):
         rows[whole].floor_us = sum(rows[part].floor_us or 0.0 for part in PARTS[whole])

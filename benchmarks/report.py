@@ -353,9 +353,9 @@ def kernels_section(figures: Mapping[str, Any]) -> str:
         "## The machine\n\n" + machine_table(kernels["machine"]),
         "## The step, kernel by kernel\n\n"
         f"One thread; each kernel timed on its own on the inputs of a running vector env, with the "
-        f"step's state in the cache level the floor assumes (the caches below it flushed), median of "
-        f"the repeats ({repeats}), per world-step. The floor: the bytes the kernel must touch over the "
-        f"bandwidth of the level they live in (docs/speed.md).",
+        f"step's state in the cache level the floor assumes (the caches below it flushed), the "
+        f"kernels round-robin, median of the rounds ({repeats}), per world-step. The floor: the "
+        f"bytes the kernel must touch over the bandwidth of the level they live in (docs/speed.md).",
     ]
     for key, rows in kernels["breakdown"].items():
         size, precision = key.split()
