@@ -452,6 +452,9 @@ def breakdown(machine: Machine, num_envs: int, precision: str, repeats: int, war
             rows[probe.label] = Row(
                 probe.label, probe.via, None, None, floor, levels, error=f"{type(err).__name__}: {err}"
             )
+    # What lives now (the snapshot, the env, the compiled kernels) is frozen out of the garbage
+    # collector's passes, so that a collection costs what the step's own objects cost.
+    gc.freeze()
     # Round-robin over the probes, so that a row and the rows it is compared with are timed
     # within one round of each other, under the same load.
     samples: dict[str, list[tuple[float, float]]] = {label: [] for label in calls}
@@ -486,4 +489,5 @@ def breakdown(machine: Machine, num_envs: int, precision: str, repeats: int, war
     for whole in (CORE_STEP, ENV_STEP):
         rows[whole].floor_us = sum(rows[part].floor_us or 0.0 for part in PARTS[whole])
     snap.env.close()
+    gc.unfreeze()
     return [rows[label] for label in ORDER]

@@ -8,7 +8,7 @@ same read as one exact-order sum (what a kernel that keeps the exact order of a 
 unless it keeps explicit lane sums). They are timed in the CPU time of the measuring thread, so
 that other processes' time slices on a shared machine do not count (on a quiet machine that is
 the wall-clock time). The working sets are sized from the caches this machine reports: half of
-L1d, half of L2, a quarter of L3, and a main-memory block of at least 256 MiB and 8x L3.
+L1d, half of L2, a quarter of L3, and a main-memory block of at least 128 MiB and 4x L3.
 
 A kernel's floor is (bytes it must touch) / (the bandwidth of the level those bytes live in),
 with a written byte costing what a copy costs beyond its read: a kernel reading ``R`` bytes and
@@ -129,8 +129,8 @@ def _copy(a: np.ndarray, b: np.ndarray, reps: int) -> float:
     return b[0]
 
 
-@numba.njit(cache=False, fastmath={"reassoc"})
-def _read(a: np.ndarray, reps: int) -> float:
+def _sum(a: np.ndarray, reps: int) -> float:
+    """The sum of ``a``, ``reps`` times over (float32, in order unless compiled to reassociate)."""
     s = np.float32(0.0)
     for _ in range(reps):
         for k in range(a.size):
@@ -138,13 +138,10 @@ def _read(a: np.ndarray, reps: int) -> float:
     return s
 
 
-@numba.njit(cache=False)
-def _read_chain(a: np.ndarray, reps: int) -> float:
-    s = np.float32(0.0)
-    for _ in range(reps):
-        for k in range(a.size):
-            s += a[k]
-    return s
+#: The read floor: reassociation lets the compiler split the sum into vector lanes.
+_read = numba.njit(cache=False, fastmath={"reassoc"})(_sum)
+#: One exact-order sum: a chain of dependent adds.
+_read_chain = numba.njit(cache=False)(_sum)
 
 
 def bandwidth(nbytes: int, repeats: int = 5, moved: int = MOVED_PER_FIGURE) -> tuple[float, float, float]:
@@ -182,7 +179,7 @@ def measure(repeats: int = 5, moved: int = MOVED_PER_FIGURE) -> Machine:
         ("L1", float(l1), False, l1 // 2),
         ("L2", float(l2), False, l2 // 2),
         ("L3", float(l3), True, l3 // 4),
-        ("memory", float("inf"), True, max(256 << 20, 8 * l3)),
+        ("memory", float("inf"), True, max(128 << 20, 4 * l3)),
     )
     load_before = os.getloadavg()
     levels = tuple(

@@ -95,6 +95,19 @@ def test_table_pads_columns() -> None:
     ]
 
 
+def run_benchmarks(*arguments: str, timeout: float) -> subprocess.CompletedProcess[str]:
+    """``python -m benchmarks *arguments`` from the repository's root."""
+    return subprocess.run(
+        [sys.executable, "-m", "benchmarks", *arguments],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        check=False,
+    )
+
+
 def test_quick_run_on_tiny_sizes(tmp_path: Path) -> None:
     figures_file, markdown_file = tmp_path / "figures.json", tmp_path / "report.md"
     arguments = ["--quick", "--threads", "1", "--sizes", "2", "--precisions", "float32"]
@@ -109,15 +122,7 @@ def test_quick_run_on_tiny_sizes(tmp_path: Path) -> None:
         "--markdown",
         str(markdown_file),
     ]
-    done = subprocess.run(
-        [sys.executable, "-m", "benchmarks", *arguments],
-        cwd=ROOT,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
-        capture_output=True,
-        text=True,
-        timeout=600,
-        check=False,
-    )
+    done = run_benchmarks(*arguments, timeout=600)
     assert done.returncode == 0, done.stderr
     figures = json.loads(figures_file.read_text())
     (run,) = figures["rates"]
@@ -155,13 +160,6 @@ def test_quick_run_on_tiny_sizes(tmp_path: Path) -> None:
         assert heading in markdown
     assert done.stdout.rstrip() == markdown.rstrip()
     # The report of the saved figures is the same but for the run's closing line.
-    again = subprocess.run(
-        [sys.executable, "-m", "benchmarks", "--from-json", str(figures_file)],
-        cwd=ROOT,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
-        capture_output=True,
-        text=True,
-        timeout=60,
-        check=True,
-    )
+    again = run_benchmarks("--from-json", str(figures_file), timeout=60)
+    assert again.returncode == 0, again.stderr
     assert again.stdout.rstrip() == markdown.rsplit("Whole run:", 1)[0].rstrip()
