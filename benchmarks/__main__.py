@@ -46,7 +46,9 @@ from benchmarks import report
 from benchmarks.rates import DEFAULT_DSSE_DIR, DSSE_VERSION
 
 ROOT = Path(__file__).resolve().parents[1]
-#: (full, quick) settings.
+#: Each mode's run lengths: seconds per timed run and rounds of runs (rates), the breakdown's
+#: rounds (B up to LARGE_BATCH, above) and the vector env's steps before its snapshot, auction
+#: decisions per thread count, steps before the memory figure, bytes moved per bandwidth figure.
 MODES: dict[str, dict[str, Any]] = {
     "full": {
         "seconds": 1.0,
