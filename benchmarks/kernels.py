@@ -337,9 +337,8 @@ def derived() -> tuple[Derived, ...]:
     )
 
 
-#: The rows in print order; a whole step's floor is the sum of its parts' floors.
+#: The rows in print order.
 ORDER = (FILTER, MAPS, PD_WINDOWS, VEHICLES, TARGET, DETECTION, CORE_STEP, REST, ENV_STEP)
-PARTS = {CORE_STEP: (FILTER, PD_WINDOWS, VEHICLES, TARGET, DETECTION), ENV_STEP: (CORE_STEP, MAPS, REST)}
 
 
 class Flusher:
@@ -452,42 +451,66 @@ def breakdown(machine: Machine, num_envs: int, precision: str, repeats: int, war
             rows[probe.label] = Row(
                 probe.label, probe.via, None, None, floor, levels, error=f"{type(err).__name__}: {err}"
             )
-    # What lives now (the snapshot, the env, the compiled kernels) is frozen out of the garbage
-    # collector's passes, so that a collection costs what the step's own objects cost.
-    gc.freeze()
-    # Round-robin over the probes, so that a row and the rows it is compared with are timed
-    # within one round of each other, under the same load.
-    samples: dict[str, list[tuple[float, float]]] = {label: [] for label in calls}
-    for _ in range(repeats):
-        for label, (prepare, call) in calls.items():
-            samples[label].append(time_once(prepare, call, flush))
+    samples = _round_robin(snap, calls, repeats, flush, rows, floors)
     for probe in probes():
-        if probe.label not in calls:
+        if probe.label not in samples:
             continue
         floor, levels = floors[probe.label]
         cpu, wall = (
             statistics.median(values) / b * 1e6 for values in zip(*samples[probe.label], strict=True)
         )
-        in_cache = None if probe.in_cache is None else time_warm(probe.in_cache(snap), repeats) * 1e6
+        try:
+            in_cache = None if probe.in_cache is None else time_warm(probe.in_cache(snap), repeats) * 1e6
+        except Exception:  # the figure of the whole batch stands without it
+            in_cache = None
         rows[probe.label] = Row(probe.label, probe.via, cpu, wall, floor, levels, in_cache)
     for row in derived():
         floor, levels = floors[row.label]
         via = f"difference: {row.whole} less the kernels timed in it"
         missing = [label for label in (row.whole, *row.parts) if label not in samples]
         if missing:
-            rows[row.label] = Row(
-                row.label, via, None, None, floor, levels, error=f"not measured: {', '.join(missing)}"
-            )
-            continue
-        # The difference within each round, then the median of the rounds.
-        rounds = [
-            [whole[k] - sum(samples[part][r][k] for part in row.parts) for k in (0, 1)]
-            for r, whole in enumerate(samples[row.whole])
-        ]
-        cpu, wall = (statistics.median(values) / b * 1e6 for values in zip(*rounds, strict=True))
-        rows[row.label] = Row(row.label, via, cpu, wall, floor, levels)
-    for whole in (CORE_STEP, ENV_STEP):
-        rows[whole].floor_us = sum(rows[part].floor_us or 0.0 for part in PARTS[whole])
+            error = f"not measured: {', '.join(missing)}"
+            rows[row.label] = Row(row.label, via, None, None, floor, levels, error=error)
+        else:
+            # The difference within each round, then the median of the rounds.
+            rounds = [
+                [whole[k] - sum(samples[part][r][k] for part in row.parts) for k in (0, 1)]
+                for r, whole in enumerate(samples[row.whole])
+            ]
+            cpu, wall = (statistics.median(values) / b * 1e6 for values in zip(*rounds, strict=True))
+            rows[row.label] = Row(row.label, via, cpu, wall, floor, levels)
+        # A whole step's floor: its parts' floors.
+        rows[row.whole].floor_us = sum(rows[label].floor_us or 0.0 for label in (*row.parts, row.label))
     snap.env.close()
-    gc.unfreeze()
     return [rows[label] for label in ORDER]
+
+
+def _round_robin(
+    snap: Snapshot,
+    calls: dict[str, tuple[Callable[[], Any], Callable[[Any], Any]]],
+    repeats: int,
+    flush: Flusher,
+    rows: dict[str, Row],
+    floors: dict[str, tuple[float | None, str]],
+) -> dict[str, list[tuple[float, float]]]:
+    """``repeats`` rounds of one :func:`time_once` of every call, so that a row and the rows it
+    is compared with are timed within one round of each other, under the same load: (CPU, wall)
+    seconds per round of each call that never failed (a failed one gets its row in ``rows``)."""
+    samples: dict[str, list[tuple[float, float]]] = {label: [] for label in calls}
+    vias = {probe.label: probe.via for probe in probes()}
+    # What lives now (the snapshot, the env, the compiled kernels) is frozen out of the garbage
+    # collector's passes, so that a collection costs what the step's own objects cost.
+    gc.freeze()
+    try:
+        for _ in range(repeats):
+            for label, (prepare, call) in list(calls.items()):
+                try:
+                    samples[label].append(time_once(prepare, call, flush))
+                except Exception as err:  # say so, keep the rest
+                    floor, levels = floors[label]
+                    error = f"{type(err).__name__}: {err}"
+                    rows[label] = Row(label, vias[label], None, None, floor, levels, error=error)
+                    del calls[label], samples[label]
+    finally:
+        gc.unfreeze()
+    return samples

@@ -3,9 +3,9 @@
 Run: ``python benchmarks/planners.py``. Each figure is the best of a few repeats of the mean
 time of one ``act`` call from a fixed random state of the fig9 map (random starts, belief prior
 at the origin, after a few steps). :func:`decision_ms_in_rollout` times every decision of a
-planner driving real episodes instead (``python -m benchmarks`` prints the auction's median). The learned policy (the shipped model, one torch thread, one
-forward pass for the whole team) needs the ``training`` extra; without it its rows say so.
-Nothing is asserted.
+planner driving real episodes instead (``python -m benchmarks`` prints the auction's median).
+The learned policy (the shipped model, one torch thread, one forward pass for the whole team)
+needs the ``training`` extra; without it its rows say so. Nothing is asserted.
 """
 
 from __future__ import annotations

@@ -10,6 +10,7 @@ import os
 import subprocess
 import sys
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -17,7 +18,7 @@ ROOT = Path(__file__).resolve().parents[1]
 if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
-from benchmarks import kernels, report  # noqa: E402
+from benchmarks import kernels, rates, report  # noqa: E402
 from benchmarks.machine import Level, Machine  # noqa: E402
 
 
@@ -93,6 +94,71 @@ def test_table_pads_columns() -> None:
         "| a         |     1 |",
         "| long name |    22 |",
     ]
+
+
+class CountingCase:
+    """A case whose every step call takes no time to speak of; it fails from its ``fail_at``-th
+    ``advance`` on."""
+
+    def __init__(self, fail_at: int | None = None) -> None:
+        self.advances = 0
+        self.fail_at = fail_at
+
+    def advance(self, n: int) -> tuple[float, int, int]:
+        self.advances += 1
+        if self.fail_at is not None and self.advances >= self.fail_at:
+            raise RuntimeError("the peer broke")
+        return 0.5, 2 * n, 1
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+def test_measure_keeps_every_case_with_its_reason() -> None:
+    def missing() -> CountingCase:
+        raise ImportError("No module named 'peer'")
+
+    specs = [
+        ("fine", "ours", CountingCase),
+        ("missing", "peer", missing),
+        # Calibration takes two advances; the first timed one (the third) fails.
+        ("breaks", "peer", lambda: CountingCase(fail_at=3)),
+    ]
+    results = {result.label: result for result in rates.measure(specs, seconds=0.1, rounds=3)}
+    assert list(results) == ["fine", "missing", "breaks"]
+    fine = results["fine"]
+    # A run of 2 calls (the least) takes 0.5 s for 4 env-steps: 8 env-steps/s, three rounds.
+    assert (fine.error, fine.calls, fine.env_steps, fine.rates, fine.ended) == (None, 2, 4, [8.0] * 3, 3)
+    assert results["missing"].error == "ImportError: No module named 'peer'"
+    assert results["missing"].rates == []
+    assert results["breaks"].error == "failed in round 1: RuntimeError: the peer broke"
+
+
+def test_a_kernel_that_fails_is_reported_and_the_rest_measured(monkeypatch: pytest.MonkeyPatch) -> None:
+    def broken(_: kernels.Snapshot) -> Any:
+        raise AttributeError("TeamKernel is gone")
+
+    stock = kernels.probes()
+    patched = tuple(
+        kernels.Probe(p.label, p.via, broken) if p.label == kernels.VEHICLES else p for p in stock
+    )
+    monkeypatch.setattr(kernels, "probes", lambda: patched)
+    rows = {row.label: row for row in kernels.breakdown(MACHINE, 2, "float32", repeats=2, warm_steps=1)}
+    assert list(rows) == list(kernels.ORDER)
+    assert rows[kernels.VEHICLES].us is None
+    assert rows[kernels.VEHICLES].error == "AttributeError: TeamKernel is gone"
+    assert rows[kernels.DETECTION].us is None
+    assert rows[kernels.DETECTION].error == f"not measured: {kernels.VEHICLES}"
+    for label in (kernels.FILTER, kernels.MAPS, kernels.CORE_STEP, kernels.REST, kernels.ENV_STEP):
+        assert rows[label].us is not None and rows[label].error is None
+    # The filter's floor: 2 worlds' float32 beliefs in and out and the maps out (2 x 2 x 76.8 kB
+    # + 2 x 153.7 kB = 0.6 MB) live in L2 on the test machine; its 9.6 kB likelihood and
+    # marginal in L1.
+    cells = 49 * 49
+    belief = 8 * cells * 4
+    expected = MACHINE.levels[1].seconds(belief, belief) + MACHINE.levels[0].seconds(4 * cells, 4 * cells)
+    assert rows[kernels.FILTER].floor_us == pytest.approx(expected * 1e6)
+    assert rows[kernels.FILTER].levels == "state in L2, step data in L1"
 
 
 def run_benchmarks(*arguments: str, timeout: float) -> subprocess.CompletedProcess[str]:
