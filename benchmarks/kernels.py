@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import copy
 import gc
+import resource
 import statistics
 import time
 from collections.abc import Callable
@@ -353,20 +354,33 @@ class Flusher:
             self.buffer += 1.0
 
 
-def time_once(prepare: Callable[[], Any], call: Callable[[Any], Any], flush: Flusher) -> tuple[float, float]:
-    """(CPU, wall) seconds of one ``call(prepare())``, after a garbage collection and with the
-    caches flushed. CPU time is the calling thread's: the kernels run on it at one thread, and
-    other processes' time slices on a shared machine do not count. The call's outputs are freed
-    after the timing (a step frees its outputs when the next one replaces them)."""
+def _system_seconds() -> float:
+    """System CPU seconds of the calling thread so far (page faults, mapping and unmapping
+    memory); 0 where the platform does not tell."""
+    if not hasattr(resource, "RUSAGE_THREAD"):
+        return 0.0
+    return resource.getrusage(resource.RUSAGE_THREAD).ru_stime
+
+
+def time_once(
+    prepare: Callable[[], Any], call: Callable[[Any], Any], flush: Flusher
+) -> tuple[float, float, float]:
+    """(CPU, wall, system CPU) seconds of one ``call(prepare())``, after a garbage collection
+    and with the caches flushed. CPU time is the calling thread's: the kernels run on it at one
+    thread, and other processes' time slices on a shared machine do not count; its system part
+    is what the operating system spent for it (the page faults of fresh arrays, mostly). The
+    call's outputs are freed after the timing (a step frees its outputs when the next one
+    replaces them)."""
     inputs = prepare()
     gc.collect()  # what the preparation allocated is not the call's to collect
     flush()
-    start_wall, start_cpu = time.perf_counter(), time.thread_time()
+    start_wall, start_cpu, start_system = time.perf_counter(), time.thread_time(), _system_seconds()
     outputs = call(inputs)
     cpu = time.thread_time() - start_cpu
+    system = _system_seconds() - start_system
     wall = time.perf_counter() - start_wall
     del outputs
-    return cpu, wall
+    return cpu, wall, system
 
 
 def time_warm(call: Callable[[], Any], repeats: int, number: int = 20) -> float:
@@ -390,6 +404,7 @@ class Row:
         via: the function timed, or how the row is computed.
         us: CPU time per world-step (None when it could not be measured).
         wall_us: wall-clock time per world-step (None when it could not be measured).
+        system_us: the system's share of ``us`` (page faults of fresh arrays, mostly).
         floor_us: the memory floor per world-step (None when no bytes are counted).
         levels: where its data live ("state in L3, step data in L2").
         in_cache_us: world 0 alone with its data in cache, per call (None when not measured).
@@ -400,6 +415,7 @@ class Row:
     via: str
     us: float | None
     wall_us: float | None = None
+    system_us: float | None = None
     floor_us: float | None = None
     levels: str = ""
     in_cache_us: float | None = None
@@ -448,37 +464,36 @@ def breakdown(machine: Machine, num_envs: int, precision: str, repeats: int, war
             calls[probe.label] = (prepare, call)
         except Exception as err:  # a kernel renamed or rewritten: say so, keep the rest
             floor, levels = floors[probe.label]
-            rows[probe.label] = Row(
-                probe.label, probe.via, None, None, floor, levels, error=f"{type(err).__name__}: {err}"
-            )
+            error = f"{type(err).__name__}: {err}"
+            rows[probe.label] = Row(probe.label, probe.via, None, None, None, floor, levels, error=error)
     samples = _round_robin(snap, calls, repeats, flush, rows, floors)
     for probe in probes():
         if probe.label not in samples:
             continue
         floor, levels = floors[probe.label]
-        cpu, wall = (
+        cpu, wall, system = (
             statistics.median(values) / b * 1e6 for values in zip(*samples[probe.label], strict=True)
         )
         try:
             in_cache = None if probe.in_cache is None else time_warm(probe.in_cache(snap), repeats) * 1e6
         except Exception:  # the figure of the whole batch stands without it
             in_cache = None
-        rows[probe.label] = Row(probe.label, probe.via, cpu, wall, floor, levels, in_cache)
+        rows[probe.label] = Row(probe.label, probe.via, cpu, wall, system, floor, levels, in_cache)
     for row in derived():
         floor, levels = floors[row.label]
         via = f"difference: {row.whole} less the kernels timed in it"
         missing = [label for label in (row.whole, *row.parts) if label not in samples]
         if missing:
             error = f"not measured: {', '.join(missing)}"
-            rows[row.label] = Row(row.label, via, None, None, floor, levels, error=error)
+            rows[row.label] = Row(row.label, via, None, None, None, floor, levels, error=error)
         else:
             # The difference within each round, then the median of the rounds.
             rounds = [
-                [whole[k] - sum(samples[part][r][k] for part in row.parts) for k in (0, 1)]
+                [whole[k] - sum(samples[part][r][k] for part in row.parts) for k in range(3)]
                 for r, whole in enumerate(samples[row.whole])
             ]
-            cpu, wall = (statistics.median(values) / b * 1e6 for values in zip(*rounds, strict=True))
-            rows[row.label] = Row(row.label, via, cpu, wall, floor, levels)
+            cpu, wall, system = (statistics.median(values) / b * 1e6 for values in zip(*rounds, strict=True))
+            rows[row.label] = Row(row.label, via, cpu, wall, system, floor, levels)
         # A whole step's floor: its parts' floors.
         rows[row.whole].floor_us = sum(rows[label].floor_us or 0.0 for label in (*row.parts, row.label))
     snap.env.close()
@@ -492,11 +507,11 @@ def _round_robin(
     flush: Flusher,
     rows: dict[str, Row],
     floors: dict[str, tuple[float | None, str]],
-) -> dict[str, list[tuple[float, float]]]:
+) -> dict[str, list[tuple[float, float, float]]]:
     """``repeats`` rounds of one :func:`time_once` of every call, so that a row and the rows it
-    is compared with are timed within one round of each other, under the same load: (CPU, wall)
-    seconds per round of each call that never failed (a failed one gets its row in ``rows``)."""
-    samples: dict[str, list[tuple[float, float]]] = {label: [] for label in calls}
+    is compared with are timed within one round of each other, under the same load: (CPU, wall,
+    system) seconds per round of each call that never failed (a failed one gets its row in ``rows``)."""
+    samples: dict[str, list[tuple[float, float, float]]] = {label: [] for label in calls}
     vias = {probe.label: probe.via for probe in probes()}
     # What lives now (the snapshot, the env, the compiled kernels) is frozen out of the garbage
     # collector's passes, so that a collection costs what the step's own objects cost.
@@ -509,7 +524,7 @@ def _round_robin(
                 except Exception as err:  # say so, keep the rest
                     floor, levels = floors[label]
                     error = f"{type(err).__name__}: {err}"
-                    rows[label] = Row(label, vias[label], None, None, floor, levels, error=error)
+                    rows[label] = Row(label, vias[label], None, None, None, floor, levels, error=error)
                     del calls[label], samples[label]
     finally:
         gc.unfreeze()

@@ -239,6 +239,7 @@ def breakdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
             [
                 row["label"],
                 measured,
+                count(row.get("system_us"), 1),
                 count(row["wall_us"], 1),
                 count(floor, 1),
                 factor,
@@ -250,6 +251,7 @@ def breakdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
     headers = [
         "part of the step",
         "CPU µs per world-step",
+        "of which system µs",
         "wall µs",
         "floor µs",
         "CPU x floor",
@@ -257,7 +259,7 @@ def breakdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
         "data in",
         "timed",
     ]
-    return table(headers, lines, [False, True, True, True, True, True, False, False])
+    return table(headers, lines, [False, True, True, True, True, True, True, False, False])
 
 
 def kernels_goal(breakdowns: Mapping[str, Sequence[Mapping[str, Any]]], labels: Sequence[str]) -> str:
@@ -354,8 +356,10 @@ def kernels_section(figures: Mapping[str, Any]) -> str:
         "## The step, kernel by kernel\n\n"
         f"One thread; each kernel timed on its own on the inputs of a running vector env, with the "
         f"step's state in the cache level the floor assumes (the caches below it flushed), the "
-        f"kernels round-robin, median of the rounds ({repeats}), per world-step. The floor: the "
-        f"bytes the kernel must touch over the bandwidth of the level they live in (docs/speed.md).",
+        f"kernels round-robin, median of the rounds ({repeats}), per world-step. CPU time is the "
+        f"measuring thread's; its system share is what the operating system spent for the call "
+        f"(mostly the page faults of the fresh arrays a step allocates). The floor: the bytes the "
+        f"kernel must touch over the bandwidth of the level they live in (docs/speed.md).",
     ]
     for key, rows in kernels["breakdown"].items():
         size, precision = key.split()
