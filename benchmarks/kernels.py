@@ -3,7 +3,8 @@
 The inputs come from a running ``vector_env(num_envs=B, scenario="fig9")``: after a few steps
 of uniform random legal actions its batch (``VectorTrackingEnv.batch``) is stepped once more by
 :meth:`World.step_batch <tracking_env.world.World.step_batch>`, and that step's batch and events
-(beliefs, P_D maps, vehicles, targets, legal actions) are what each kernel is timed on. Every
+(beliefs, P_D maps, vehicles, targets, legal actions) are what each kernel is timed on; the
+core's and the env's whole steps step on from there, as a rollout does. Every
 timed call starts with the step's state where the floor below says it lives: the caches
 smaller than that level are flushed (a buffer of twice their size is read and written), as the
 step's other data would evict them. The kernels are timed round-robin, one call each per
@@ -292,11 +293,25 @@ def _detection_traffic(snap: Snapshot) -> Traffic:
 
 
 def _core_step(snap: Snapshot) -> tuple[Callable[[], Any], Callable[[Any], Any]]:
-    world, batch, actions, legal = snap.world, snap.batch, snap.actions, snap.events.action_masks
-    return (
-        (lambda: copy.deepcopy(snap.streams)),
-        lambda streams: world.step_batch(batch, actions, streams, legal, checked=True),
-    )
+    """The core stepping on from the snapshot, as a rollout does: each call steps the batch the
+    previous call returned (with random legal actions at its masks and the worlds' own streams,
+    which advance), and the batch it replaces is freed before the next call, outside the timing."""
+    world = snap.world
+    state = {"batch": snap.batch, "events": snap.events, "next": None}
+    streams = copy.deepcopy(snap.streams)
+
+    def prepare() -> np.ndarray:
+        if state["next"] is not None:
+            state["batch"], state["events"] = state["next"]
+            state["next"] = None
+        legal = state["events"].action_masks
+        return np.argmax(snap.rng.random(legal.shape) * legal, axis=-1)
+
+    def call(actions: np.ndarray) -> Any:
+        state["next"] = world.step_batch(state["batch"], actions, streams, state["events"].action_masks)
+        return state["next"]
+
+    return prepare, call
 
 
 def _env_step(snap: Snapshot) -> tuple[Callable[[], Any], Callable[[Any], Any]]:
