@@ -16,6 +16,13 @@ code, so a folder someone else could write to is never used. When no candidate q
 (a read-only install with no writable home, say), :data:`KERNEL_CACHE_DIR` is None and the
 kernels are compiled afresh in each process.
 
+``jit(noalias=True)`` compiles a kernel with every array argument marked as not aliasing any
+other (LLVM's ``noalias``), which lets the compiler vectorize loops that read and write several
+arrays without checking at run time that they do not overlap. It is a promise: such a kernel must
+never be given two arrays whose memory overlaps (views of disjoint parts of one array are fine).
+It rests on numba's custom-pipeline hook; a numba without it compiles the kernel plainly (the
+same results, slower).
+
 Numba itself recompiles when an index is missing, was written by another numba version or
 belongs to an older source, or when a data file is missing; an index or data file that
 cannot be unpickled (truncated, overwritten) raises instead and would stop every later run.
@@ -124,11 +131,33 @@ else:
 KERNEL_CACHE_DIR: Path | None = cache_dir_for(_SOURCE_DIR)
 
 
-def jit(func: F | None = None, /, **options: Any) -> F | Callable[[F], F]:
+def _no_alias_pipeline() -> type | None:
+    """A numba compiler class that marks every array argument ``noalias`` (see the module
+    docstring), or None when this numba's pipeline classes are not the expected ones."""
+    try:
+        from numba.core.compiler import CompilerBase, DefaultPassBuilder
+    except ImportError:
+        return None
+
+    class NoAliasCompiler(CompilerBase):  # type: ignore[misc, valid-type]
+        """Numba's default nopython pipeline with the ``noalias`` flag set."""
+
+        def define_pipelines(self) -> list:
+            self.state.flags.noalias = True
+            return [DefaultPassBuilder.define_nopython_pipeline(self.state)]
+
+    return NoAliasCompiler
+
+
+_NO_ALIAS = _no_alias_pipeline()
+
+
+def jit(func: F | None = None, /, noalias: bool = False, **options: Any) -> F | Callable[[F], F]:
     """``numba.njit`` with the package's cache policy; use as ``@jit`` or ``@jit(fastmath=...)``.
 
     Args:
         func: the Python function to compile (when used without parentheses).
+        noalias: promise that no two array arguments ever overlap (see the module docstring).
         **options: numba's compilation options (``fastmath``, ``boundscheck``, ...); caching is
             not among them: it is on iff :func:`cache_dir_for` the source folder is not None
             (:data:`KERNEL_CACHE_DIR` for the package's kernels).
@@ -138,6 +167,9 @@ def jit(func: F | None = None, /, **options: Any) -> F | Callable[[F], F]:
     """
     if "cache" in options:
         raise TypeError("jit() decides caching itself (see tracking_env._jit); drop the cache option")
+
+    if noalias and _NO_ALIAS is not None:
+        options["pipeline_class"] = _NO_ALIAS
 
     def decorate(py_func: F) -> F:
         dispatcher = numba.njit(**options)(py_func)

@@ -76,11 +76,17 @@ import numpy as np
 from tracking_env._jit import jit
 from tracking_env.city import City
 from tracking_env.config import FLOAT32_LEAST_FLOOR, Config
+from tracking_env.filter_kernels import (
+    FAST_MATH,
+    N_DIRECTIONS,
+    move_offsets,
+    normalize,
+    padded_layout,
+    predict_into,
+)
 from tracking_env.grid import DIRECTIONS, Grid
-from tracking_env.parallel import over_worlds
+from tracking_env.parallel import n_threads, over_chunks
 
-#: Number of compass directions, the first axis of a belief.
-N_DIRECTIONS: int = 8
 #: What an update that rules out every free cell may fall back to (``BeliefFilter(recovery=...)``).
 RECOVERY_RULES: tuple[str, ...] = ("prediction", "uniform", "error")
 #: Who shares the probability ``1 - P_c`` of turning (``BeliefFilter(turn_split=...)``).
@@ -93,329 +99,7 @@ class BeliefRecoveryError(ValueError):
     """An update ruled out every free cell and the filter was told to raise (``recovery="error"``)."""
 
 
-_DR: tuple[int, ...] = tuple(int(v) for v in DIRECTIONS[:, 0])
-_DC: tuple[int, ...] = tuple(int(v) for v in DIRECTIONS[:, 1])
-# Fast math without the no-NaN and no-infinity assumptions: sums may be reordered, so they
-# vectorize, while the NaN and infinity tests stay valid. Without "contract" too: numba fused
-# multiply-adds differently when it compiled a kernel in-process and in the object code it
-# caches, so a process that compiled the kernels and one that loaded them computed different
-# beliefs, and different episodes, from the same seed.
-_FAST = {"nsz", "arcp", "afn", "reassoc"}
-
-# The kernels work on flat views of (8, rows, cols) arrays, entry (d, r, c) at index
-# (d * rows + r) * cols + c, and index them with unsigned integers: signed indices make
-# numba test each one for wrap-around, which keeps the loops from vectorizing.
-
-
-@jit(fastmath=_FAST)
-def _normalize(x: np.ndarray, total: float, floor: float, free: np.ndarray) -> None:
-    """Scale the flat (8 * n_cells) ``x`` of positive finite sum ``total`` to sum 1, then apply the floor.
-
-    The floor lifts every entry of a free cell (``free`` (n_cells,) bool) below ``floor`` up to
-    ``floor`` and rescales the whole to sum 1 again. The test for a lift looks at each entry on
-    its own and the added mass is a sum of non-negative terms, so no decision rests on a
-    difference of (reordered) sums: the floor acts the same on every compiler.
-    """
-    n_cells = free.size
-    # Every scalar in the belief's own type, so that a float32 belief is worked in float32.
-    one = x.dtype.type(1.0)
-    zero = x.dtype.type(0.0)
-    least = x.dtype.type(floor)
-    scale = one / x.dtype.type(total)
-    added = zero
-    for d in range(N_DIRECTIONS):
-        for k in range(n_cells):
-            i = np.uint64(d * n_cells + k)
-            v = x[i] * scale
-            lift = least - v if (free[np.uint64(k)] and v < least) else zero
-            x[i] = v + lift
-            added += lift
-    if added > zero:
-        rescale = one / (one + added)
-        for k in range(x.size):
-            x[np.uint64(k)] *= rescale
-
-
-@jit(fastmath=_FAST)
-def _substep(
-    src: np.ndarray,
-    dst: np.ndarray,
-    keep: float,
-    gain: float,
-    scaled: np.ndarray,
-    admissible: np.ndarray,
-    coef: tuple[np.ndarray, np.ndarray],
-    stay: np.ndarray,
-) -> float:
-    """``dst <- keep src + gain T(src)`` for one cell move ``T`` of the (8, R, C) ``src``.
-
-    Returns the total mass of ``dst``. A whole move is ``keep = 0, gain = 1``; the fractional
-    move ``f`` is ``keep = 1 - f, gain = f``. ``coef`` is the pair of :func:`_split_coefficients`:
-    the (3, R, C) per-cell coefficients of the split over all 7 other directions and, for the
-    split that never reverses, the (3, 8, R, C) per-direction ones (empty, (0, 8, R, C), for
-    the first split).
-
-    Split over all 7: from ``(d, s)`` the move ``d'`` has weight ``w(d, d') = q + g [d == d']``
-    (``q = (1 - P_c) / 7``, ``g = P_c - q``) over ``Z[d, s]``, the sum of the admissible weights:
-    ``Z = q (n(s) - 1) + P_c`` when ``d`` is admissible at ``s`` and ``q n(s)`` when not, with ``n(s)``
-    the number of admissible moves. Summed over ``d``, the mass leaving ``s`` in an admissible
-    direction ``d'`` is ``scaled[s] + coef[0][2, s] src[d', s]`` with
-    ``scaled[s] = sum_d src[d, s] q / Z[d, s]``, computed once per cell into the (R, C)
-    scratch: ``coef[0]`` (3, R, C) holds ``q / Z`` for admissible and for inadmissible ``d`` and
-    ``g / Z`` (0 where ``Z = 0``).
-
-    Split that never reverses: ``Z`` also depends on whether the reverse of ``d`` is
-    admissible, so the coefficients are per direction: ``coef[1]`` holds the share of every
-    admissible move, the forward move's extra and the reverse move's extra (which cancels the
-    share), and the mass leaving ``s`` in direction ``d'`` is ``scaled[s] + forward[d', s]
-    src[d', s] + reverse[d'', s] src[d'', s]``, ``d''`` the reverse of ``d'``.
-
-    ``stay`` (K,) lists the flat indices of the (d, r, c) with no move on free cells, which
-    keep their mass.
-    """
-    n_dir, rows, cols = src.shape
-    n_cells = rows * cols
-    s = src.ravel()
-    o = dst.ravel()
-    sc = scaled.ravel()
-    m = admissible.ravel()
-    per_cell, per_direction = coef
-    turn_a = per_cell[0].ravel()
-    turn_b = per_cell[1].ravel()
-    forward = per_cell[2].ravel()
-    never_reverse = per_direction.shape[0] > 0
-    zero = s.dtype.type(0.0)
-    kept = s.dtype.type(keep)
-    gained = s.dtype.type(gain)
-    # Empty (size 0) for the split over all 7, whose loops never read them.
-    share = per_direction[0:1].ravel()
-    ahead = per_direction[1:2].ravel()
-    back = per_direction[2:3].ravel()
-    if never_reverse:
-        for k in range(n_cells):
-            acc = zero
-            for d in range(N_DIRECTIONS):
-                i = np.uint64(d * n_cells + k)
-                acc += s[i] * share[i]
-            sc[np.uint64(k)] = acc
-    else:
-        for k in range(n_cells):
-            cell = np.uint64(k)
-            a = turn_a[cell]
-            b = turn_b[cell]
-            acc = zero
-            for d in range(N_DIRECTIONS):
-                i = np.uint64(d * n_cells + k)
-                acc += s[i] * (a if m[i] else b)
-            sc[cell] = acc
-    total = zero
-    for d in range(n_dir):
-        # In flat cell indices a move is a constant offset. A destination whose source wraps
-        # around a row end reads a first- or last-column source moving further out: that move
-        # is inadmissible, so the destination receives nothing from it, as it must.
-        offset = _DR[d] * cols + _DC[d]
-        lo = max(0, offset)
-        hi = min(n_cells, n_cells + offset)
-        plane = d * n_cells
-        reverse_plane = ((d + N_DIRECTIONS // 2) % N_DIRECTIONS) * n_cells
-        for j in range(lo):
-            v = kept * s[np.uint64(plane + j)]
-            o[np.uint64(plane + j)] = v
-            total += v
-        for j in range(hi, n_cells):
-            v = kept * s[np.uint64(plane + j)]
-            o[np.uint64(plane + j)] = v
-            total += v
-        if never_reverse:
-            for j in range(lo, hi):
-                cell = np.uint64(j - offset)
-                i = np.uint64(plane + j - offset)
-                r = np.uint64(reverse_plane + j - offset)
-                # The reverse's extra cancels its share: clip the rounding error at 0.
-                moved = max(sc[cell] + ahead[i] * s[i] + back[r] * s[r], zero) if m[i] else zero
-                v = kept * s[np.uint64(plane + j)] + gained * moved
-                o[np.uint64(plane + j)] = v
-                total += v
-        else:
-            for j in range(lo, hi):
-                cell = np.uint64(j - offset)
-                i = np.uint64(plane + j - offset)
-                # g < 0 when P_c < q: clip the rounding error of the cancellation at 0.
-                moved = max(sc[cell] + forward[cell] * s[i], zero) if m[i] else zero
-                v = kept * s[np.uint64(plane + j)] + gained * moved
-                o[np.uint64(plane + j)] = v
-                total += v
-    for k in range(stay.size):
-        i = np.uint64(stay[k])
-        o[i] += gained * s[i]
-        total += gained * s[i]
-    return total
-
-
-@jit
-def _one_step(
-    src: np.ndarray,
-    dst: np.ndarray,
-    n_sub: int,
-    fraction: float,
-    work: np.ndarray,
-    scaled: np.ndarray,
-    admissible: np.ndarray,
-    coef: tuple[np.ndarray, np.ndarray],
-    stay: np.ndarray,
-) -> float:
-    """One env step of the motion model from the (8, R, C) ``src`` into ``dst``, unnormalized.
-
-    ``n_sub`` whole moves and, when ``fraction > 0``, a fractional one that mixes ``(1 -
-    fraction)`` of the belief before it with ``fraction`` of the belief after it. The moves
-    alternate between ``dst`` and the scratch plane ``work`` (8, R, C), timed so that the
-    last one writes ``dst``: three buffers in all, which keeps the step's memory in cache.
-    ``dst`` and ``work`` must not overlap ``src`` (with no move at all, ``dst`` is a copy of
-    ``src``). Returns the total mass of ``dst``.
-    """
-    moves = n_sub + (1 if fraction > 0.0 else 0)
-    one = src.dtype.type(1.0)
-    zero = src.dtype.type(0.0)
-    part = src.dtype.type(fraction)
-    total = zero
-    if moves == 0:
-        flat_src = src.ravel()
-        flat_dst = dst.ravel()
-        for k in range(flat_src.size):
-            flat_dst[k] = flat_src[k]
-            total += flat_src[k]
-        return total
-    for k in range(moves):
-        target = dst if (moves - 1 - k) % 2 == 0 else work
-        keep, gain = (one - part, part) if k == n_sub else (zero, one)
-        total = _substep(src, target, keep, gain, scaled, admissible, coef, stay)
-        src = target
-    return total
-
-
-@jit
-def _predict_batch(
-    belief: np.ndarray,
-    out: np.ndarray,
-    steps: int,
-    n_sub: int,
-    fraction: float,
-    work: np.ndarray,
-    scaled: np.ndarray,
-    admissible: np.ndarray,
-    coef: tuple[np.ndarray, np.ndarray],
-    stay: np.ndarray,
-    floor: float,
-    free: np.ndarray,
-) -> int:
-    """``steps`` env steps of each (8, R, C) item of ``belief`` (B, 8, R, C) into ``out``.
-
-    Each env step is :func:`_one_step` with the scratch ``work[0]``, then normalized and
-    floored; after the first, a step starts from a copy of ``out`` in ``work[1]``. Returns the
-    number of items that held no positive finite mass on free cells (their ``out`` is left
-    undefined).
-    """
-    n_bad = 0
-    for b in range(belief.shape[0]):
-        src = belief[b]
-        for step in range(steps):
-            if step > 0:
-                work[1] = out[b]
-                src = work[1]
-            total = _one_step(src, out[b], n_sub, fraction, work[0], scaled, admissible, coef, stay)
-            if not (total > 0.0 and total < math.inf):
-                n_bad += 1
-                break
-            _normalize(out[b].ravel(), total, floor, free)
-    return n_bad
-
-
-@jit(fastmath=_FAST)
-def _apply_likelihood(x: np.ndarray, likelihood: np.ndarray, marginal: np.ndarray) -> float:
-    """``x <- likelihood * x`` for the (8, R, C) ``x`` and (R, C) ``likelihood``, writing the
-    sum of ``x`` over directions before it into ``marginal`` (R, C); returns the new total."""
-    n_cells = likelihood.size
-    flat = x.ravel()
-    lik = likelihood.ravel()
-    marg = marginal.ravel()
-    for k in range(n_cells):
-        marg[np.uint64(k)] = 0.0
-    total = flat.dtype.type(0.0)
-    for d in range(N_DIRECTIONS):
-        for k in range(n_cells):
-            cell = np.uint64(k)
-            i = np.uint64(d * n_cells + k)
-            v = flat[i]
-            marg[cell] += v
-            w = lik[cell] * v
-            flat[i] = w
-            total += w
-    return total
-
-
-@jit
-def _predict_update(
-    belief: np.ndarray,
-    likelihood: np.ndarray,
-    out: np.ndarray,
-    marginal: np.ndarray,
-    n_sub: int,
-    fraction: float,
-    work: np.ndarray,
-    scaled: np.ndarray,
-    admissible: np.ndarray,
-    coef: tuple[np.ndarray, np.ndarray],
-    stay: np.ndarray,
-    floor: float,
-    free: np.ndarray,
-) -> int:
-    """The posterior of one env step into ``out`` and the predicted marginal into ``marginal``.
-
-    Returns 0 when done, 1 when the likelihood ruled every cell out (``out`` and
-    ``marginal`` are undefined), 2 when ``belief`` held no positive finite mass, 3 when a
-    likelihood entry is negative or NaN (nothing is written).
-    """
-    lik = likelihood.ravel()
-    for k in range(lik.size):
-        if not lik[k] >= 0.0:
-            return 3
-    predicted = _one_step(belief, out, n_sub, fraction, work[0], scaled, admissible, coef, stay)
-    if not (predicted > 0.0 and predicted < math.inf):
-        return 2
-    total = _apply_likelihood(out, likelihood, marginal)
-    if not (total > 0.0 and total < math.inf):
-        return 1
-    _normalize(out.ravel(), total, floor, free)
-    scale = 1.0 / predicted
-    flat = marginal.ravel()
-    for k in range(flat.size):
-        flat[k] *= scale
-    return 0
-
-
-@jit
-def _predict_stack(
-    out: np.ndarray,
-    n_sub: int,
-    fraction: float,
-    work: np.ndarray,
-    scaled: np.ndarray,
-    admissible: np.ndarray,
-    coef: tuple[np.ndarray, np.ndarray],
-    stay: np.ndarray,
-    floor: float,
-    free: np.ndarray,
-) -> int:
-    """Fill ``out[k + 1] = predict(out[k])`` for the (n+1, B, 8, R, C) ``out``; returns bad items."""
-    n_bad = 0
-    for k in range(out.shape[0] - 1):
-        n_bad += _predict_batch(
-            out[k], out[k + 1], 1, n_sub, fraction, work, scaled, admissible, coef, stay, floor, free
-        )
-    return n_bad
-
-
-@jit(fastmath=_FAST)
+@jit(fastmath=FAST_MATH, error_model="numpy")
 def _update_batch(
     belief: np.ndarray,
     likelihood: np.ndarray,
@@ -429,17 +113,17 @@ def _update_batch(
     """Posterior of each item of ``belief`` (B, 8, R, C) under ``likelihood`` (1 or B, R, C).
 
     Writes ``out`` (which may be ``belief``) and the (B,) flags ``recovered``; ``free``
-    (R * C,) bool marks the cells the floor applies to. An item the likelihood rules out falls
-    back to ``belief`` (normalized) when ``to_prediction`` and it holds mass, else to ``uniform``. Returns -1 when a likelihood entry is
-    negative or NaN (nothing is written), else the number of recovered items.
+    (R * C,) in the belief's type, 1 on the cells the floor applies to. An item the likelihood
+    rules out falls back to ``belief`` (normalized) when ``to_prediction`` and it holds mass,
+    else to ``uniform``. Returns -1 when a likelihood entry is negative or NaN (nothing is
+    written), else the number of recovered items.
     """
     n_cells = likelihood.shape[1] * likelihood.shape[2]
     flat = likelihood.ravel()
-    n_bad = 0.0
     for k in range(flat.size):
-        n_bad += 0.0 if flat[np.uint64(k)] >= 0.0 else 1.0
-    if n_bad > 0.0:
-        return -1
+        if not flat[k] >= 0.0:
+            return -1
+    no_marginal = np.empty(0)
     n_recovered = 0
     for b in range(belief.shape[0]):
         lik = likelihood[b if likelihood.shape[0] > 1 else 0].ravel()
@@ -447,53 +131,129 @@ def _update_batch(
         o = out[b].ravel()
         total = x.dtype.type(0.0)
         for d in range(N_DIRECTIONS):
+            plane = x[d * n_cells : (d + 1) * n_cells]
             for k in range(n_cells):
-                total += lik[np.uint64(k)] * x[np.uint64(d * n_cells + k)]
+                total += lik[k] * plane[k]
         recovered[b] = not (total > 0.0 and total < math.inf)
         if not recovered[b]:
             for d in range(N_DIRECTIONS):
+                src = x[d * n_cells : (d + 1) * n_cells]
+                dst = o[d * n_cells : (d + 1) * n_cells]
                 for k in range(n_cells):
-                    i = np.uint64(d * n_cells + k)
-                    o[i] = lik[np.uint64(k)] * x[i]
-            _normalize(o, total, floor, free)
+                    dst[k] = lik[k] * src[k]
+            normalize(o, o[:0], total, floor, free, no_marginal)
             continue
         n_recovered += 1
         total = x.dtype.type(0.0)
         for k in range(x.size):
-            total += x[np.uint64(k)]
+            total += x[k]
         if to_prediction and total > 0.0 and total < math.inf:
             o[:] = x
-            _normalize(o, total, floor, free)
+            normalize(o, o[:0], total, floor, free, no_marginal)
         else:
             o[:] = uniform.ravel()
     return n_recovered
 
 
-@jit(fastmath=_FAST)
+@jit(fastmath=FAST_MATH, error_model="numpy")
 def _marginal(belief: np.ndarray, out: np.ndarray, n_cells: int) -> None:
-    """Sum the flat (B * 8 * n_cells) ``belief`` over directions into the flat (B * n_cells) ``out``."""
+    """Sum the flat (B * 8 * n_cells) ``belief`` over directions, in direction order, into the
+    flat (B * n_cells) float64 ``out``."""
     for b in range(out.size // n_cells):
+        acc = out[b * n_cells : (b + 1) * n_cells]
         for k in range(n_cells):
-            acc = 0.0
-            for d in range(N_DIRECTIONS):
-                acc += belief[np.uint64((b * N_DIRECTIONS + d) * n_cells + k)]
-            out[np.uint64(b * n_cells + k)] = acc
+            acc[k] = 0.0
+        for d in range(N_DIRECTIONS):
+            start = (b * N_DIRECTIONS + d) * n_cells
+            plane = belief[start : start + n_cells]
+            for k in range(n_cells):
+                acc[k] += plane[k]
+
+
+def _padded(x: np.ndarray, dtype: np.dtype) -> np.ndarray:
+    """``x`` (..., R, C) in the padded layout of :func:`~tracking_env.filter_kernels.padded_layout`
+    (a zero row above and below, one zero entry at each end of a plane), flattened: (PL,) or
+    (8 * PL,) of ``dtype``."""
+    rows, cols = x.shape[-2:]
+    plane, lo, hi = padded_layout(rows, cols)
+    out = np.zeros((*x.shape[:-2], plane), dtype=dtype)
+    out[..., lo:hi] = x.reshape(*x.shape[:-2], rows * cols)
+    return out.ravel()
+
+
+def motion_coefficients(
+    free: np.ndarray, adm: np.ndarray, p_continue: float, turn_split: str, dtype: np.dtype
+) -> tuple[np.ndarray, ...]:
+    """The motion model's padded coefficients, the ``motion`` tuple of the kernels in
+    :mod:`tracking_env.filter_kernels`.
+
+    Args:
+        free: (R, C) bool free cells.
+        adm: (8, R, C) bool admissible moves: the moves between free cells of the grid.
+        p_continue: P_c in [0, 1].
+        turn_split: one of :data:`TURN_SPLITS`.
+        dtype: the belief's floating-point type.
+
+    Returns:
+        ``(gates, forward, base, spread, share, ahead, back, stay)``, in the padded layout:
+        ``gates`` (3 * PL,) 1.0 on the free cells a move may enter, for a move with no east
+        component, one east and one west (a flat index wraps from a row's end to the next row's
+        start: a move east cannot enter column 0, a move west not the last column); (PL,) the
+        forward extra and the two shares of the split over all 7 (``base`` toward a wall,
+        ``base + spread`` toward a free neighbour; see :func:`_split_coefficients`); (8 * PL,) the
+        never-reversing split's per-direction coefficients (empty for the split over all 7); and
+        (K,) int64 the sorted flat padded indices of the (d, cell) with no move.
+    """
+    (per_cell, per_direction), moving = _split_coefficients(adm, p_continue, turn_split)
+    rows, cols = free.shape
+    plane, lo, _ = padded_layout(rows, cols)
+    empty = np.zeros(0, dtype=dtype)
+    if turn_split == "all":
+        share = ahead = back = empty
+        forward = _padded(per_cell[2], dtype)
+        base = _padded(per_cell[1], dtype)
+        spread = _padded(per_cell[0] - per_cell[1], dtype)
+    else:
+        forward = base = spread = np.zeros(plane, dtype=dtype)
+        share, ahead, back = (_padded(c, dtype) for c in per_direction)
+    enter_east = free.copy()
+    enter_east[:, 0] = False
+    enter_west = free.copy()
+    enter_west[:, -1] = False
+    gates = _padded(np.stack([free, enter_east, enter_west]), dtype)
+    d, r, c = np.nonzero(~moving & free[None])
+    stay = d * plane + lo + r * cols + c
+    return (gates, forward, base, spread, share, ahead, back, stay.astype(np.int64))
 
 
 def _split_coefficients(
     adm: np.ndarray, p_continue: float, turn_split: str
 ) -> tuple[tuple[np.ndarray, np.ndarray], np.ndarray]:
-    """The motion model's coefficients for :func:`_substep` and which (d, cell) move at all.
+    """The motion model's coefficients and which (d, cell) move at all.
 
     Args:
         adm: (8, R, C) bool admissible moves.
         p_continue: P_c in [0, 1].
         turn_split: one of :data:`TURN_SPLITS`.
 
+    Split over all 7: from ``(d, s)`` the move ``d'`` has weight ``w(d, d') = q + g [d == d']``
+    (``q = (1 - P_c) / 7``, ``g = P_c - q``) over ``Z[d, s]``, the sum of the admissible weights:
+    ``Z = q (n(s) - 1) + P_c`` when ``d`` is admissible at ``s`` and ``q n(s)`` when not, with
+    ``n(s)`` the number of admissible moves. Summed over ``d``, the mass leaving ``s`` in an
+    admissible direction ``d'`` is ``shares[s] + (g / Z) src[d', s]`` with ``shares[s] = sum_d
+    src[d, s] q / Z[d, s]``: ``per_cell`` holds ``q / Z`` for admissible and for inadmissible
+    ``d`` and ``g / Z`` (0 where ``Z = 0``).
+
+    Split that never reverses: ``Z`` also depends on whether the reverse of ``d`` is admissible,
+    so the coefficients are per direction: ``per_direction`` holds the share of every admissible
+    move, the forward move's extra and the reverse move's extra (which cancels the share), and
+    the mass leaving ``s`` in direction ``d'`` is ``shares[s] + ahead[d', s] src[d', s] +
+    back[d'', s] src[d'', s]``, ``d''`` the reverse of ``d'``.
+
     Returns:
         ``((per_cell (3, R, C), per_direction (3 or 0, 8, R, C)), moving (8, R, C) bool)``:
-        the coefficients described in :func:`_substep` (``per_direction`` empty for "all"),
-        and False where a (d, cell) has no move (its mass stays).
+        ``per_direction`` is empty for "all"; ``moving`` is False where a (d, cell) has no move
+        (its mass stays).
     """
     rows, cols = adm.shape[1:]
     n_moves = adm.sum(axis=0).astype(np.float64)
@@ -627,9 +387,14 @@ class BeliefFilter:
                 f"{1.0 / (N_DIRECTIONS * free_mask.sum()):.3g}: a floor that high is no floor but a uniform belief"
             )
 
-        self._admissible = np.ascontiguousarray(adm)
+        moves_between_free = _moves_between(free_mask)
+        if not np.array_equal(adm, moves_between_free):
+            raise ValueError(
+                "admissible must hold exactly the moves between free cells of the grid (a move from a free "
+                "cell to a free neighbour), as City.moves_admissible() gives them"
+            )
         self._free = free_mask.copy()
-        self._free_flat = np.ascontiguousarray(free_mask.ravel())
+        self._free_weights = np.ascontiguousarray(free_mask.ravel(), dtype=self._dtype)
         self._p_continue = float(p_continue)
         self._moves_per_step = float(moves_per_step)
         self._substeps = math.floor(moves_per_step + 1e-12)
@@ -638,27 +403,22 @@ class BeliefFilter:
             self._fraction = 0.0
         self._floor = float(floor)
         self._turn_split = turn_split
-        coef, moving = _split_coefficients(adm, self._p_continue, turn_split)
-        self._coef = (coef[0].astype(self._dtype), coef[1].astype(self._dtype))
-        self._stay = np.flatnonzero(~moving & free_mask[None]).astype(np.int64)
+        plane, lo, _ = padded_layout(rows, cols)
+        #: The padded motion model and layout, as the kernels take them.
+        self._motion = (
+            *motion_coefficients(free_mask, adm, self._p_continue, turn_split, self._dtype),
+            np.uint64(plane),
+            np.uint64(lo),
+            rows * cols,
+            move_offsets(rows, cols),
+        )
+        # Scratch planes and shares per thread of the batched kernels, margins zero.
+        self._planes = np.zeros((n_threads(), 2, N_DIRECTIONS * plane), dtype=self._dtype)
+        self._shares = np.zeros((n_threads(), 2, plane), dtype=self._dtype)
 
         uniform = np.where(free_mask, 1.0 / (N_DIRECTIONS * free_mask.sum()), 0.0).astype(self._dtype)
         self._uniform = np.ascontiguousarray(np.broadcast_to(uniform, (N_DIRECTIONS, rows, cols)))
-        self._tmp = np.zeros((2, N_DIRECTIONS, rows, cols), dtype=self._dtype)
-        self._scaled = np.zeros((rows, cols), dtype=self._dtype)
         self._flag = np.zeros(1, dtype=bool)
-        #: The motion model's arguments of the prediction kernels, in their order.
-        self._motion = (
-            self._substeps,
-            self._fraction,
-            self._tmp,
-            self._scaled,
-            self._admissible,
-            self._coef,
-            self._stay,
-            self._floor,
-            self._free_flat,
-        )
         self._prior_share = float(prior_uniform_share)
         self._recovery = recovery
         self._prior_cell: tuple[int, int] | None = None
@@ -761,7 +521,8 @@ class BeliefFilter:
         if self._prior is None:
             point = self.point(*self._prior_cell)
             belief = (1.0 - self._prior_share) * point + self._prior_share * self._uniform
-            _normalize(belief.ravel(), float(belief.sum()), self._floor, self._free_flat)
+            flat = belief.ravel()
+            normalize(flat, flat[:0], float(belief.sum()), self._floor, self._free_weights, np.empty(0))
             belief.setflags(write=False)
             self._prior = belief
         return self._prior.copy()
@@ -798,7 +559,7 @@ class BeliefFilter:
         if steps == 0:
             out[...] = belief
             return out
-        n_bad = _predict_batch(b4, out.reshape(b4.shape), steps, *self._motion)
+        n_bad = _predict_worlds(b4.reshape(len(b4), -1), out.reshape(len(b4), -1), steps, *self._model())
         if n_bad:
             raise ValueError("cannot predict a belief with no positive finite mass on free cells")
         return out
@@ -821,7 +582,8 @@ class BeliefFilter:
         out = self._check_out(out, (n + 1, *belief.shape), belief)
         out5 = out.reshape((n + 1, *b4.shape))
         out5[0] = b4
-        n_bad = _predict_stack(out5, *self._motion)
+        flat = out5.reshape(n + 1, len(b4), -1)
+        n_bad = sum(_predict_worlds(flat[k], flat[k + 1], 1, *self._model()) for k in range(n))
         if n_bad:
             raise ValueError("cannot predict a belief with no positive finite mass on free cells")
         return out
@@ -861,7 +623,7 @@ class BeliefFilter:
             out.reshape(b4.shape),
             self._uniform,
             self._floor,
-            self._free_flat,
+            self._free_weights,
             self._recovery == "prediction",
             flags,
         )
@@ -907,7 +669,20 @@ class BeliefFilter:
             raise ValueError(f"likelihood has shape {lik.shape}, expected {self.shape[1:]}")
         out = np.empty(self.shape, dtype=self._dtype)
         marginal = np.empty(self.shape[1:])
-        status = _predict_update(belief, lik, out, marginal, *self._motion)
+        status = np.empty(1, dtype=np.int64)
+        _predict_update_worlds(
+            belief.reshape(1, -1),
+            lik.reshape(1, -1),
+            out.reshape(1, -1),
+            marginal.reshape(1, -1),
+            np.empty((1, 0)),
+            status,
+            *self._model(),
+            0,
+            0,
+            1,
+        )
+        status = int(status[0])
         if status == 3:
             raise ValueError("the likelihood has a negative or NaN entry: likelihoods must be >= 0")
         if status == 2:
@@ -917,6 +692,19 @@ class BeliefFilter:
         predicted = self.predict(belief)
         posterior, recovered = self.update(predicted, lik)
         return posterior, self.marginal(predicted), recovered
+
+    def _model(self) -> tuple:
+        """The motion model, floor and scratch, as the batched kernels take them (their shared
+        arguments)."""
+        return (
+            self._substeps,
+            self._fraction,
+            self._floor,
+            self._free_weights,
+            self._motion,
+            self._planes,
+            self._shares,
+        )
 
     def _as_batch(self, belief: np.ndarray) -> np.ndarray:
         """(B, 8, rows, cols) view of a belief of one or B items."""
@@ -957,55 +745,105 @@ def _cell_of(grid: Grid, north: float, east: float) -> tuple[int, int]:
     return row, col
 
 
+@jit
+def _predict_worlds(
+    belief: np.ndarray,
+    out: np.ndarray,
+    steps: int,
+    n_sub: int,
+    fraction: float,
+    floor: float,
+    free: np.ndarray,
+    motion: tuple,
+    planes: np.ndarray,
+    shares: np.ndarray,
+) -> int:
+    """``steps`` >= 1 env steps of each item of ``belief`` (B, 8 * R * C) into ``out``, each
+    normalized and floored, in the first thread's scratch; returns how many items held no
+    positive finite mass (their ``out`` is undefined)."""
+    none = np.empty(0, dtype=out.dtype)
+    no_marginal = np.empty(0)
+    scratch = np.empty(free.size)
+    n_bad = 0
+    for b in range(belief.shape[0]):
+        for step in range(steps):
+            src = belief[b] if step == 0 else out[b]
+            total, _ = predict_into(src, none, out[b], scratch, n_sub, fraction, motion, planes[0], shares[0])
+            if not (total > 0.0 and total < math.inf):
+                n_bad += 1
+                break
+            normalize(out[b], none, total, floor, free, no_marginal)
+    return n_bad
+
+
 @jit(nogil=True)
 def _predict_update_worlds(
     belief: np.ndarray,
     likelihood: np.ndarray,
     out: np.ndarray,
+    predicted: np.ndarray,
     marginal: np.ndarray,
     status: np.ndarray,
     n_sub: int,
     fraction: float,
-    admissible: np.ndarray,
-    coef: tuple[np.ndarray, np.ndarray],
-    stay: np.ndarray,
     floor: float,
     free: np.ndarray,
+    motion: tuple,
+    planes: np.ndarray,
+    shares: np.ndarray,
+    chunk: int,
     lo: int,
     hi: int,
 ) -> None:
-    """:func:`_predict_update` of the worlds ``lo .. hi - 1`` (see :mod:`tracking_env.parallel`).
+    """One env step of the filter for the worlds ``lo .. hi - 1`` in the ``chunk``-th scratch
+    (see :func:`~tracking_env.parallel.over_chunks`).
 
-    ``belief`` and ``out`` (B, 8, R, C), ``likelihood`` and ``marginal`` (B, R, C); ``status``
-    (B,) receives each world's return code. The chunk's worlds share one scratch, allocated
-    here, which stays in cache from one world to the next (every move overwrites all of it
-    before reading it).
+    ``belief`` and ``out`` (B, 8 * R * C), ``likelihood`` (B, R * C) in the belief's type,
+    ``predicted`` and ``marginal`` (B, R * C) float64 the prediction's and the posterior's
+    marginals (``marginal`` (B, 0) for none); ``status`` (B,) receives each world's code: 0 done,
+    1 the likelihood ruled every cell out (outputs undefined), 2 the belief held no positive
+    finite mass, 3 a negative or NaN likelihood entry (nothing written).
     """
-    work = np.empty((1, belief.shape[1], belief.shape[2], belief.shape[3]), dtype=belief.dtype)
-    scaled = np.empty((belief.shape[2], belief.shape[3]), dtype=belief.dtype)
     for b in range(lo, hi):
-        status[b] = _predict_update(
-            belief[b],
-            likelihood[b],
-            out[b],
-            marginal[b],
-            n_sub,
-            fraction,
-            work,
-            scaled,
-            admissible,
-            coef,
-            stay,
-            floor,
-            free,
+        lik = likelihood[b]
+        bad = False
+        for k in range(lik.size):
+            if not lik[k] >= 0.0:
+                bad = True
+        if bad:
+            status[b] = 3
+            continue
+        mass, total = predict_into(
+            belief[b], lik, out[b], predicted[b], n_sub, fraction, motion, planes[chunk], shares[chunk]
         )
+        prediction = predicted[b]
+        if not (mass > 0.0 and mass < math.inf):
+            status[b] = 2
+            continue
+        if not (total > 0.0 and total < math.inf):
+            status[b] = 1
+            continue
+        normalize(out[b], lik, total, floor, free, marginal[b])
+        scale = 1.0 / mass
+        for k in range(prediction.size):
+            prediction[k] *= scale
+        status[b] = 0
+
+
+def _moves_between(free: np.ndarray) -> np.ndarray:
+    """(8, R, C) bool: the compass move d from cell (r, c) joins two free cells of the grid."""
+    rows, cols = free.shape
+    padded = np.zeros((rows + 2, cols + 2), dtype=bool)
+    padded[1:-1, 1:-1] = free
+    dest = np.stack([padded[1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols] for dr, dc in DIRECTIONS])
+    return dest & free[None]
 
 
 def predict_update_batch(
     belief_filter: BeliefFilter, belief: np.ndarray, likelihood: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:meth:`BeliefFilter.predict_update` of B worlds in one kernel, in chunks of worlds on
-    threads (:func:`~tracking_env.parallel.over_worlds`).
+    threads (:func:`~tracking_env.parallel.over_worlds`), with the posterior's marginal.
 
     World b's result is that of ``predict_update(belief[b], likelihood[b])`` computed by the
     same per-world kernel, so it does not depend on B or on the number of threads.
@@ -1016,7 +854,8 @@ def predict_update_batch(
         likelihood: (B, rows, cols) floating point, >= 0 (converted to the filter's dtype).
 
     Returns:
-        (posterior (B, 8, rows, cols), predicted_marginal (B, rows, cols), recovered (B,) bool).
+        (posterior (B, 8, rows, cols), predicted_marginal (B, rows, cols) float64, marginal (B,
+        rows, cols) float64 the posterior's marginal, recovered (B,) bool).
 
     Raises:
         ValueError: bad shapes, a negative or NaN likelihood entry, or a belief with no positive
@@ -1033,27 +872,23 @@ def predict_update_batch(
         )
     lik = np.ascontiguousarray(likelihood, dtype=f.dtype)
     out = np.empty_like(b4)
+    predicted = np.empty((n, *grid_shape))
     marginal = np.empty((n, *grid_shape))
     status = np.empty(n, dtype=np.int64)
-    over_worlds(
+    over_chunks(
         _predict_update_worlds,
         n,
-        b4,
-        lik,
-        out,
-        marginal,
+        b4.reshape(n, -1),
+        lik.reshape(n, -1),
+        out.reshape(n, -1),
+        predicted.reshape(n, -1),
+        marginal.reshape(n, -1),
         status,
-        f._substeps,
-        f._fraction,
-        f._admissible,
-        f._coef,
-        f._stay,
-        f._floor,
-        f._free_flat,
+        *f._model(),
     )
     recovered = np.zeros(n, dtype=bool)
     if not np.count_nonzero(status):
-        return out, marginal, recovered
+        return out, predicted, marginal, recovered
     for b in np.flatnonzero(status).tolist():
         if status[b] == 3:
             raise ValueError(
@@ -1061,6 +896,6 @@ def predict_update_batch(
             )
         if status[b] == 2:
             raise ValueError(f"world {b}: cannot predict a belief with no positive finite mass on free cells")
-        posterior, marginal[b], recovered[b] = f.predict_update(b4[b], lik[b])
-        out[b] = posterior
-    return out, marginal, recovered
+        out[b], predicted[b], recovered[b] = f.predict_update(b4[b], lik[b])
+        marginal[b] = f.marginal(out[b])
+    return out, predicted, marginal, recovered

@@ -245,7 +245,7 @@ class UrbanTrackingEnv(ParallelEnv):
         }
         n_state = 2 + 6 * len(self.possible_agents) + grid.n_cells
         self.state_space = spaces.Box(-POSITION_CLIP, POSITION_CLIP, (n_state,), np.float32)
-        self._observe = ObservationBuilder(config, self.world.city, self.world.kinds)
+        self._observe = ObservationBuilder(config, self.world.city, self.world.kinds, self.world.window_sizes)
         self._max_steps = config.max_steps
         self._seed_root = np.random.SeedSequence()
         self._streams: Streams | None = None
@@ -394,7 +394,7 @@ class UrbanTrackingEnv(ParallelEnv):
         batch, events = self._batch, self._batch_events
         assert batch is not None and events is not None
         positions = np.ascontiguousarray(batch.vehicles[:, :, :2])
-        maps = self._observe.maps(batch.belief, events.pd_maps, positions)[0]
+        maps = self._observe.maps(events.marginal, events.pd_corners, events.pd_windows, positions)[0]
         vectors = self._observe.vectors(batch.vehicles, batch.step, events.detected)[0]
         masks = events.action_masks[0].astype(np.int8)
         live = self.agents

@@ -24,7 +24,7 @@ import numpy as np
 from tracking_env._jit import jit
 from tracking_env.city import City
 from tracking_env.config import Config
-from tracking_env.parallel import over_worlds
+from tracking_env.parallel import n_threads, over_chunks
 
 #: Names of the ``map`` observation channels, in order.
 MAP_CHANNELS: tuple[str, ...] = (
@@ -62,9 +62,11 @@ class ObservationBuilder:
         config: the world's config.
         city: the world's city (its grid and building heights).
         kinds: "uav" or "ugv" per agent, in agent order.
+        window_sizes: (N,) each agent's P_D window side (cells), in agent order
+            (:attr:`World.window_sizes <tracking_env.world.World.window_sizes>`).
     """
 
-    def __init__(self, config: Config, city: City, kinds: tuple[str, ...]) -> None:
+    def __init__(self, config: Config, city: City, kinds: tuple[str, ...], window_sizes: np.ndarray) -> None:
         rows, cols = city.grid.shape
         self.cell_m = float(city.grid.cell_size_m)
         self.rows, self.cols = rows, cols
@@ -72,6 +74,12 @@ class ObservationBuilder:
         self.heights = np.clip(city.heights_m / config.uav.altitude_m, 0.0, 1.0).astype(np.float32)
         #: (N,) bool: the agent is a UAV.
         self.is_uav = np.array([kind == "uav" for kind in kinds], dtype=np.bool_)
+        #: (N,) int64 each agent's P_D window side (cells).
+        self.window_sizes = np.asarray(window_sizes, dtype=np.int64)
+        # Per thread, the (3, rows * cols) float32 channels every agent of a world shares, and an
+        # all-ones (rows * cols,) float64 grid for the teammates' product of misses.
+        self._scratch = np.zeros((n_threads(), 3, rows * cols), dtype=np.float32)
+        self._misses = np.ones((n_threads(), rows * cols))
         self.half_extent = (rows * self.cell_m / 2.0, cols * self.cell_m / 2.0)
         self.max_roll_rad = math.radians(max(abs(a) for a in config.uav.roll_angles_deg)) or 1.0
         self.uav_speed = float(config.uav.speed_mps)
@@ -79,13 +87,20 @@ class ObservationBuilder:
         self.max_steps = int(config.max_steps)
 
     def maps(
-        self, belief: np.ndarray, pd_maps: np.ndarray, positions: np.ndarray, out: np.ndarray | None = None
+        self,
+        marginal: np.ndarray,
+        pd_corners: np.ndarray,
+        pd_windows: np.ndarray,
+        positions: np.ndarray,
+        out: np.ndarray | None = None,
     ) -> np.ndarray:
         """Every agent's ``map`` channels.
 
         Args:
-            belief: (B, 8, rows, cols) float64 or float32 posterior of each world.
-            pd_maps: (B, N, rows, cols) float64 each vehicle's P_D.
+            marginal: (B, rows, cols) float64 the posterior belief's marginal of each world.
+            pd_corners: (B, N, 2) int64 corners of each vehicle's P_D window.
+            pd_windows: (B, N, S, S) float64 each vehicle's P_D window (see
+                :meth:`SensorModel.pd_windows <tracking_env.sensors.SensorModel.pd_windows>`).
             positions: (B, N, 2) float64 (north, east) metres of each vehicle.
             out: optional (B, N, 8, rows, cols) float32 C-contiguous array to fill.
 
@@ -95,7 +110,21 @@ class ObservationBuilder:
         b, n = positions.shape[:2]
         if out is None:
             out = np.empty((b, n, len(MAP_CHANNELS), self.rows, self.cols), dtype=np.float32)
-        over_worlds(_fill_maps, b, out, belief, self.heights, pd_maps, positions, self.cell_m, self.is_uav)
+        over_chunks(
+            _fill_maps,
+            b,
+            out,
+            marginal,
+            self.heights,
+            pd_corners,
+            pd_windows,
+            self.window_sizes,
+            positions,
+            self.cell_m,
+            self.is_uav,
+            self._scratch,
+            self._misses,
+        )
         return out
 
     def vectors(
@@ -251,91 +280,132 @@ def _peak(values: np.ndarray) -> float:
     return peak.view(np.float64)[0]
 
 
-@jit
-def _fill_world_maps(
-    maps: np.ndarray,
-    belief: np.ndarray,
-    heights: np.ndarray,
-    pd_maps: np.ndarray,
-    positions: np.ndarray,
-    cell_m: float,
-    is_uav: np.ndarray,
-) -> None:
-    """Fill one world's (N, 8, rows, cols) ``maps`` (see :func:`_fill_maps`)."""
-    n, n_channels, rows, cols = maps.shape
-    n_cells = rows * cols
-    flat = maps.reshape(n, n_channels, n_cells)
-    pd = pd_maps.reshape(n, n_cells)
-    b = belief.reshape(belief.shape[0], n_cells)
-    h = heights.ravel()
-    # Each cell's eight directions summed in order in a register (spelled out, so that the loop
-    # over cells vectorizes), then the peak of the marginal.
-    marginal = np.empty(n_cells)
-    for k in range(n_cells):
-        marginal[k] = 0.0 + b[0, k] + b[1, k] + b[2, k] + b[3, k] + b[4, k] + b[5, k] + b[6, k] + b[7, k]
-    peak = _peak(marginal)
-    scale = 1.0 / peak if peak > 0.0 else 0.0
-    # Π_{j != i} (1 - P_D,j) as (products of the vehicles before i) x (those after i).
-    before = np.empty((n, n_cells))
-    for k in range(n_cells):
-        before[0, k] = 1.0
-    for i in range(1, n):
-        for k in range(n_cells):
-            before[i, k] = before[i - 1, k] * (1.0 - pd[i - 1, k])
-    after = np.ones(n_cells)
-    for i in range(n - 1, -1, -1):
-        # One loop per channel: each is a contiguous stream that vectorizes. A float32 belief
-        # sums to 1 within a few millionths, so a certain cell's marginal is capped at 1 (a
-        # float64 marginal never rounds to a float32 above 1, so its maps are unchanged).
-        for k in range(n_cells):
-            flat[i, 0, k] = min(marginal[k], 1.0)
-        for k in range(n_cells):
-            flat[i, 1, k] = marginal[k] * scale
-        for k in range(n_cells):
-            flat[i, 2, k] = h[k]
-        for channel in range(3, 6):
-            for k in range(n_cells):
-                flat[i, channel, k] = 0.0
-        for k in range(n_cells):
-            flat[i, 6, k] = pd[i, k]
-        for k in range(n_cells):
-            flat[i, 7, k] = 1.0 - before[i, k] * after[k]
-            after[k] *= 1.0 - pd[i, k]
-    for i in range(n):
-        r = math.floor(positions[i, 0] / cell_m + rows / 2.0)
-        c = math.floor(positions[i, 1] / cell_m + cols / 2.0)
-        if not (0 <= r < rows and 0 <= c < cols):
-            continue
-        maps[i, 3, r, c] = 1.0
-        channel = 4 if is_uav[i] else 5
-        for j in range(n):
-            if j != i:
-                maps[j, channel, r, c] = 1.0
-
-
 @jit(nogil=True)
 def _fill_maps(
     maps: np.ndarray,
-    belief: np.ndarray,
+    marginal: np.ndarray,
     heights: np.ndarray,
-    pd_maps: np.ndarray,
+    corners: np.ndarray,
+    windows: np.ndarray,
+    sizes: np.ndarray,
     positions: np.ndarray,
     cell_m: float,
     is_uav: np.ndarray,
+    scratch: np.ndarray,
+    misses: np.ndarray,
+    chunk: int,
     lo: int,
     hi: int,
 ) -> None:
     """Fill every agent's ``map`` channels (see :data:`MAP_CHANNELS`) of the worlds
-    ``lo .. hi - 1`` (see :mod:`tracking_env.parallel`).
+    ``lo .. hi - 1`` (see :func:`~tracking_env.parallel.over_chunks`).
+
+    Each agent's 8 channels are written in order, one contiguous stream: the belief's marginal
+    (capped at 1: a float32 belief sums to 1 within a few millionths, and a float64 marginal
+    never rounds to a float32 above 1) and the marginal over its peak, computed once per world
+    into the ``chunk``-th ``scratch`` (3, rows * cols) with the heights; the position channels
+    and the P_D channels zero but for the cells the vehicles and their windows cover (the
+    ``chunk``-th of ``misses`` (threads, rows * cols) float64, all ones, is the teammates'
+    product's scratch).
 
     Args:
         maps: (B, N, 8, rows, cols) float32 output.
-        belief: (B, 8, rows, cols) posterior belief.
+        marginal: (B, rows, cols) float64 posterior marginal.
         heights: (rows, cols) normalized building heights.
-        pd_maps: (B, N, rows, cols) each vehicle's P_D.
+        corners, windows, sizes: (B, N, 2), (B, N, S, S) and (N,) the P_D windows.
         positions: (B, N, 2) each vehicle's (north, east) metres.
         cell_m: cell side (m).
         is_uav: (N,) vehicle types.
     """
+    n, n_channels, rows, cols = maps.shape[1], maps.shape[2], maps.shape[3], maps.shape[4]
+    n_cells = rows * cols
+    shared = scratch[chunk]
+    h = heights.ravel()
+    for k in range(n_cells):
+        shared[2, k] = h[k]
+    cells = np.empty(n, dtype=np.int64)
     for b in range(lo, hi):
-        _fill_world_maps(maps[b], belief[b], heights, pd_maps[b], positions[b], cell_m, is_uav)
+        m = marginal[b].ravel()
+        peak = _peak(m)
+        scale = 1.0 / peak if peak > 0.0 else 0.0
+        for k in range(n_cells):
+            shared[0, k] = min(m[k], 1.0)
+        for k in range(n_cells):
+            shared[1, k] = m[k] * scale
+        for i in range(n):
+            r = math.floor(positions[b, i, 0] / cell_m + rows / 2.0)
+            c = math.floor(positions[b, i, 1] / cell_m + cols / 2.0)
+            cells[i] = r * cols + c if (0 <= r < rows and 0 <= c < cols) else -1
+        for i in range(n):
+            out = maps[b, i].reshape(n_channels, n_cells)
+            for channel in range(3):
+                src = shared[channel]
+                dst = out[channel]
+                for k in range(n_cells):
+                    dst[k] = src[k]
+            for channel in range(3, n_channels):
+                dst = out[channel]
+                for k in range(n_cells):
+                    dst[k] = 0.0
+            for j in range(n):
+                if cells[j] < 0:
+                    continue
+                if j == i:
+                    out[3, cells[j]] = 1.0
+                else:
+                    out[4 if is_uav[j] else 5, cells[j]] = 1.0
+            _window_into(out[6], rows, cols, corners[b, i], windows[b, i], sizes[i])
+            _team_pd_into(out[7], rows, cols, corners[b], windows[b], sizes, i, misses[chunk])
+
+
+@jit
+def _window_into(
+    plane: np.ndarray, rows: int, cols: int, corner: np.ndarray, window: np.ndarray, size: int
+) -> None:
+    """Write the (S, S) ``window`` at ``corner`` (r0, c0) (its first ``size`` rows and columns)
+    into the flat (rows * cols,) ``plane``, clipped to the grid."""
+    r0, c0 = corner[0], corner[1]
+    for wi in range(max(0, -r0), min(size, rows - r0)):
+        base = (r0 + wi) * cols + c0
+        for wj in range(max(0, -c0), min(size, cols - c0)):
+            plane[base + wj] = window[wi, wj]
+
+
+@jit
+def _team_pd_into(
+    plane: np.ndarray,
+    rows: int,
+    cols: int,
+    corners: np.ndarray,
+    windows: np.ndarray,
+    sizes: np.ndarray,
+    own: int,
+    misses: np.ndarray,
+) -> None:
+    """Write the teammates' joint P_D ``1 - Π_{j != own} (1 - P_D,j)`` into the flat zero (rows *
+    cols,) float32 ``plane`` (one teammate: its window as it is). ``misses`` (rows * cols,) float64
+    all ones holds the product over the windows' bounding box and is left all ones."""
+    n = corners.shape[0]
+    if n == 2:
+        other = 1 - own
+        _window_into(plane, rows, cols, corners[other], windows[other], sizes[other])
+        return
+    top, bottom, left, right = rows, 0, cols, 0
+    for j in range(n):
+        if j == own:
+            continue
+        r0, c0 = corners[j, 0], corners[j, 1]
+        r_lo, r_hi = max(0, -r0), min(sizes[j], rows - r0)
+        c_lo, c_hi = max(0, -c0), min(sizes[j], cols - c0)
+        for wi in range(r_lo, r_hi):
+            base = (r0 + wi) * cols + c0
+            for wj in range(c_lo, c_hi):
+                misses[base + wj] *= 1.0 - windows[j, wi, wj]
+        if r_lo < r_hi and c_lo < c_hi:
+            top, bottom = min(top, r0 + r_lo), max(bottom, r0 + r_hi)
+            left, right = min(left, c0 + c_lo), max(right, c0 + c_hi)
+    for r in range(top, bottom):
+        for c in range(left, right):
+            k = r * cols + c
+            plane[k] = 1.0 - misses[k]
+            misses[k] = 1.0

@@ -45,15 +45,30 @@ _THREADS = max(1, int(numba.config.NUMBA_NUM_THREADS))
 def over_worlds(kernel: Callable[..., Any], size: int, *args: Any) -> None:
     """Run ``kernel(*args, lo, hi)`` over the worlds ``0 .. size - 1`` in contiguous chunks,
     one per thread (see the module docstring)."""
+    _run(kernel, size, args, with_chunk=False)
+
+
+def over_chunks(kernel: Callable[..., Any], size: int, *args: Any) -> None:
+    """:func:`over_worlds` for a kernel that also takes the chunk's index (``0 .. n_threads() -
+    1``, one thread per chunk at a time): ``kernel(*args, chunk, lo, hi)``, so that it can work
+    in scratch of its own (the ``chunk``-th of :func:`n_threads` buffers)."""
+    _run(kernel, size, args, with_chunk=True)
+
+
+def _run(kernel: Callable[..., Any], size: int, args: tuple[Any, ...], with_chunk: bool) -> None:
+    """Run ``kernel`` over contiguous chunks of ``0 .. size - 1``, the first on this thread."""
     threads = min(_THREADS, size // MIN_WORLDS_PER_THREAD)
     if threads <= 1:
-        kernel(*args, 0, size)
+        kernel(*args, *((0,) if with_chunk else ()), 0, size)
         return
     global _pool
     if _pool is None:
         _pool = ThreadPoolExecutor(max_workers=_THREADS - 1, thread_name_prefix="tracking-worlds")
     bounds = [size * k // threads for k in range(threads + 1)]
-    futures = [_pool.submit(kernel, *args, bounds[k], bounds[k + 1]) for k in range(1, threads)]
-    kernel(*args, bounds[0], bounds[1])
+    futures = [
+        _pool.submit(kernel, *args, *((k,) if with_chunk else ()), bounds[k], bounds[k + 1])
+        for k in range(1, threads)
+    ]
+    kernel(*args, *((0,) if with_chunk else ()), bounds[0], bounds[1])
     for future in futures:
         future.result()

@@ -138,7 +138,9 @@ class VectorTrackingEnv:
         if isinstance(self.observation_space, spaces.Dict):
             self.observation_space["action_mask"] = spaces.Box(0, 1, (num_envs, n, width), np.int8)
         self.action_space = spaces.MultiDiscrete(np.tile(self._n_actions, (num_envs, 1)))
-        self._observe = ObservationBuilder(self.config, self.world.city, self.world.kinds)
+        self._observe = ObservationBuilder(
+            self.config, self.world.city, self.world.kinds, self.world.window_sizes
+        )
         self._max_steps = self.config.max_steps
         self._roots = [np.random.SeedSequence() for _ in range(num_envs)]
         self._streams: list[Streams] = []
@@ -330,7 +332,13 @@ class VectorTrackingEnv:
         batch, events = self._batch, self._events
         assert batch is not None and events is not None
         positions = np.ascontiguousarray(batch.vehicles[:, :, :2])
-        maps = self._observe.maps(batch.belief, events.pd_maps, positions, None if self.copy else self._maps)
+        maps = self._observe.maps(
+            events.marginal,
+            events.pd_corners,
+            events.pd_windows,
+            positions,
+            None if self.copy else self._maps,
+        )
         vectors = self._observe.vectors(
             batch.vehicles, batch.step, events.detected, None if self.copy else self._vectors
         )

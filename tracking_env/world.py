@@ -49,7 +49,8 @@ from tracking_env._jit import jit
 from tracking_env.belief import BeliefFilter, predict_update_batch
 from tracking_env.city import City, build_city
 from tracking_env.config import Config
-from tracking_env.parallel import over_worlds
+from tracking_env.grid import multiply_window
+from tracking_env.parallel import n_threads, over_chunks, over_worlds
 from tracking_env.roads import street_layout_city
 from tracking_env.sensors import KINDS, SensorModel
 from tracking_env.target import TargetMotion, TargetState, make_target
@@ -133,7 +134,10 @@ class StepEvents:
     """What happened in one step (or at reset), per vehicle in agent order.
 
     Attributes:
-        pd_maps: (N, rows, cols) each vehicle's P_D of a target in each cell, at its new pose.
+        pd_corners: (N, 2) int64 corner (row, col) of each vehicle's P_D window, at its new pose.
+        pd_windows: (N, S, S) float64 each vehicle's P_D of a target in the window's cells (S the
+            largest window side; a smaller window is padded with zeros): see :attr:`pd_maps`.
+        marginal: (rows, cols) float64 the posterior belief's marginal over cells.
         p_detect: (N,) P_D of each vehicle at the true target cell.
         detected: (N,) drawn detection events.
         reports: per vehicle, the reported target cell (row, col) or None.
@@ -147,7 +151,9 @@ class StepEvents:
             padded with False).
     """
 
-    pd_maps: np.ndarray
+    pd_corners: np.ndarray
+    pd_windows: np.ndarray
+    marginal: np.ndarray
     p_detect: np.ndarray
     detected: np.ndarray
     reports: tuple[tuple[int, int] | None, ...]
@@ -157,6 +163,12 @@ class StepEvents:
     blocked: np.ndarray
     recovered: bool
     action_masks: np.ndarray | None = None
+
+    @property
+    def pd_maps(self) -> np.ndarray:
+        """(N, rows, cols) float64 each vehicle's P_D of a target in each cell (its window placed
+        on the grid, 0 elsewhere); a new array each call."""
+        return place_windows(self.pd_corners[None], self.pd_windows[None], self.marginal.shape)[0]
 
 
 @dataclass(frozen=True, eq=False)
@@ -196,7 +208,9 @@ class BatchEvents:
     """What happened in one step (or at reset) of B worlds; :class:`StepEvents` per world.
 
     Attributes:
-        pd_maps: (B, N, rows, cols) float64.
+        pd_corners: (B, N, 2) int64.
+        pd_windows: (B, N, S, S) float64.
+        marginal: (B, rows, cols) float64.
         p_detect: (B, N) float64.
         detected: (B, N) bool.
         reports: (B,) tuples of N reported cells (row, col) or None.
@@ -208,7 +222,9 @@ class BatchEvents:
         action_masks: (B, N, A) bool legal actions at the new poses.
     """
 
-    pd_maps: np.ndarray
+    pd_corners: np.ndarray
+    pd_windows: np.ndarray
+    marginal: np.ndarray
     p_detect: np.ndarray
     detected: np.ndarray
     reports: tuple[tuple[tuple[int, int] | None, ...], ...]
@@ -218,6 +234,11 @@ class BatchEvents:
     blocked: np.ndarray
     recovered: np.ndarray
     action_masks: np.ndarray
+
+    @property
+    def pd_maps(self) -> np.ndarray:
+        """(B, N, rows, cols) float64 every vehicle's P_D map (see :attr:`StepEvents.pd_maps`)."""
+        return place_windows(self.pd_corners, self.pd_windows, self.marginal.shape[1:])
 
     def take(self, indices: np.ndarray) -> BatchEvents:
         """The events of the worlds ``indices`` (K,), as new events of K worlds (copies)."""
@@ -287,20 +308,22 @@ class World:
     #: Each vehicle's dynamics, in agent order.
     vehicle_dynamics: tuple[Dynamics, ...] = field(init=False, repr=False)
     _kind_codes: np.ndarray = field(init=False, repr=False)
-    _window_sizes: np.ndarray = field(init=False, repr=False)
+    #: (N,) int64 each vehicle's P_D window side (cells), in agent order.
+    window_sizes: np.ndarray = field(init=False, repr=False)
     _widths: tuple[int, ...] = field(init=False, repr=False)
     _n_actions: np.ndarray = field(init=False, repr=False)
     _max_actions: int = field(init=False, repr=False)
     _groups: tuple[tuple[str, int, int], ...] = field(init=False, repr=False)
     _tiled_kinds: dict[int, np.ndarray] = field(init=False, repr=False)
     _team: TeamKernel | None = field(init=False, repr=False)
+    _miss_scratch: np.ndarray = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         # Per vehicle, in agent order: its dynamics, camera kind code and P_D window side.
         object.__setattr__(self, "vehicle_dynamics", tuple(self.dynamics[kind] for kind in self.kinds))
         object.__setattr__(self, "_kind_codes", np.array([KINDS.index(kind) for kind in self.kinds]))
         sizes = [self.sensors.window_size(kind) for kind in self.kinds]
-        object.__setattr__(self, "_window_sizes", np.array(sizes, dtype=np.int64))
+        object.__setattr__(self, "window_sizes", np.array(sizes, dtype=np.int64))
         dynamics = self.vehicle_dynamics
         object.__setattr__(self, "_widths", tuple(len(d.STATE_FIELDS) for d in dynamics))
         object.__setattr__(self, "_n_actions", np.array([d.n_actions for d in dynamics], dtype=np.int64))
@@ -323,6 +346,8 @@ class World:
             is_uav = np.array([kind == "uav" for kind in self.kinds])
             team = TeamKernel(uav, self.dynamics.get("ugv"), is_uav, self.config.dt_s)  # type: ignore[arg-type]
         object.__setattr__(self, "_team", team)
+        # Per thread, an all-ones grid the detection terms multiply windows into (and restore).
+        object.__setattr__(self, "_miss_scratch", np.ones((n_threads(), *self.city.grid.shape)))
 
     @classmethod
     def from_config(cls, config: Config) -> World:
@@ -571,7 +596,9 @@ class World:
         step_events = _build(
             StepEvents,
             {
-                "pd_maps": events.pd_maps[b],
+                "pd_corners": events.pd_corners[b],
+                "pd_windows": events.pd_windows[b],
+                "marginal": events.marginal[b],
                 "p_detect": events.p_detect[b],
                 "detected": events.detected[b],
                 "reports": events.reports[b],
@@ -640,14 +667,15 @@ class World:
         C-contiguous and ``masks`` (B, N, A) are the vehicles' positions and legal actions when
         the caller has them already.
 
-        The detections depend only on the poses and the target, so they are drawn first (in
-        vehicle order, from each world's own sensing stream); the prediction, the update and the
-        predicted marginal then come from one kernel over the worlds
-        (:func:`~tracking_env.belief.predict_update_batch`).
+        In order: the cameras' P_D windows and each one's P_D at the target's cell
+        (:func:`_detect_at_target`); the detections, drawn in vehicle order from each world's
+        own sensing stream (they depend on the poses and the target only); the likelihood of
+        the measurements (:func:`_miss_likelihood`, then the hits'); the filter's prediction and
+        update (:func:`~tracking_env.belief.predict_update_batch`); each vehicle's and the
+        team's probability of detection under the prediction (:func:`_expected_detection`).
         """
         size, n = batch.vehicles.shape[:2]
-        grid = self.city.grid
-        cell = grid.cell_size_m
+        cell = self.city.grid.cell_size_m
         if positions is None:
             positions = np.ascontiguousarray(batch.vehicles[:, :, :2])
         kinds = self._tiled_kinds.get(size)
@@ -658,52 +686,54 @@ class World:
         windows = windows.reshape(size, n, *windows.shape[1:])
         target_rows = np.empty(size, dtype=np.int64)
         target_cols = np.empty(size, dtype=np.int64)
-        pd_maps = np.empty((size, n, *grid.shape))
-        miss = np.empty((size, *grid.shape))
         p_detect = np.empty((size, n))
-        over_worlds(
-            _detection_maps_batch,
-            size,
+        _detect_at_target(
             corners,
-            self._window_sizes,
+            self.window_sizes,
             windows,
             batch.target_position,
             cell,
+            *self.city.grid.shape,
             target_rows,
             target_cols,
-            pd_maps,
-            miss,
             p_detect,
         )
-        reports, likelihood, detected = self._draw(
-            streams, p_detect, target_rows, target_cols, pd_maps, corners, windows, miss
-        )
+        reports, detected = self._draw(streams, p_detect, target_rows, target_cols)
         first = batch.first_detection_step
         if np.count_nonzero(detected):
             first = np.where((first < 0) & detected.any(axis=1), batch.step, first)
+        likelihood = np.empty((size, *self.city.grid.shape), dtype=self.belief.dtype)
+        over_worlds(_miss_likelihood, size, corners, self.window_sizes, windows, likelihood)
+        for b in np.flatnonzero(detected.any(axis=1)).tolist():
+            likelihood[b] = self._hit_likelihood(corners[b], windows[b], reports[b])
         if predict:
-            posterior, marginal, recovered = predict_update_batch(self.belief, batch.belief, likelihood)
+            posterior, predicted, marginal, recovered = predict_update_batch(
+                self.belief, batch.belief, likelihood
+            )
         else:
-            marginal = self.belief.marginal(batch.belief)
+            predicted = self.belief.marginal(batch.belief)
             posterior, flags = self.belief.update(batch.belief, likelihood)
+            marginal = self.belief.marginal(posterior)
             recovered = np.asarray(flags, dtype=bool)
         expected_pd = np.empty((size, n))
         joint_pd = np.empty(size)
-        over_worlds(
-            _expected_detection_batch,
+        over_chunks(
+            _expected_detection,
             size,
             corners,
-            self._window_sizes,
+            self.window_sizes,
             windows,
-            marginal,
-            miss,
+            predicted,
             expected_pd,
             joint_pd,
+            self._miss_scratch,
         )
         events = _build(
             BatchEvents,
             {
-                "pd_maps": pd_maps,
+                "pd_corners": corners,
+                "pd_windows": windows,
+                "marginal": marginal,
                 "p_detect": p_detect,
                 "detected": detected,
                 "reports": reports,
@@ -734,17 +764,11 @@ class World:
         p_detect: np.ndarray,
         target_rows: np.ndarray,
         target_cols: np.ndarray,
-        pd_maps: np.ndarray,
-        corners: np.ndarray,
-        windows: np.ndarray,
-        miss: np.ndarray,
-    ) -> tuple[tuple[tuple[tuple[int, int] | None, ...], ...], np.ndarray, np.ndarray]:
-        """The drawn reports of every world (a draw only for a P_D > 0), the (B, rows, cols)
-        likelihood of the measurements (``miss`` where nothing was detected) and the (B, N) bool
+    ) -> tuple[tuple[tuple[tuple[int, int] | None, ...], ...], np.ndarray]:
+        """The drawn reports of every world (a draw only for a P_D > 0) and the (B, N) bool
         detections."""
         nothing = (None,) * len(self.agents)
         reports = []
-        hits = []
         detected = np.zeros(p_detect.shape, dtype=bool)
         rows, cols = target_rows.tolist(), target_cols.tolist()
         draw = self.sensors.draw_detection
@@ -759,30 +783,21 @@ class World:
             )
             reports.append(world_reports)
             if any(report is not None for report in world_reports):
-                hits.append(b)
                 detected[b] = [report is not None for report in world_reports]
-        if not hits:
-            return tuple(reports), miss, detected
-        likelihood = miss.copy()
-        for b in hits:
-            likelihood[b] = self._hit_likelihood(pd_maps[b], corners[b], windows[b], reports[b])
-        return tuple(reports), likelihood, detected
+        return tuple(reports), detected
 
     def _hit_likelihood(
-        self,
-        pd_maps: np.ndarray,
-        corners: np.ndarray,
-        windows: np.ndarray,
-        reports: Sequence[tuple[int, int] | None],
+        self, corners: np.ndarray, windows: np.ndarray, reports: Sequence[tuple[int, int] | None]
     ) -> np.ndarray:
-        """Π_i of each vehicle's likelihood: 1 - P_D for a miss, P_D · P(ẑ | x) for a hit."""
+        """(rows, cols) Π_i of each vehicle's likelihood: 1 - P_D for a miss, P_D · P(ẑ | x) for
+        a hit, from the vehicles' (N, 2) window ``corners`` and (N, S, S) ``windows``."""
         likelihood = np.ones(self.city.grid.shape)
-        for i, (kind, pd_map, report) in enumerate(zip(self.kinds, pd_maps, reports, strict=True)):
+        for i, (kind, report) in enumerate(zip(self.kinds, reports, strict=True)):
+            size = self.window_sizes[i]
+            window = (int(corners[i, 0]), int(corners[i, 1]), windows[i, :size, :size])
             if report is None:
-                likelihood *= 1.0 - pd_map
+                multiply_window(likelihood, *self.sensors.miss_likelihood(window))
             else:
-                size = self._window_sizes[i]
-                window = (int(corners[i, 0]), int(corners[i, 1]), windows[i, :size, :size])
                 likelihood *= self.sensors.hit_likelihood(kind, window, report)
         return likelihood
 
@@ -801,76 +816,6 @@ def _belief_city(config: Config, city: City) -> City:
     route = [*config.target.waypoints, config.target.waypoints[0]]
     on_streets = all(streets.segment_free(a, b) for a, b in itertools.pairwise(route))
     return streets if on_streets else city
-
-
-@jit
-def _detection_maps(
-    corners: np.ndarray,
-    sizes: np.ndarray,
-    windows: np.ndarray,
-    target_row: int,
-    target_col: int,
-    pd_maps: np.ndarray,
-    miss: np.ndarray,
-    p_detect: np.ndarray,
-) -> None:
-    """Place the vehicles' P_D windows on the grid.
-
-    Args:
-        corners, sizes, windows: (N, 2) window corners (r0, c0), (N,) window sides and
-            (N, S, S) windows of :meth:`SensorModel.pd_windows <tracking_env.sensors.SensorModel.pd_windows>`.
-        target_row, target_col: the true target's cell.
-        pd_maps: (N, rows, cols) output, each vehicle's P_D over the grid.
-        miss: (rows, cols) output, ``Π_i (1 - P_D,i)``: the likelihood of no detection.
-        p_detect: (N,) output, each P_D at the target cell.
-    """
-    n, rows, cols = pd_maps.shape
-    flat_maps = pd_maps.ravel()
-    for k in range(flat_maps.size):
-        flat_maps[k] = 0.0
-    flat_miss = miss.ravel()
-    for k in range(flat_miss.size):
-        flat_miss[k] = 1.0
-    for i in range(n):
-        r0 = corners[i, 0]
-        c0 = corners[i, 1]
-        for wi in range(max(0, -r0), min(sizes[i], rows - r0)):
-            for wj in range(max(0, -c0), min(sizes[i], cols - c0)):
-                p = windows[i, wi, wj]
-                pd_maps[i, r0 + wi, c0 + wj] = p
-                miss[r0 + wi, c0 + wj] *= 1.0 - p
-        p_detect[i] = pd_maps[i, target_row, target_col]
-
-
-@jit
-def _expected_detection(
-    corners: np.ndarray,
-    sizes: np.ndarray,
-    windows: np.ndarray,
-    marginal: np.ndarray,
-    miss: np.ndarray,
-    expected: np.ndarray,
-) -> float:
-    """The detection probabilities under a belief marginal ``marginal`` (rows, cols).
-
-    Writes ``expected[i] = Σ_x P_D,i(x) b(x)`` (N,) (Eq. 5) and returns the team's joint
-    probability of detection ``Σ_x b(x) (1 - miss(x))`` (Eq. 11), ``miss`` from
-    :func:`_detection_maps`, clipped to [0, 1] against rounding.
-    """
-    rows, cols = marginal.shape
-    for i in range(expected.size):
-        r0 = corners[i, 0]
-        c0 = corners[i, 1]
-        total = 0.0
-        for wi in range(max(0, -r0), min(sizes[i], rows - r0)):
-            for wj in range(max(0, -c0), min(sizes[i], cols - c0)):
-                total += windows[i, wi, wj] * marginal[r0 + wi, c0 + wj]
-        expected[i] = total
-    joint = 0.0
-    for r in range(rows):
-        for c in range(cols):
-            joint += marginal[r, c] * (1.0 - miss[r, c])
-    return min(max(joint, 0.0), 1.0)
 
 
 def _target_positions(targets: Sequence[TargetState]) -> np.ndarray:
@@ -901,47 +846,133 @@ def _legal(dynamics: Dynamics, rows: np.ndarray, dt: float) -> np.ndarray:
     return np.asarray(dynamics.action_mask(rows, dt), dtype=bool).reshape(len(rows), dynamics.n_actions)
 
 
-@jit(nogil=True)
-def _detection_maps_batch(
+@jit
+def _detect_at_target(
     corners: np.ndarray,
     sizes: np.ndarray,
     windows: np.ndarray,
     target_position: np.ndarray,
     cell_m: float,
+    grid_rows: int,
+    grid_cols: int,
     target_rows: np.ndarray,
     target_cols: np.ndarray,
-    pd_maps: np.ndarray,
-    miss: np.ndarray,
     p_detect: np.ndarray,
-    lo: int,
-    hi: int,
 ) -> None:
-    """:func:`_detection_maps` of the worlds ``lo .. hi - 1``: corners (B, N, 2), windows
-    (B, N, S, S), target positions (B, 2) (north, east) m on a grid of ``cell_m`` m cells;
-    outputs the target cells target_rows and target_cols (B,) (as :meth:`World.target_cell`),
-    pd_maps (B, N, rows, cols), miss (B, rows, cols), p_detect (B, N)."""
-    rows, cols = pd_maps.shape[2], pd_maps.shape[3]
-    for b in range(lo, hi):
-        target_rows[b] = math.floor(target_position[b, 0] / cell_m + rows / 2.0)
-        target_cols[b] = math.floor(target_position[b, 1] / cell_m + cols / 2.0)
-        _detection_maps(
-            corners[b], sizes, windows[b], target_rows[b], target_cols[b], pd_maps[b], miss[b], p_detect[b]
-        )
+    """Each world's target cell and each vehicle's P_D there.
+
+    Args:
+        corners, sizes, windows: (B, N, 2) window corners (r0, c0), (N,) window sides and
+            (B, N, S, S) windows of :meth:`SensorModel.pd_windows <tracking_env.sensors.SensorModel.pd_windows>`.
+        target_position: (B, 2) (north, east) metres of each target.
+        cell_m, grid_rows, grid_cols: the grid's cell side (m) and shape.
+        target_rows, target_cols: (B,) outputs, each target's cell (as :meth:`World.target_cell`).
+        p_detect: (B, N) output, each vehicle's P_D at its world's target cell (0 outside its
+            window).
+    """
+    for b in range(corners.shape[0]):
+        row = math.floor(target_position[b, 0] / cell_m + grid_rows / 2.0)
+        col = math.floor(target_position[b, 1] / cell_m + grid_cols / 2.0)
+        target_rows[b] = row
+        target_cols[b] = col
+        for i in range(corners.shape[1]):
+            wi = row - corners[b, i, 0]
+            wj = col - corners[b, i, 1]
+            inside = 0 <= wi < sizes[i] and 0 <= wj < sizes[i]
+            p_detect[b, i] = windows[b, i, wi, wj] if inside else 0.0
 
 
 @jit(nogil=True)
-def _expected_detection_batch(
+def _miss_likelihood(
+    corners: np.ndarray, sizes: np.ndarray, windows: np.ndarray, likelihood: np.ndarray, lo: int, hi: int
+) -> None:
+    """The likelihood of no detection, ``Π_i (1 - P_D,i)``, of the worlds ``lo .. hi - 1`` into
+    ``likelihood`` (B, rows, cols) (in its type): 1 outside every window. ``corners``, ``sizes``,
+    ``windows`` as in :func:`_detect_at_target`."""
+    rows, cols = likelihood.shape[1], likelihood.shape[2]
+    one = likelihood.dtype.type(1.0)
+    for b in range(lo, hi):
+        flat = likelihood[b].ravel()
+        for k in range(flat.size):
+            flat[k] = one
+        lik = likelihood[b]
+        for i in range(corners.shape[1]):
+            r0 = corners[b, i, 0]
+            c0 = corners[b, i, 1]
+            for wi in range(max(0, -r0), min(sizes[i], rows - r0)):
+                row = lik[r0 + wi]
+                window = windows[b, i, wi]
+                for wj in range(max(0, -c0), min(sizes[i], cols - c0)):
+                    row[c0 + wj] *= one - likelihood.dtype.type(window[wj])
+
+
+@jit(nogil=True)
+def _expected_detection(
     corners: np.ndarray,
     sizes: np.ndarray,
     windows: np.ndarray,
     marginal: np.ndarray,
-    miss: np.ndarray,
     expected: np.ndarray,
     joint: np.ndarray,
+    scratch: np.ndarray,
+    chunk: int,
     lo: int,
     hi: int,
 ) -> None:
-    """:func:`_expected_detection` of the worlds ``lo .. hi - 1``: marginal and miss
-    (B, rows, cols), outputs expected (B, N) and joint (B,)."""
+    """Each vehicle's probability of detection under a belief marginal, ``Σ_x P_D,i(x) b(x)``
+    (Eq. 5), into ``expected`` (B, N), and the team's, ``Σ_x b(x) (1 - Π_i (1 - P_D,i(x)))``
+    (Eq. 11) clipped to [0, 1] against rounding, into ``joint`` (B,), for the worlds ``lo .. hi -
+    1``; ``marginal`` (B, rows, cols) float64; ``scratch`` (threads, rows, cols) float64 all ones,
+    of which the ``chunk``-th is used (and left all ones)."""
+    rows, cols = marginal.shape[1], marginal.shape[2]
+    miss = scratch[chunk]
     for b in range(lo, hi):
-        joint[b] = _expected_detection(corners[b], sizes, windows[b], marginal[b], miss[b], expected[b])
+        m = marginal[b]
+        top, bottom, left, right = rows, 0, cols, 0
+        for i in range(corners.shape[1]):
+            r0 = corners[b, i, 0]
+            c0 = corners[b, i, 1]
+            r_lo, r_hi = max(0, -r0), min(sizes[i], rows - r0)
+            c_lo, c_hi = max(0, -c0), min(sizes[i], cols - c0)
+            total = 0.0
+            for wi in range(r_lo, r_hi):
+                window = windows[b, i, wi]
+                row = m[r0 + wi]
+                gap = miss[r0 + wi]
+                for wj in range(c_lo, c_hi):
+                    total += window[wj] * row[c0 + wj]
+                    gap[c0 + wj] *= 1.0 - window[wj]
+            expected[b, i] = total
+            if r_lo < r_hi and c_lo < c_hi:
+                top, bottom = min(top, r0 + r_lo), max(bottom, r0 + r_hi)
+                left, right = min(left, c0 + c_lo), max(right, c0 + c_hi)
+        seen = 0.0
+        for r in range(top, bottom):
+            row = m[r]
+            gap = miss[r]
+            for c in range(left, right):
+                seen += row[c] * (1.0 - gap[c])
+                gap[c] = 1.0
+        joint[b] = min(max(seen, 0.0), 1.0)
+
+
+@jit
+def _place(corners: np.ndarray, sizes: np.ndarray, windows: np.ndarray, out: np.ndarray) -> None:
+    """Place each (B, N) window (see :func:`_detect_at_target`) on a zero (B, N, rows, cols) ``out``."""
+    rows, cols = out.shape[2], out.shape[3]
+    for b in range(corners.shape[0]):
+        for i in range(corners.shape[1]):
+            r0 = corners[b, i, 0]
+            c0 = corners[b, i, 1]
+            for wi in range(max(0, -r0), min(sizes[i], rows - r0)):
+                for wj in range(max(0, -c0), min(sizes[i], cols - c0)):
+                    out[b, i, r0 + wi, c0 + wj] = windows[b, i, wi, wj]
+
+
+def place_windows(corners: np.ndarray, windows: np.ndarray, grid_shape: tuple[int, ...]) -> np.ndarray:
+    """(B, N, rows, cols) float64 maps of the (B, N) P_D windows (corners (B, N, 2), windows (B,
+    N, S, S), zero-padded beyond each one's side): each window placed on the grid, 0 elsewhere."""
+    out = np.zeros((*windows.shape[:2], *grid_shape))
+    sizes = np.full(windows.shape[1], windows.shape[2], dtype=np.int64)
+    _place(corners, sizes, windows, out)
+    return out

@@ -73,7 +73,7 @@ def test_the_batched_kernel_gives_each_world_its_single_result() -> None:
     rng = np.random.default_rng(0)
     beliefs = np.stack([filt.predict(filt.point(20 + k, 24)) for k in range(3)])
     likelihood = rng.random((3, *filt.shape[1:]))  # float64: converted to the filter's type
-    posterior, marginal, recovered = predict_update_batch(filt, beliefs, likelihood)
+    posterior, marginal, _, recovered = predict_update_batch(filt, beliefs, likelihood)
     for b in range(3):
         one, one_marginal, _ = filt.predict_update(beliefs[b], likelihood[b])
         np.testing.assert_array_equal(posterior[b], one)

@@ -141,7 +141,7 @@ digest = lambda x: hashlib.sha256(np.ascontiguousarray(x).tobytes()).hexdigest()
 print(json.dumps({"predict": digest(filt.predict(b, 2)), "many": digest(filt.predict_many(b, 3)),
                   "update": digest(filt.update(b, likelihood)[0]),
                   "predict_update": digest(filt.predict_update(b, likelihood)[0]),
-                  "hits": sum(belief._predict_update.stats.cache_hits.values())}))
+                  "hits": sum(belief._predict_update_worlds.stats.cache_hits.values())}))
 """
 
 
