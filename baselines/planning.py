@@ -13,8 +13,11 @@ single-vehicle plan is the same search: the best path of one tree against weight
 
 P_D at a tree node is taken from the precomputed table of the sensor model (the sensor at
 its cell centre, the paper's "precomputed for each pair of x_i and x_T"); a node off the grid
-but within camera reach of it uses the exact map of its cell centre, computed once and kept. A whole tree level is scored with one
-batched gather and contraction.
+but within camera reach of it uses the exact map of its cell centre, computed once and kept.
+The search of a tree against weights, the discount of a fixed path and the joint returns of
+the centralized planner run in numba kernels (:mod:`baselines.tree_kernels`) over a tree's
+nodes laid flat (:class:`TreeNodes`); the belief is predicted once per decision and shared by
+every search of it.
 """
 
 from __future__ import annotations
@@ -22,9 +25,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
 
-from tracking_env.grid import multiply_window, window_dot
+from baselines.tree_kernels import discount_path, joint_values, node_cells, search_tree
 from tracking_env.world import TeamKnowledge, World
 
 #: How a planner picks among options of equal value (:class:`TieBreak`).
@@ -74,21 +76,46 @@ class TieBreak:
         return int(ties[self.rng.integers(len(ties))])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
+class TreeNodes:
+    """A tree's nodes laid flat, depth by depth, as the kernels read them (M = Σ_j A**j nodes).
+
+    Attributes:
+        level: (n+2,) int64: the nodes of depth j are ``level[j]:level[j+1]``, in index order.
+        states: (M, S) float64 vehicle states.
+        legal: (M,) bool: every move on the way to the node was legal.
+        cell: (M,) int64 the node's row in its kind's P_D windows (an extended cell of the grid
+            and a margin of the window radius, row-major: :mod:`baselines.tree_kernels`), -1
+            for a camera more than the radius off the grid (it sees none of it).
+        top: (M,) int64 grid row of the window's top-left target cell (may lie off the grid).
+        left: (M,) int64 grid column of the window's top-left target cell.
+    """
+
+    level: np.ndarray
+    states: np.ndarray
+    legal: np.ndarray
+    cell: np.ndarray
+    top: np.ndarray
+    left: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
 class Tree:
     """One vehicle's look-ahead tree.
 
     Attributes:
-        states: per depth j = 0..n, (A**j, S) vehicle states.
+        states: per depth j = 0..n, (A**j, S) vehicle states (views of ``nodes.states``).
         legal: per depth, (A**j,) bool: every move on the way there was legal (a road UGV's
             legal children are the centres of its neighbouring road cells, the paper's Fig. 5;
             a free UGV's moves into buildings are pruned; UAV moves are always legal).
         n_actions: A.
+        nodes: every node flat, with its P_D window (built by :meth:`ReturnModel.tree`).
     """
 
     states: tuple[np.ndarray, ...]
     legal: tuple[np.ndarray, ...]
     n_actions: int
+    nodes: TreeNodes
 
     @property
     def horizon(self) -> int:
@@ -113,6 +140,11 @@ class Tree:
         """Index at ``depth`` of the ancestor of ``leaf``."""
         return leaf // self.n_actions ** (self.horizon - depth)
 
+    def path(self, leaf: int) -> np.ndarray:
+        """(n+1,) int64 flat indices (into :attr:`nodes`) of the nodes from the root to ``leaf``."""
+        level = self.nodes.level
+        return np.array([level[d] + self.node(d, leaf) for d in range(self.horizon + 1)], dtype=np.int64)
+
 
 @dataclass(frozen=True, eq=False)
 class PathValue:
@@ -135,6 +167,9 @@ class PathValue:
 class ReturnModel:
     """Trees, predicted beliefs and detection values of one world, for planners.
 
+    Weights are (n+1, rows, cols) float64 arrays, plane j for depth j (the predicted belief
+    marginals of :meth:`predicted_beliefs`, or residual weights of them).
+
     Args:
         world: the env's world (map, sensor tables, motion models).
         horizon: look-ahead steps n (the paper: 3).
@@ -148,23 +183,34 @@ class ReturnModel:
         self.world = world
         self.horizon = horizon
         self.grid = world.city.grid
-        self.tables = {kind: world.sensors.pd_table(kind) for kind in sorted(set(world.kinds))}
-        self.radius = {kind: (table.shape[-1] - 1) // 2 for kind, table in self.tables.items()}
-        #: Zero padding of the weights: enough for a window centred up to its radius off the grid.
-        self.pad = 2 * max(self.radius.values())
-        self._ugv_trees: dict[tuple[int, int], Tree] = {}
-        self._extended: dict[str, np.ndarray] = {}
-        self._ready: dict[str, np.ndarray] = {}
+        self.shape = (horizon + 1, *self.grid.shape)
+        kinds = sorted(set(world.kinds))
+        tables = {kind: world.sensors.pd_table(kind) for kind in kinds}
+        self.radius = {kind: (table.shape[-1] - 1) // 2 for kind, table in tables.items()}
+        self.width = {kind: table.shape[-1] for kind, table in tables.items()}
         rows, cols = self.grid.shape
-        for kind, table in self.tables.items():
-            radius = self.radius[kind]
-            extended = np.zeros((rows + 2 * radius, cols + 2 * radius, *table.shape[1:]), dtype=table.dtype)
-            extended[radius : radius + rows, radius : radius + cols] = table.reshape(
-                rows, cols, *table.shape[1:]
+        # Every kind's windows on the grid and a margin of its radius, in one flat store.
+        extents = {kind: (rows + 2 * r, cols + 2 * r) for kind, r in self.radius.items()}
+        sizes = [extents[k][0] * extents[k][1] * self.width[k] ** 2 for k in kinds]
+        #: (Σ_k cells_k W_k**2,) float32 the P_D windows of every kind (:mod:`baselines.tree_kernels`).
+        self.store = np.zeros(sum(sizes), dtype=np.float32)
+        #: Where each kind's windows start in :attr:`store`.
+        self.base = dict(zip(kinds, np.cumsum([0, *sizes[:-1]]).tolist(), strict=True))
+        self._windows: dict[str, np.ndarray] = {}
+        self._ready: dict[str, np.ndarray] = {}
+        for kind, size in zip(kinds, sizes, strict=True):
+            radius, width = self.radius[kind], self.width[kind]
+            windows = self.store[self.base[kind] : self.base[kind] + size].reshape(
+                *extents[kind], width, width
             )
-            ready = np.zeros(extended.shape[:2], dtype=bool)
+            windows[radius : radius + rows, radius : radius + cols] = tables[kind].reshape(
+                rows, cols, width, width
+            )
+            ready = np.zeros(extents[kind], dtype=bool)
             ready[radius : radius + rows, radius : radius + cols] = True
-            self._extended[kind], self._ready[kind] = extended, ready
+            self._windows[kind], self._ready[kind] = windows, ready
+        self._ugv_trees: dict[tuple[int, int], Tree] = {}
+        self._layouts: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
     # ------------------------------------------------------------------ trees
     def tree(self, kind: str, state: np.ndarray) -> Tree:
@@ -187,21 +233,67 @@ class ReturnModel:
         return tree
 
     def _expand(self, kind: str, state: np.ndarray) -> Tree:
+        """The tree of a vehicle of ``kind`` from ``state``: each depth's children in one
+        ``advance_batch`` call of its dynamics (the arithmetic of the env's own moves)."""
         dynamics = self.world.dynamics[kind]
         n_actions = dynamics.n_actions
         dt = self.world.config.dt_s
-        states = [np.asarray(state, dtype=np.float64)[None]]
-        legal = [np.ones(1, dtype=bool)]
-        actions = np.arange(n_actions)
-        for _ in range(self.horizon):
-            parents = states[-1]
-            masks = dynamics.action_mask(parents)
-            children = dynamics.step(
-                np.repeat(parents, n_actions, axis=0), np.tile(actions, len(parents)), dt
+        level, parent, action = self._layout(n_actions)
+        state = np.asarray(state, dtype=np.float64)
+        states = np.empty((level[-1], len(state)))
+        legal = np.empty(level[-1], dtype=bool)
+        states[0], legal[0] = state, True
+        for depth in range(self.horizon):
+            children = slice(level[depth + 1], level[depth + 2])
+            masks = dynamics.legal_moves(states[level[depth] : level[depth + 1]], dt)
+            states[children], _ = dynamics.advance_batch(
+                states[parent[children]], action[children], dt, np.repeat(masks, n_actions, axis=0)
             )
-            states.append(children)
-            legal.append(np.repeat(legal[-1], n_actions) & masks.reshape(-1))
-        return Tree(tuple(states), tuple(legal), n_actions)
+            legal[children] = legal[parent[children]] & masks.reshape(-1)
+        nodes = self._nodes(kind, level, states, legal)
+        per_depth = range(self.horizon + 1)
+        return Tree(
+            tuple(states[level[d] : level[d + 1]] for d in per_depth),
+            tuple(legal[level[d] : level[d + 1]] for d in per_depth),
+            n_actions,
+            nodes,
+        )
+
+    def _layout(self, n_actions: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The flat layout of a tree of branching ``n_actions`` (built once): (n+2,) int64 depth
+        offsets, and per node (M,) int64 its parent's flat index and the action that reaches it
+        (the root's are 0)."""
+        if n_actions in self._layouts:
+            return self._layouts[n_actions]
+        counts = [n_actions**depth for depth in range(self.horizon + 1)]
+        level = np.cumsum([0, *counts]).astype(np.int64)
+        parent = np.zeros(level[-1], dtype=np.int64)
+        action = np.zeros(level[-1], dtype=np.int64)
+        for depth in range(self.horizon):
+            children = slice(level[depth + 1], level[depth + 2])
+            parent[children] = np.repeat(np.arange(level[depth], level[depth + 1]), n_actions)
+            action[children] = np.tile(np.arange(n_actions), counts[depth])
+        self._layouts[n_actions] = level, parent, action
+        return level, parent, action
+
+    def _nodes(self, kind: str, level: np.ndarray, states: np.ndarray, legal: np.ndarray) -> TreeNodes:
+        """The nodes of a tree with their P_D windows; windows off the grid not yet in the store
+        are computed (exactly, at the cell centre) and kept."""
+        cell = np.empty(len(states), dtype=np.int64)
+        top, left = np.empty_like(cell), np.empty_like(cell)
+        rows, cols = self.grid.shape
+        radius, ready = self.radius[kind], self._ready[kind]
+        args = (float(self.grid.cell_size_m), rows, cols, radius, ready, cell, top, left)
+        if node_cells(states[:, 0], states[:, 1], *args):
+            extended = np.unique(cell[cell >= 0])
+            for er, ec in zip(*np.divmod(extended[~ready.ravel()[extended]], ready.shape[1]), strict=True):
+                row, col = int(er) - radius, int(ec) - radius
+                north, east = self.grid.centre_of(row, col)
+                r0, c0, window = self.world.sensors.pd_window(kind, float(north), float(east))
+                assert (r0, c0) == (row - radius, col - radius)
+                self._windows[kind][er, ec] = window
+                ready[er, ec] = True
+        return TreeNodes(level, states, legal, cell, top, left)
 
     def predicted_beliefs(self, knowledge: TeamKnowledge) -> np.ndarray:
         """(n+1, rows, cols) float64 marginals of the belief predicted 0..n steps ahead (summed in
@@ -209,97 +301,85 @@ class ReturnModel:
         stack = self.world.belief.predict_many(knowledge.belief, self.horizon)
         return stack.sum(axis=1, dtype=np.float64)
 
-    # ------------------------------------------------------------------ detection values
-    def padded(self, weights: np.ndarray) -> np.ndarray:
-        """Weights (..., rows, cols) zero-padded by :attr:`pad` cells on each side, for scoring."""
-        width = [(0, 0)] * (weights.ndim - 2) + [(self.pad, self.pad)] * 2
-        return np.pad(weights, width)
+    def _kernel_args(self, kind: str, tree: Tree) -> tuple:
+        """The store, the kind's place in it and the tree's node windows, as the kernels take them."""
+        nodes = tree.nodes
+        return (self.store, self.base[kind], self.width[kind], nodes.cell, nodes.top, nodes.left)
 
-    def node_values(self, kind: str, states: np.ndarray, padded: np.ndarray) -> np.ndarray:
-        """(M,) Σ_x P_D(x_node, x) w(x) for (M, S) node states against padded weights
-        (see :meth:`padded`): one gather of every node's window and one contraction."""
-        rows, cols, seen = self._cells(kind, states)
-        values = np.zeros(len(states))
-        if seen.any():
-            radius = self.radius[kind]
-            size = 2 * radius + 1
-            r, c = rows[seen], cols[seen]
-            tables = self._tables(kind, r, c)
-            offset = self.pad - radius
-            windows = sliding_window_view(padded, (size, size))[r + offset, c + offset]
-            values[seen] = np.einsum("mij,mij->m", tables, windows, optimize=False)
-        return values
-
-    def node_window(self, kind: str, state: np.ndarray) -> tuple[int, int, np.ndarray]:
-        """(r0, c0, window) P_D of a sensor at one node, as :meth:`node_values` scores it."""
-        rows, cols, seen = self._cells(kind, np.asarray(state)[None])
-        radius = self.radius[kind]
-        r, c = int(rows[0]), int(cols[0])
-        if not seen[0]:
-            return r - radius, c - radius, np.zeros((2 * radius + 1, 2 * radius + 1))
-        return r - radius, c - radius, self._tables(kind, rows, cols)[0].astype(np.float64)
-
-    def _cells(self, kind: str, states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Cells (row, col) of (M, S) node states and whether each camera can see into the grid
-        (its cell is on the grid or at most the window radius off it)."""
-        cell = self.grid.cell_size_m
-        rows = np.floor(states[:, 0] / cell + self.grid.rows / 2.0).astype(np.int64)
-        cols = np.floor(states[:, 1] / cell + self.grid.cols / 2.0).astype(np.int64)
-        radius = self.radius[kind]
-        seen = (
-            (rows >= -radius)
-            & (rows < self.grid.rows + radius)
-            & (cols >= -radius)
-            & (cols < self.grid.cols + radius)
-        )
-        return rows, cols, seen
-
-    def _tables(self, kind: str, rows: np.ndarray, cols: np.ndarray) -> np.ndarray:
-        """(M, W, W) P_D windows of sensors at the centres of cells (rows, cols), which may lie up
-        to the window radius off the grid: the sensor model's table on the grid, and off it the
-        exact window of the cell centre, computed the first time it is needed."""
-        radius = self.radius[kind]
-        er, ec = rows + radius, cols + radius
-        ready = self._ready[kind]
-        missing = ~ready[er, ec]
-        if missing.any():
-            for r, c in set(zip(rows[missing].tolist(), cols[missing].tolist(), strict=True)):
-                north, east = self.grid.centre_of(r, c)
-                r0, c0, window = self.world.sensors.pd_window(kind, float(north), float(east))
-                assert (r0, c0) == (r - radius, c - radius)
-                self._extended[kind][r + radius, c + radius] = window
-                ready[r + radius, c + radius] = True
-        return self._extended[kind][er, ec]
+    def _checked(self, weights: np.ndarray, writable: bool = False) -> np.ndarray:
+        """``weights`` as a C-contiguous (n+1, rows, cols) float64 array (``writable``: the very
+        array, for an update in place)."""
+        if np.shape(weights) != self.shape:
+            raise ValueError(
+                f"weights of shape {np.shape(weights)}: expected (n+1, rows, cols) = {self.shape}"
+            )
+        if not writable:
+            return np.ascontiguousarray(weights, dtype=np.float64)
+        if (
+            not isinstance(weights, np.ndarray)
+            or weights.dtype != np.float64
+            or not weights.flags.c_contiguous
+            or not weights.flags.writeable
+        ):
+            raise ValueError("weights to discount in place must be a writable C-contiguous float64 array")
+        return weights
 
     # ------------------------------------------------------------------ search
     def best_path(
         self, kind: str, tree: Tree, weights: np.ndarray, tie_break: TieBreak | None = None
     ) -> PathValue:
-        """For (n+1, rows, cols) weights, the legal path maximizing Σ_j Σ_x P_D(x_j, x) w_j(x) over the tree (dynamic programming
-        over depths: the value of a leaf is the sum of its ancestors' node values); equal
-        paths are decided by ``tie_break`` (default: the first leaf)."""
-        padded = self.padded(weights)
-        total = np.zeros(1)
-        for depth, (states, legal) in enumerate(zip(tree.states, tree.legal, strict=True)):
-            values = self.node_values(kind, states, padded[depth])
-            if depth:
-                total = np.repeat(total, tree.n_actions)
-            total = np.where(legal, total + values, -np.inf)
-        leaf = int(np.argmax(total)) if tie_break is None else tie_break.pick(total)
-        first_values = total.reshape(tree.n_actions, -1).max(axis=1)
-        return PathValue(float(total[leaf]), tree.sequence(leaf), leaf, first_values)
+        """For (n+1, rows, cols) weights, the legal path maximizing Σ_j Σ_x P_D(x_j, x) w_j(x) over
+        the tree (dynamic programming over depths: the value of a leaf is the sum of its
+        ancestors' node values); equal paths are decided by ``tie_break`` (default: the first leaf)."""
+        totals = np.empty(len(tree.states[-1]))
+        first_values = np.empty(tree.n_actions)
+        nodes = tree.nodes
+        search_tree(
+            *self._kernel_args(kind, tree),
+            nodes.legal,
+            nodes.level,
+            tree.n_actions,
+            self._checked(weights),
+            totals,
+            first_values,
+        )
+        leaf = int(np.argmax(totals)) if tie_break is None else tie_break.pick(totals)
+        return PathValue(float(totals[leaf]), tree.sequence(leaf), leaf, first_values)
 
     def discount(self, kind: str, tree: Tree, leaf: int, weights: np.ndarray) -> float:
-        """Fix a vehicle's path: multiply ``weights`` (n+1, rows, cols) in place by 1 - P_D along it.
+        """Fix a vehicle's path: multiply ``weights`` (n+1, rows, cols) float64 in place by 1 - P_D
+        along it.
 
         Returns the path's value against the weights before the discount.
         """
-        value = 0.0
-        for depth in range(tree.horizon + 1):
-            r0, c0, window = self.node_window(kind, tree.states[depth][tree.node(depth, leaf)])
-            value += window_dot(weights[depth], r0, c0, window)
-            multiply_window(weights[depth], r0, c0, 1.0 - window)
-        return value
+        return discount_path(*self._kernel_args(kind, tree), tree.path(leaf), self._checked(weights, True))
+
+    def joint_values(
+        self, kinds: list[str], trees: list[Tree], leaves: list[np.ndarray], weights: np.ndarray
+    ) -> np.ndarray:
+        """J (Eq. 12) against ``weights`` of every combination of the vehicles' ``leaves`` (each a
+        non-empty int64 array of leaf indices), in ``itertools.product`` order: (Π_i L_i,) float64."""
+        if any(len(leaf) == 0 for leaf in leaves):
+            raise ValueError("every vehicle needs at least one leaf to combine")
+        counts = [len(tree.nodes.cell) for tree in trees]
+        values = np.empty(int(np.prod([len(leaf) for leaf in leaves], dtype=np.int64)))
+        joint_values(
+            self.store,
+            np.array([self.base[kind] for kind in kinds], dtype=np.int64),
+            np.array([self.width[kind] for kind in kinds], dtype=np.int64),
+            *(
+                np.concatenate([getattr(tree.nodes, name) for tree in trees])
+                for name in ("cell", "top", "left")
+            ),
+            np.cumsum([0, *counts]).astype(np.int64),
+            np.array([tree.nodes.level for tree in trees], dtype=np.int64),
+            np.array([tree.n_actions for tree in trees], dtype=np.int64),
+            np.concatenate(leaves).astype(np.int64),
+            np.cumsum([0, *(len(leaf) for leaf in leaves)]).astype(np.int64),
+            self._checked(weights),
+            values,
+        )
+        return values
 
     def joint_return(
         self,

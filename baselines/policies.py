@@ -20,7 +20,6 @@ sequences) -> float`` (Eq. 12 of any given plans from the current state).
 from __future__ import annotations
 
 import inspect
-import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -29,7 +28,6 @@ import numpy as np
 
 from baselines.planning import ReturnModel, TieBreak, Tree
 from tracking_env.env import UrbanTrackingEnv
-from tracking_env.grid import add_window, window_slices
 from tracking_env.world import TeamKnowledge
 
 Observations = Mapping[str, Any]
@@ -237,8 +235,10 @@ class AuctionPlanner(Planner):
 class CentralizedPlanner(Planner):
     """The exhaustive joint optimum of J over all vehicles' trees at once (for small teams).
 
-    It scores every combination of the vehicles' leaves: Π_i A_i^n joint paths. A team whose
-    joint tree has more than ``max_joint_paths`` (default 200,000) is refused at construction.
+    It scores every combination of the vehicles' legal leaves (at most Π_i A_i^n joint paths) in
+    one kernel, in ``itertools.product`` order of the vehicles' leaves (ties: see ``tie_break``). A
+    team whose joint tree has more than ``max_joint_paths`` (default 200,000) is refused at
+    construction.
     """
 
     name = "centralized"
@@ -269,82 +269,17 @@ class CentralizedPlanner(Planner):
         self, knowledge: TeamKnowledge, trees: dict[str, Tree], weights: np.ndarray
     ) -> dict[str, tuple[int, ...]]:
         agents = list(knowledge.agents)
-        n_depths = self.horizon + 1
-        # P_D of every node of every tree, restricted to the cells some window touches.
-        node_maps: list[list[np.ndarray]] = []
-        support = np.zeros(self.model.grid.shape, dtype=bool)
-        windows_per_agent = []
-        for agent in agents:
-            kind = self._kind(knowledge, agent)
-            per_depth = [
-                [self.model.node_window(kind, s) for s in trees[agent].states[d]] for d in range(n_depths)
-            ]
-            windows_per_agent.append(per_depth)
-            for depth_windows in per_depth:
-                for r0, c0, window in depth_windows:
-                    _mark(support, r0, c0, window)
-        cells = np.flatnonzero(support.ravel())
-        index = -np.ones(support.size, dtype=np.int64)
-        index[cells] = np.arange(len(cells))
-        for per_depth in windows_per_agent:
-            node_maps.append(
-                [_dense(per_depth[d], index, self.model.grid.shape, len(cells)) for d in range(n_depths)]
-            )
-        beliefs = weights.reshape(n_depths, -1)[:, cells]
-        leaves = [np.flatnonzero(trees[a].legal[-1]) for a in agents]
-        # The joint plans within the tolerance of the best so far, in enumeration order.
-        best_value = -np.inf
-        tied_values, tied_combos = [np.zeros(0)], [np.zeros((0, len(agents)), dtype=np.int64)]
-        self.evaluations = 0
-        tolerance = self.tie_break.tolerance
-        for chunk in _chunks(itertools.product(*leaves), 4096):
-            combos = np.array(chunk, dtype=np.int64)
-            values = np.zeros(len(combos))
-            for d in range(n_depths):
-                miss = np.ones((len(combos), len(cells)))
-                for i, agent in enumerate(agents):
-                    nodes = combos[:, i] // trees[agent].n_actions ** (self.horizon - d)
-                    miss *= 1.0 - node_maps[i][d][nodes]
-                values += (1.0 - miss) @ beliefs[d]
-            self.evaluations += len(combos)
-            best_value = max(best_value, float(values.max()))
-            near = values >= best_value - tolerance
-            tied_values.append(values[near])
-            tied_combos.append(combos[near])
-        all_values, all_combos = np.concatenate(tied_values), np.concatenate(tied_combos)
-        assert len(all_values) > 0
-        best_combo = all_combos[self.tie_break.pick(all_values)]
-        self.best_value = float(best_value)
+        leaves = [np.flatnonzero(trees[agent].legal[-1]) for agent in agents]
+        values = self.model.joint_values(
+            [self._kind(knowledge, agent) for agent in agents], [trees[a] for a in agents], leaves, weights
+        )
+        self.evaluations = len(values)
+        self.best_value = float(values.max())
+        choice = np.unravel_index(self.tie_break.pick(values), [len(leaf) for leaf in leaves])
         return {
-            agent: trees[agent].sequence(int(leaf)) for agent, leaf in zip(agents, best_combo, strict=True)
+            agent: trees[agent].sequence(int(leaf[k]))
+            for agent, leaf, k in zip(agents, leaves, choice, strict=True)
         }
-
-
-def _mark(support: np.ndarray, r0: int, c0: int, window: np.ndarray) -> None:
-    """Set ``support`` True where a window placed at (r0, c0) is positive."""
-    pair = window_slices(support.shape, r0, c0, window.shape)
-    if pair is not None:
-        support[pair[0]] |= window[pair[1]] > 0
-
-
-def _dense(
-    windows: list[tuple[int, int, np.ndarray]], index: np.ndarray, shape: tuple[int, int], n: int
-) -> np.ndarray:
-    """(len(windows), n) P_D of each window on the support cells (``index`` maps flat cells to columns)."""
-    out = np.zeros((len(windows), n))
-    full = np.zeros(shape)
-    for k, (r0, c0, window) in enumerate(windows):
-        full[:] = 0.0
-        add_window(full, r0, c0, window)
-        nz = np.flatnonzero(full.ravel())
-        out[k, index[nz]] = full.ravel()[nz]
-    return out
-
-
-def _chunks(iterable: Any, size: int) -> Any:
-    iterator = iter(iterable)
-    while chunk := list(itertools.islice(iterator, size)):
-        yield chunk
 
 
 POLICIES: dict[str, type[Policy]] = {

@@ -928,3 +928,331 @@ def test_the_centralized_optimum_breaks_ties_like_the_others(monkeypatch: pytest
         planner.reset(seed)
         seen.add(tuple(sorted(planner.plan({}).items())))
     assert seen == {tuple(sorted(plan.items())), tuple(sorted(mirror.items()))}
+
+
+# --------------------------------------------------------------------------- 9. real episodes
+
+#: Two scores of one option agree within this (units of J): far above the rounding of a sum of
+#: at most (n+1) W**2 products <= 1 in any order (about 1e-13), far below any real difference.
+VALUE_ATOL = 1e-12
+
+
+@dataclasses.dataclass
+class ReferenceTree:
+    """A vehicle's tree as the planners expanded it before their kernels (one batched
+    ``dynamics.step`` and ``action_mask`` per depth), with every node's full P_D map.
+
+    Attributes:
+        states, legal: per depth j, (A**j, S) and (A**j,).
+        maps: per depth, (A**j, rows, cols) float64 P_D of the node's camera (:meth:`Reference.pd_map`).
+        n_actions: A.
+    """
+
+    states: list[np.ndarray]
+    legal: list[np.ndarray]
+    maps: list[np.ndarray]
+    n_actions: int
+
+
+class ReferenceScorer:
+    """The planners' scores from the brute-force primitives of :class:`Reference`, vectorized over
+    a tree's nodes: full-grid P_D maps, the belief predicted j steps by ``predict(b, j)``."""
+
+    def __init__(self, world: World, horizon: int) -> None:
+        self.ref = Reference(world, horizon)
+        self.world = world
+        self.horizon = horizon
+
+    def tree(self, kind: str, state: np.ndarray) -> ReferenceTree:
+        dynamics = self.world.dynamics[kind]
+        n_actions = dynamics.n_actions
+        states, legal = [np.asarray(state, dtype=np.float64)[None]], [np.ones(1, dtype=bool)]
+        for _ in range(self.horizon):
+            parents = states[-1]
+            masks = dynamics.action_mask(parents)
+            actions = np.tile(np.arange(n_actions), len(parents))
+            states.append(
+                dynamics.step(np.repeat(parents, n_actions, axis=0), actions, self.world.config.dt_s)
+            )
+            legal.append(np.repeat(legal[-1], n_actions) & masks.reshape(-1))
+        maps = [np.stack([self.ref.pd_map(kind, s) for s in depth]) for depth in states]
+        return ReferenceTree(states, legal, maps, n_actions)
+
+    def totals(self, tree: ReferenceTree, weights: list[np.ndarray]) -> np.ndarray:
+        """(A**n,) every leaf's return Σ_j Σ_x P_D(x_j, x) w_j(x), -inf below a blocked move."""
+        total = np.zeros(1)
+        for maps, legal, w in zip(tree.maps, tree.legal, weights, strict=True):
+            values = np.einsum("mrc,rc->m", maps, w)
+            total = np.where(legal, np.repeat(total, len(values) // len(total)) + values, -np.inf)
+        return total
+
+    def discount(self, tree: ReferenceTree, leaf: int, weights: list[np.ndarray]) -> float:
+        """The path's return against ``weights``, which are then multiplied by 1 - P_D along it."""
+        value = 0.0
+        for depth, (maps, w) in enumerate(zip(tree.maps, weights, strict=True)):
+            node = leaf // tree.n_actions ** (self.horizon - depth)
+            value += float(np.sum(maps[node] * w))
+            w *= 1.0 - maps[node]
+        return value
+
+
+def first_values(totals: np.ndarray, n_actions: int) -> np.ndarray:
+    """(A,) the best leaf return under each first action."""
+    return totals.reshape(n_actions, -1).max(axis=1)
+
+
+class PickChecker:
+    """Checks a planner's choices against reference values, with the planner's tie rule.
+
+    Before each decision :meth:`sync` copies the planner's random stream, so that the reference
+    draws what the planner draws as long as both see the same tied options. A pick is
+    *ambiguous* when some option's reference value lies within 2 VALUE_ATOL of the cut
+    ``best - tie_tolerance`` (besides a unique best at tolerance 0): rounding may put it on
+    either side. An ambiguous pick is counted, checked to be one of the possible ones, and
+    counted as *differing* when it is not the reference's own; after one, the random streams
+    may differ for the rest of the decision. Every other pick must be the reference's.
+    """
+
+    def __init__(self, planner: Planner) -> None:
+        self.rule = TieBreak(planner.tie_break.rule, planner.tie_break.tolerance)
+        self.tolerance = planner.tie_break.tolerance
+        self.picks = 0
+        self.ambiguous = 0
+        self.differing = 0
+        self.tied = 0
+        self.synced = True
+
+    def sync(self, planner: Planner) -> None:
+        self.rule.rng.bit_generator.state = planner.tie_break.rng.bit_generator.state
+        self.synced = True
+
+    def check(self, values: np.ndarray, chosen: int | None = None, chosen_value: float | None = None) -> int:
+        """Check the planner's pick among reference ``values`` (its index ``chosen`` or, when
+        only its value is known, ``chosen_value``); returns the index the reference goes on with."""
+        self.picks += 1
+        cut = values.max() - self.tolerance
+        uncertain = np.flatnonzero(np.abs(values - cut) < 2 * VALUE_ATOL)
+        possible = np.flatnonzero(values >= cut - 2 * VALUE_ATOL)
+        ambiguous = len(uncertain) > (1 if self.tolerance == 0.0 else 0)
+        self.tied += len(possible) > 1
+        expected = self.rule.pick(values) if self.synced else None
+        if ambiguous:
+            self.ambiguous += 1
+            self.synced = self.synced and self.rule.rule == "first"
+        if chosen is None:
+            assert chosen_value is not None
+            near = possible[np.abs(values[possible] - chosen_value) <= VALUE_ATOL]
+            assert len(near) > 0, (chosen_value, values[possible])
+            if expected is None or ambiguous:
+                return int(near[0])
+            assert chosen_value == pytest.approx(values[expected], rel=0, abs=VALUE_ATOL)
+            return expected
+        assert chosen in possible, (chosen, values[chosen], cut)
+        if expected is not None and ambiguous:
+            self.differing += chosen != expected
+        elif expected is not None:
+            assert chosen == expected, (chosen, expected, values[chosen], values[expected])
+        return chosen
+
+    def summary(self) -> str:
+        return (
+            f"{self.picks} picks, {self.tied} among several near-best options, {self.ambiguous} "
+            f"within {VALUE_ATOL} of a tie ({self.differing} of them picked otherwise than the reference)"
+        )
+
+
+def assert_values_match(got: np.ndarray, expected: np.ndarray) -> None:
+    """Equal -inf patterns, finite values within VALUE_ATOL."""
+    finite = np.isfinite(expected)
+    np.testing.assert_array_equal(np.isfinite(got), finite)
+    np.testing.assert_allclose(got[finite], expected[finite], rtol=0, atol=VALUE_ATOL)
+
+
+def check_tree_search(scorer: ReferenceScorer, planner: Planner, knowledge: TeamKnowledge) -> list:
+    """The reference trees of the team, after checking that the planner's trees visit the same cells."""
+    trees = planner.model.trees(knowledge)
+    expected = []
+    for agent, kind, state in zip(knowledge.agents, knowledge.kinds, knowledge.vehicles, strict=True):
+        tree = scorer.tree(kind, state)
+        for got, want, legal, want_legal in zip(
+            trees[agent].states, tree.states, trees[agent].legal, tree.legal, strict=True
+        ):
+            np.testing.assert_allclose(got[:, :2], want[:, :2], rtol=0, atol=1e-9)
+            assert [scorer.ref.cell(s) for s in got] == [scorer.ref.cell(s) for s in want]
+            np.testing.assert_array_equal(legal, want_legal)
+        expected.append(tree)
+    return expected
+
+
+def check_auction(
+    scorer: ReferenceScorer,
+    planner: AuctionPlanner,
+    checker: PickChecker,
+    knowledge: TeamKnowledge,
+    plan: Sequences,
+) -> None:
+    """Every round: each bid, the winner, its path and its action values, against the reference
+    conditioned on the planner's earlier choices."""
+    trees = dict(zip(knowledge.agents, check_tree_search(scorer, planner, knowledge), strict=True))
+    weights = scorer.ref.marginals(knowledge.belief)
+    assigned = 0.0
+    unassigned = list(knowledge.agents)
+    for round_ in planner.rounds:
+        assert sorted(round_.bids) == sorted(unassigned)
+        totals = {agent: scorer.totals(trees[agent], weights) for agent in unassigned}
+        values = {}
+        for agent in unassigned:
+            if agent == round_.winner:
+                leaf = checker.check(totals[agent], chosen=_leaf(trees[agent], round_.sequence))
+            else:
+                leaf = checker.check(totals[agent], chosen_value=round_.bids[agent] - assigned)
+            values[agent] = totals[agent][leaf]
+            assert round_.bids[agent] == pytest.approx(assigned + values[agent], rel=0, abs=VALUE_ATOL)
+        winner = checker.check(
+            np.array([values[a] for a in unassigned]), chosen=unassigned.index(round_.winner)
+        )
+        agent = unassigned.pop(winner)
+        assert_values_match(planner.action_values[agent], first_values(totals[agent], trees[agent].n_actions))
+        assert plan[agent] == round_.sequence
+        assigned += scorer.discount(trees[agent], _leaf(trees[agent], round_.sequence), weights)
+    assert not unassigned
+
+
+def _leaf(tree: ReferenceTree, sequence: tuple[int, ...]) -> int:
+    leaf = 0
+    for action in sequence:
+        leaf = leaf * tree.n_actions + action
+    return leaf
+
+
+def check_independent(
+    scorer: ReferenceScorer, planner: Planner, checker: PickChecker, knowledge: TeamKnowledge, plan: Sequences
+) -> None:
+    """Each vehicle's path and action values against the reference search of its tree alone."""
+    trees = check_tree_search(scorer, planner, knowledge)
+    weights = scorer.ref.marginals(knowledge.belief)
+    for agent, tree in zip(knowledge.agents, trees, strict=True):
+        totals = scorer.totals(tree, weights)
+        checker.check(totals, chosen=_leaf(tree, plan[agent]))
+        assert_values_match(planner.action_values[agent], first_values(totals, tree.n_actions))
+
+
+def check_centralized(
+    scorer: ReferenceScorer,
+    planner: CentralizedPlanner,
+    checker: PickChecker,
+    knowledge: TeamKnowledge,
+    plan: Sequences,
+) -> None:
+    """Two vehicles: J of every joint plan by inclusion-exclusion, Σ_j (v_1 + v_2 - Σ_x b P_1 P_2)."""
+    first, second = check_tree_search(scorer, planner, knowledge)
+    marginals = scorer.ref.marginals(knowledge.belief)
+    joint = np.zeros((len(first.states[-1]), len(second.states[-1])))
+    for depth, b in enumerate(marginals):
+        maps_1, maps_2 = first.maps[depth], second.maps[depth]
+        pair = (
+            np.einsum("irc,rc->i", maps_1, b)[:, None]
+            + np.einsum("jrc,rc->j", maps_2, b)[None, :]
+            - np.einsum("irc,jrc->ij", maps_1 * b, maps_2)
+        )
+        up_1 = first.n_actions ** (scorer.horizon - depth)
+        up_2 = second.n_actions ** (scorer.horizon - depth)
+        joint += pair[np.arange(joint.shape[0]) // up_1][:, np.arange(joint.shape[1]) // up_2]
+    legal_1, legal_2 = np.flatnonzero(first.legal[-1]), np.flatnonzero(second.legal[-1])
+    values = joint[np.ix_(legal_1, legal_2)].ravel()
+    assert planner.evaluations == len(values)
+    assert planner.best_value == pytest.approx(values.max(), rel=0, abs=VALUE_ATOL)
+    agent_1, agent_2 = knowledge.agents
+    chosen = int(np.flatnonzero(legal_1 == _leaf(first, plan[agent_1]))[0]) * len(legal_2) + int(
+        np.flatnonzero(legal_2 == _leaf(second, plan[agent_2]))[0]
+    )
+    checker.check(values, chosen=chosen)
+
+
+def assert_mostly_exact(checker: PickChecker) -> None:
+    """Most picks were checked exactly, and a random rule had ties to draw among."""
+    assert checker.ambiguous <= checker.picks / 3
+    assert checker.rule.rule == "first" or checker.tied > 0
+
+
+#: (scenario, n_uav, n_ugv, extra config): the paper's maps and targets, both UGV motions.
+EPISODE_WORLDS = {
+    "fig9 1+1": ("fig9", 1, 1, {}),
+    "fig12 2+2": ("fig12", 2, 2, {}),
+    "fig14 1+1 free UGV": ("fig14", 1, 1, {"ugv": {"motion": "free"}}),
+    "fig9 2+2": ("fig9", 2, 2, {}),
+}
+#: (rule, tolerance): the default exact first best, and a seeded random pick among near bests.
+EPISODE_RULES = (("first", 0.0), ("random", 1e-3))
+
+
+def play_and_check(
+    env: UrbanTrackingEnv,
+    planner: Planner,
+    check: Callable[..., None],
+    steps: int,
+    seed: int,
+    monkeypatch: pytest.MonkeyPatch,
+) -> PickChecker:
+    """An episode of ``planner`` with every decision checked by ``check`` against the reference;
+    the belief is predicted once per decision."""
+    scorer = ReferenceScorer(env.world, planner.horizon)
+    checker = PickChecker(planner)
+    predictions = []
+    predict_many = env.world.belief.predict_many
+    monkeypatch.setattr(
+        env.world.belief, "predict_many", lambda *a, **k: predictions.append(a[1]) or predict_many(*a, **k)
+    )
+    observations, _ = env.reset(seed=seed)
+    planner.reset(seed)
+    for _ in range(steps):
+        knowledge = env.team_knowledge()
+        checker.sync(planner)
+        predictions.clear()
+        plan = planner.plan(observations)
+        assert predictions == [planner.horizon]
+        check(scorer, planner, checker, knowledge, plan)
+        observations, *_ = env.step({agent: plan[agent][0] for agent in observations})
+        if not observations:
+            break
+    return checker
+
+
+@pytest.mark.parametrize(("rule", "tolerance"), EPISODE_RULES)
+@pytest.mark.parametrize("world", sorted(EPISODE_WORLDS))
+def test_auction_decisions_in_real_episodes_match_the_reference(
+    world: str, rule: str, tolerance: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    scenario, n_uav, n_ugv, extra = EPISODE_WORLDS[world]
+    env = tracking_env.parallel_env(scenario=scenario, n_uav=n_uav, n_ugv=n_ugv, **extra)
+    planner = AuctionPlanner(env, tie_break=rule, tie_tolerance=tolerance)
+    checker = play_and_check(env, planner, check_auction, 40, 7, monkeypatch)
+    print(f"\nauction {world}, {rule}: {checker.summary()}")
+    assert checker.picks >= 40 * (n_uav + n_ugv)
+    assert_mostly_exact(checker)
+
+
+@pytest.mark.parametrize(("rule", "tolerance"), EPISODE_RULES)
+@pytest.mark.parametrize("cls", [IndependentPlanner, LookaheadPlanner, GreedyPolicy])
+def test_single_vehicle_planners_in_real_episodes_match_the_reference(
+    cls: type[Planner], rule: str, tolerance: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    env = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2)
+    planner = cls(env, tie_break=rule, tie_tolerance=tolerance)
+    checker = play_and_check(env, planner, check_independent, 30, 8, monkeypatch)
+    print(f"\n{cls.name} fig12 2+2, {rule}: {checker.summary()}")
+    assert checker.picks == 30 * 4
+    assert_mostly_exact(checker)
+
+
+@pytest.mark.parametrize(("rule", "tolerance"), EPISODE_RULES)
+@pytest.mark.parametrize("scenario", ["fig9", "fig12"])
+def test_centralized_decisions_in_real_episodes_match_the_reference(
+    scenario: str, rule: str, tolerance: float, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    env = tracking_env.parallel_env(scenario=scenario)
+    planner = CentralizedPlanner(env, horizon=2, tie_break=rule, tie_tolerance=tolerance)
+    checker = play_and_check(env, planner, check_centralized, 25, 9, monkeypatch)
+    print(f"\ncentralized {scenario} 1+1, {rule}: {checker.summary()}")
+    assert checker.picks == 25
+    assert_mostly_exact(checker)
