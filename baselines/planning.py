@@ -81,6 +81,8 @@ class TreeNodes:
     """A tree's nodes laid flat, depth by depth, as the kernels read them (M = Σ_j A**j nodes).
 
     Attributes:
+        kind: the vehicle kind whose P_D windows ``cell`` indexes.
+        owner: the token of the :class:`ReturnModel` that built the tree (its windows).
         level: (n+2,) int64: the nodes of depth j are ``level[j]:level[j+1]``, in index order.
         states: (M, S) float64 vehicle states.
         legal: (M,) bool: every move on the way to the node was legal.
@@ -91,6 +93,8 @@ class TreeNodes:
         left: (M,) int64 grid column of the window's top-left target cell.
     """
 
+    kind: str
+    owner: object
     level: np.ndarray
     states: np.ndarray
     legal: np.ndarray
@@ -141,7 +145,14 @@ class Tree:
         return leaf // self.n_actions ** (self.horizon - depth)
 
     def path(self, leaf: int) -> np.ndarray:
-        """(n+1,) int64 flat indices (into :attr:`nodes`) of the nodes from the root to ``leaf``."""
+        """(n+1,) int64 flat indices (into :attr:`nodes`) of the nodes from the root to ``leaf``.
+
+        Raises:
+            ValueError: ``leaf`` is not an integer in [0, A**n).
+        """
+        n_leaves = len(self.states[-1])
+        if isinstance(leaf, bool) or not isinstance(leaf, (int, np.integer)) or not 0 <= leaf < n_leaves:
+            raise ValueError(f"leaf={leaf!r} is not a leaf index: expected an integer in [0, {n_leaves})")
         level = self.nodes.level
         return np.array([level[d] + self.node(d, leaf) for d in range(self.horizon + 1)], dtype=np.int64)
 
@@ -209,6 +220,8 @@ class ReturnModel:
             ready = np.zeros(extents[kind], dtype=bool)
             ready[radius : radius + rows, radius : radius + cols] = True
             self._windows[kind], self._ready[kind] = windows, ready
+        #: Marks the trees this model built (:attr:`TreeNodes.owner`).
+        self._token = object()
         self._ugv_trees: dict[tuple[int, int], Tree] = {}
         self._layouts: dict[int, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
 
@@ -293,7 +306,7 @@ class ReturnModel:
                 assert (r0, c0) == (row - radius, col - radius)
                 self._windows[kind][er, ec] = window
                 ready[er, ec] = True
-        return TreeNodes(level, states, legal, cell, top, left)
+        return TreeNodes(kind, self._token, level, states, legal, cell, top, left)
 
     def predicted_beliefs(self, knowledge: TeamKnowledge) -> np.ndarray:
         """(n+1, rows, cols) float64 marginals of the belief predicted 0..n steps ahead (summed in
@@ -302,8 +315,17 @@ class ReturnModel:
         return stack.sum(axis=1, dtype=np.float64)
 
     def _kernel_args(self, kind: str, tree: Tree) -> tuple:
-        """The store, the kind's place in it and the tree's node windows, as the kernels take them."""
+        """The store, the kind's place in it and the tree's node windows, as the kernels take them.
+
+        Raises:
+            ValueError: the tree was not built by this model for a vehicle of ``kind``.
+        """
         nodes = tree.nodes
+        if nodes.owner is not self._token or nodes.kind != kind:
+            raise ValueError(
+                f"a {nodes.kind} tree of {'this' if nodes.owner is self._token else 'another'} model "
+                f"cannot be scored as a {kind} tree here: build it with this model's tree({kind!r}, state)"
+            )
         return (self.store, self.base[kind], self.width[kind], nodes.cell, nodes.top, nodes.left)
 
     def _checked(self, weights: np.ndarray, writable: bool = False) -> np.ndarray:
@@ -358,9 +380,22 @@ class ReturnModel:
         self, kinds: list[str], trees: list[Tree], leaves: list[np.ndarray], weights: np.ndarray
     ) -> np.ndarray:
         """J (Eq. 12) against ``weights`` of every combination of the vehicles' ``leaves`` (each a
-        non-empty int64 array of leaf indices), in ``itertools.product`` order: (Π_i L_i,) float64."""
-        if any(len(leaf) == 0 for leaf in leaves):
-            raise ValueError("every vehicle needs at least one leaf to combine")
+        non-empty integer array of leaf indices of its tree), in ``itertools.product`` order:
+        (Π_i L_i,) float64.
+
+        Raises:
+            ValueError: lists of different lengths, a vehicle without leaves, a leaf index out of
+                its tree, or a tree not built by this model for its kind.
+        """
+        if not len(kinds) == len(trees) == len(leaves) > 0:
+            raise ValueError(
+                f"{len(kinds)} kinds, {len(trees)} trees and {len(leaves)} leaf arrays: expected one of each per vehicle"
+            )
+        for i, (kind, tree, leaf) in enumerate(zip(kinds, trees, leaves, strict=True)):
+            self._kernel_args(kind, tree)
+            n_leaves = len(tree.states[-1])
+            if len(leaf) == 0 or np.min(leaf) < 0 or np.max(leaf) >= n_leaves:
+                raise ValueError(f"vehicle {i} needs a non-empty array of leaf indices in [0, {n_leaves})")
         counts = [len(tree.nodes.cell) for tree in trees]
         values = np.empty(int(np.prod([len(leaf) for leaf in leaves], dtype=np.int64)))
         joint_values(

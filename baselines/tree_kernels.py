@@ -12,8 +12,9 @@ window is clipped to the grid where it is read.
 A window's dot product with a weight plane is summed in one fixed order that the compiler can
 vectorize without reassociating: one float64 accumulator per window column over the rows
 (the inner loop runs along a row over slices indexed from 0, so that no index wraps around),
-then the columns in order. The result does not depend on where the window lies or how it is
-clipped (a clipped column adds exact zeros).
+then the columns in order. The order depends on the window's width alone, so equal windows
+on equal weights score exactly the same (exact ties stay exact), and a window clipped to the
+grid scores exactly what it would on weights zero-padded around the grid.
 """
 
 from __future__ import annotations

@@ -1256,3 +1256,68 @@ def test_centralized_decisions_in_real_episodes_match_the_reference(
     print(f"\ncentralized {scenario} 1+1, {rule}: {checker.summary()}")
     assert checker.picks == 25
     assert_mostly_exact(checker)
+
+
+# --------------------------------------------------------------------------- 10. the kernels' inputs
+
+
+def test_scoring_refuses_foreign_trees_bad_leaves_and_bad_weights(monkeypatch: pytest.MonkeyPatch) -> None:
+    env = small_env(1, 1)
+    model, other = ReturnModel(env.world, 2), ReturnModel(env.world, 2)
+    knowledge = random_knowledge(env.world, np.random.default_rng(3000))
+    trees = model.trees(knowledge)
+    weights = model.predicted_beliefs(knowledge)
+    uav, ugv = trees["uav_0"], trees["ugv_0"]
+    with pytest.raises(ValueError, match=r"a ugv tree of this model cannot be scored as a uav tree"):
+        model.best_path("uav", ugv, weights)
+    with pytest.raises(ValueError, match=r"a uav tree of another model"):
+        other.best_path("uav", uav, weights)
+    with pytest.raises(
+        ValueError, match=r"weights of shape \(2, 21, 21\): expected \(n\+1, rows, cols\) = \(3, 21, 21\)"
+    ):
+        model.best_path("uav", uav, weights[:2])
+    for leaf in (-1, 25, 2.0, True):
+        with pytest.raises(
+            ValueError, match=rf"leaf={leaf!r} is not a leaf index: expected an integer in \[0, 25\)"
+        ):
+            model.discount("uav", uav, leaf, weights)
+    for bad in (weights.astype(np.float32), np.asfortranarray(weights), weights.tolist()):
+        with pytest.raises(ValueError, match="writable C-contiguous float64"):
+            model.discount("uav", uav, 0, bad)
+    frozen = weights.copy()
+    frozen.flags.writeable = False
+    with pytest.raises(ValueError, match="writable C-contiguous float64"):
+        model.discount("uav", uav, 0, frozen)
+    with pytest.raises(ValueError, match=r"1 kinds, 2 trees and 2 leaf arrays"):
+        model.joint_values(["uav"], [uav, ugv], [np.arange(3), np.arange(3)], weights)
+    with pytest.raises(ValueError, match=r"vehicle 1 needs a non-empty array of leaf indices in \[0, 25\)"):
+        model.joint_values(["uav", "ugv"], [uav, ugv], [np.arange(3), np.array([25])], weights)
+    # Reading the weights converts them; discounting in place needs the array itself.
+    assert model.best_path("uav", uav, weights.tolist()).value == model.best_path("uav", uav, weights).value
+    # The discount returns the path's value before it and updates the weights in place.
+    expected = Reference(env.world, 2).single(
+        "uav", knowledge.vehicles[0], uav.sequence(7), Reference(env.world, 2).marginals(knowledge.belief)
+    )
+    assert model.discount("uav", uav, 7, weights) == pytest.approx(expected, rel=1e-9)
+    assert model.discount("uav", uav, 7, weights) < expected - 1e-6
+
+
+def test_the_tree_kernels_compile_once_for_every_planner_and_belief_precision() -> None:
+    from baselines import tree_kernels
+
+    for precision, (n_uav, n_ugv) in (("float64", (1, 1)), ("float32", (2, 2))):
+        env = tracking_env.parallel_env(
+            scenario="fig12", n_uav=n_uav, n_ugv=n_ugv, belief={"precision": precision}
+        )
+        observations, _ = env.reset(seed=1)
+        planners = [AuctionPlanner(env), IndependentPlanner(env), GreedyPolicy(env)]
+        if n_uav == 1:
+            planners.append(CentralizedPlanner(env, horizon=2))
+        for planner in planners:
+            planner.act(observations)
+            planner.joint_return(observations, {agent: (0,) * planner.horizon for agent in observations})
+    kernels = {
+        name: getattr(tree_kernels, name)
+        for name in ("node_cells", "search_tree", "discount_path", "joint_values")
+    }
+    assert {name: len(kernel.signatures) for name, kernel in kernels.items()} == dict.fromkeys(kernels, 1)
