@@ -128,7 +128,8 @@ def print_rollouts() -> None:
     print(f"median ms per decision over real episodes (seeds {ROLLOUT_SEEDS}), NUMBA_NUM_THREADS=1")
     for index, case in enumerate(ROLLOUT_CASES):
         seconds = _rollout_child(index, ROLLOUT_SEEDS, _steps(case))
-        print(row(f"{case_label(case)} ({len(seconds)} decisions)", 1e3 * statistics.median(seconds), "ms"))
+        label = f"{case_label(case)} ({len(seconds)} decisions)"
+        print(row(label, 1e3 * statistics.median(seconds), "ms"), flush=True)
 
 
 def export(ref: str, folder: Path) -> Path:
@@ -157,7 +158,8 @@ def compare(ref: str, repeats: int) -> None:
             medians = {side: 1e3 * statistics.median(seconds) for side, seconds in times.items()}
             print(
                 f"{case_label(case):<52} {medians['old']:>8.2f} {medians['new']:>8.2f} "
-                f"{medians['old'] / medians['new']:>7.1f}x  ({len(times['new'])} decisions each)"
+                f"{medians['old'] / medians['new']:>7.1f}x  ({len(times['new'])} decisions each)",
+                flush=True,
             )
         print(f"load average at the end {os.getloadavg()[0]:.1f}")
 
