@@ -13,7 +13,10 @@ this working tree ("new") and the git commit REF ("old", exported to a temporary
 imported from there), the two alternating case by case R times (default 3, each time on the next
 episode seeds) so that both see the same load; each figure is the median over all of its
 decisions, and old / new their ratio.
-Nothing is asserted.
+
+Each rollout call is timed twice: the CPU time of the calling thread (what a quiet machine
+shows; on a shared one a short call more often runs within one time slice than a long one, so
+wall-clock medians there favour the faster side) and the wall clock. Nothing is asserted.
 """
 
 from __future__ import annotations
@@ -53,7 +56,7 @@ ROLLOUT_CASES: tuple[tuple[str, str, int, int, int], ...] = (
     ("centralized", "fig9", 1, 1, 2),
 )
 #: Episode seeds and decisions per episode of each rollout case (a 4 + 4 team gets fewer).
-ROLLOUT_SEEDS, ROLLOUT_STEPS = (1, 2, 3), 150
+ROLLOUT_SEEDS, ROLLOUT_STEPS = (1, 2, 3), 100
 
 
 def ms_per_decision(
@@ -85,27 +88,33 @@ def case_label(case: tuple[str, str, int, int, int]) -> str:
     return f"{policy}, {scenario}, {n_uav} UAV + {n_ugv} UGV, horizon {horizon}"
 
 
-def rollout_seconds(case: tuple[str, str, int, int, int], seeds: tuple[int, ...], steps: int) -> list[float]:
+def rollout_seconds(
+    case: tuple[str, str, int, int, int], seeds: tuple[int, ...], steps: int
+) -> dict[str, list[float]]:
     """Seconds of every ``act`` call of the case's planner over episodes of ``steps`` decisions
-    (fewer if an episode ends), one per seed; the env steps with the planner's actions."""
+    (fewer if an episode ends), one per seed, the env stepping with the planner's actions:
+    ``{"cpu": the calling thread's CPU time, "wall": wall-clock time}`` per call."""
     policy, scenario, n_uav, n_ugv, horizon = case
     env = tracking_env.parallel_env(scenario=scenario, n_uav=n_uav, n_ugv=n_ugv)
     planner = make_policy(policy, env, horizon=horizon)
-    seconds = []
+    seconds: dict[str, list[float]] = {"cpu": [], "wall": []}
     for seed in seeds:
         observations, _ = env.reset(seed=seed)
         planner.reset(seed)
         for _ in range(steps):
-            start = time.perf_counter()
+            cpu, wall = time.thread_time(), time.perf_counter()
             actions = planner.act(observations)
-            seconds.append(time.perf_counter() - start)
+            seconds["wall"].append(time.perf_counter() - wall)
+            seconds["cpu"].append(time.thread_time() - cpu)
             observations, *_ = env.step(actions)
             if not observations:
                 break
     return seconds
 
 
-def _rollout_child(case: int, seeds: tuple[int, ...], steps: int, source: Path | None = None) -> list[float]:
+def _rollout_child(
+    case: int, seeds: tuple[int, ...], steps: int, source: Path | None = None
+) -> dict[str, list[float]]:
     """:func:`rollout_seconds` of ``ROLLOUT_CASES[case]`` in a new process with one numba thread,
     importing the packages from ``source`` (default: as installed)."""
     env = {**os.environ, "NUMBA_NUM_THREADS": "1"}
@@ -125,11 +134,13 @@ def _steps(case: tuple[str, str, int, int, int]) -> int:
 
 def print_rollouts() -> None:
     """The rollout medians of this working tree."""
-    print(f"median ms per decision over real episodes (seeds {ROLLOUT_SEEDS}), NUMBA_NUM_THREADS=1")
+    print(
+        f"median ms per decision over real episodes (seeds {ROLLOUT_SEEDS}), NUMBA_NUM_THREADS=1: CPU / wall"
+    )
     for index, case in enumerate(ROLLOUT_CASES):
         seconds = _rollout_child(index, ROLLOUT_SEEDS, _steps(case))
-        label = f"{case_label(case)} ({len(seconds)} decisions)"
-        print(row(label, 1e3 * statistics.median(seconds), "ms"), flush=True)
+        cpu, wall = (1e3 * statistics.median(seconds[clock]) for clock in ("cpu", "wall"))
+        print(f"{case_label(case)} ({len(seconds['cpu'])} decisions): {cpu:.2f} / {wall:.2f} ms", flush=True)
 
 
 def export(ref: str, folder: Path) -> Path:
@@ -147,18 +158,28 @@ def compare(ref: str, repeats: int) -> None:
         # Compile (or load) both sides' kernels before anything is timed.
         for source in (old, None):
             _rollout_child(0, ROLLOUT_SEEDS[:1], 3, source)
-        print(f"{'median ms per decision, NUMBA_NUM_THREADS=1':<52} {'old':>8} {'new':>8} {'old/new':>8}")
+        print("median ms per decision, NUMBA_NUM_THREADS=1: CPU time of the calling thread (wall clock)")
+        print(f"{'':<52} {'old':>15} {'new':>15} {'old/new':>13}")
         for index, case in enumerate(ROLLOUT_CASES):
-            times: dict[str, list[float]] = {"old": [], "new": []}
+            times: dict[str, dict[str, list[float]]] = {
+                side: {"cpu": [], "wall": []} for side in ("old", "new")
+            }
             for repeat in range(repeats):
                 seeds = tuple(seed + repeat * len(ROLLOUT_SEEDS) for seed in ROLLOUT_SEEDS)
                 order = (("old", old), ("new", None)) if repeat % 2 == 0 else (("new", None), ("old", old))
                 for side, source in order:
-                    times[side] += _rollout_child(index, seeds, _steps(case), source)
-            medians = {side: 1e3 * statistics.median(seconds) for side, seconds in times.items()}
+                    for clock, seconds in _rollout_child(index, seeds, _steps(case), source).items():
+                        times[side][clock] += seconds
+            ms = {
+                (side, clock): 1e3 * statistics.median(seconds)
+                for side, clocks in times.items()
+                for clock, seconds in clocks.items()
+            }
+            cells = [f"{ms[side, 'cpu']:>6.2f} ({ms[side, 'wall']:>6.2f})" for side in ("old", "new")]
+            ratio = f"{ms['old', 'cpu'] / ms['new', 'cpu']:>4.1f}x ({ms['old', 'wall'] / ms['new', 'wall']:>4.1f}x)"
             print(
-                f"{case_label(case):<52} {medians['old']:>8.2f} {medians['new']:>8.2f} "
-                f"{medians['old'] / medians['new']:>7.1f}x  ({len(times['new'])} decisions each)",
+                f"{case_label(case):<52} {cells[0]:>15} {cells[1]:>15} {ratio:>13}  "
+                f"({len(times['new']['cpu'])} decisions each)",
                 flush=True,
             )
         print(f"load average at the end {os.getloadavg()[0]:.1f}")
