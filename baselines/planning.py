@@ -314,8 +314,9 @@ class ReturnModel:
         stack = self.world.belief.predict_many(knowledge.belief, self.horizon)
         return stack.sum(axis=1, dtype=np.float64)
 
-    def _kernel_args(self, kind: str, tree: Tree) -> tuple:
-        """The store, the kind's place in it and the tree's node windows, as the kernels take them.
+    def _kernel_args(self, kind: str, tree: Tree) -> tuple[tuple, tuple]:
+        """The kernels' ``windows`` (the store, the kind's place and window side in it) and
+        ``nodes`` (the tree's node windows) arguments.
 
         Raises:
             ValueError: the tree was not built by this model for a vehicle of ``kind``.
@@ -326,7 +327,7 @@ class ReturnModel:
                 f"a {nodes.kind} tree of {'this' if nodes.owner is self._token else 'another'} model "
                 f"cannot be scored as a {kind} tree here: build it with this model's tree({kind!r}, state)"
             )
-        return (self.store, self.base[kind], self.width[kind], nodes.cell, nodes.top, nodes.left)
+        return (self.store, self.base[kind], self.width[kind]), (nodes.cell, nodes.top, nodes.left)
 
     def _checked(self, weights: np.ndarray, writable: bool = False) -> np.ndarray:
         """``weights`` as a C-contiguous (n+1, rows, cols) float64 array (``writable``: the very

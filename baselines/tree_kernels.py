@@ -69,25 +69,23 @@ def node_cells(
 
 
 @jit
+def _clip(width: int, top: int, left: int, plane: np.ndarray) -> tuple[int, int, int, int]:
+    """(row0, row1, col0, col1): the rows and columns of a (width, width) window placed at (top,
+    left) that lie on the (rows, cols) ``plane``."""
+    return max(0, -top), min(width, plane.shape[0] - top), max(0, -left), min(width, plane.shape[1] - left)
+
+
+@jit
 def _window_dot(
-    store: np.ndarray,
-    base: int,
-    width: int,
-    cell: int,
-    top: int,
-    left: int,
-    plane: np.ndarray,
-    lanes: np.ndarray,
+    windows: tuple, cell: int, top: int, left: int, plane: np.ndarray, lanes: np.ndarray
 ) -> float:
-    """Σ window * plane over the part of the (width, width) window of store row ``cell``, placed
-    at (top, left), that lies on the (rows, cols) ``plane``; 0 for ``cell`` < 0. ``lanes`` is
-    (>= width,) float64 scratch."""
+    """Σ window * plane over the part of store row ``cell``'s window, placed at (top, left), that
+    lies on the (rows, cols) ``plane``; 0 for ``cell`` < 0. ``windows`` is (store, base, width);
+    ``lanes`` is (>= width,) float64 scratch."""
+    store, base, width = windows
     if cell < 0:
         return 0.0
-    row0 = max(0, -top)
-    row1 = min(width, plane.shape[0] - top)
-    col0 = max(0, -left)
-    col1 = min(width, plane.shape[1] - left)
+    row0, row1, col0, col1 = _clip(width, top, left, plane)
     lanes[:width] = 0.0
     start = base + cell * width * width
     acc = lanes[col0:col1]
@@ -104,12 +102,8 @@ def _window_dot(
 
 @jit
 def search_tree(
-    store: np.ndarray,
-    base: int,
-    width: int,
-    cell: np.ndarray,
-    top: np.ndarray,
-    left: np.ndarray,
+    windows: tuple,
+    nodes: tuple,
     legal: np.ndarray,
     level: np.ndarray,
     n_actions: int,
@@ -121,8 +115,8 @@ def search_tree(
     the depths: a node's total is its parent's plus its own value, -inf below a blocked move).
 
     Args:
-        store, base, width: the kind's windows in the store (module docstring).
-        cell, top, left: (M,) int64 the nodes' windows (:func:`node_cells`).
+        windows: (store, base, width): the store and the kind's place and window side in it.
+        nodes: (cell, top, left), each (M,) int64: the nodes' windows (:func:`node_cells`).
         legal: (M,) bool, whether every move down to the node was legal.
         level: (n+2,) int64 the depths' node ranges.
         n_actions: the tree's branching A.
@@ -130,13 +124,14 @@ def search_tree(
         totals: (A**n,) float64 out: each leaf's return, -inf for a path with a blocked move.
         first_values: (A,) float64 out: the best leaf return under each first action.
     """
+    cell, top, left = nodes
     n_depths = level.shape[0] - 1
-    lanes = np.empty(width)
+    lanes = np.empty(windows[2])
     running = np.empty(cell.shape[0])
     for depth in range(n_depths):
         plane = weights[depth]
         for m in range(level[depth], level[depth + 1]):
-            value = _window_dot(store, base, width, cell[m], top[m], left[m], plane, lanes)
+            value = _window_dot(windows, cell[m], top[m], left[m], plane, lanes)
             parent = 0.0 if depth == 0 else running[level[depth - 1] + (m - level[depth]) // n_actions]
             running[m] = parent + value if legal[m] else -np.inf
     leaves = level[n_depths - 1]
@@ -152,37 +147,27 @@ def search_tree(
 
 
 @jit
-def discount_path(
-    store: np.ndarray,
-    base: int,
-    width: int,
-    cell: np.ndarray,
-    top: np.ndarray,
-    left: np.ndarray,
-    path: np.ndarray,
-    weights: np.ndarray,
-) -> float:
+def discount_path(windows: tuple, nodes: tuple, path: np.ndarray, weights: np.ndarray) -> float:
     """Fix a path: multiply ``weights`` (n+1, rows, cols) float64 in place by 1 - P_D along it.
 
     Args:
-        store, base, width, cell, top, left: as :func:`search_tree`.
+        windows, nodes: as :func:`search_tree`.
         path: (n+1,) int64 the path's node at each depth.
 
     Returns:
         The path's return against the weights before the discount.
     """
+    store, base, width = windows
+    cell, top, left = nodes
     lanes = np.empty(width)
     value = 0.0
     for depth in range(path.shape[0]):
         m = path[depth]
         plane = weights[depth]
-        value += _window_dot(store, base, width, cell[m], top[m], left[m], plane, lanes)
+        value += _window_dot(windows, cell[m], top[m], left[m], plane, lanes)
         if cell[m] < 0:
             continue
-        row0 = max(0, -top[m])
-        row1 = min(width, plane.shape[0] - top[m])
-        col0 = max(0, -left[m])
-        col1 = min(width, plane.shape[1] - left[m])
+        row0, row1, col0, col1 = _clip(width, top[m], left[m], plane)
         start = base + cell[m] * width * width
         for i in range(row0, row1):
             window = store[start + i * width + col0 : start + i * width + col1]
@@ -241,12 +226,11 @@ def joint_values(
     lanes = np.empty(widths.max())
     node_value = np.empty(cell.shape[0])
     for i in range(n_vehicles):
+        windows = (store, bases[i], widths[i])
         for depth in range(n_depths):
             plane = beliefs[depth]
             for m in range(first_node[i] + levels[i, depth], first_node[i] + levels[i, depth + 1]):
-                node_value[m] = _window_dot(
-                    store, bases[i], widths[i], cell[m], top[m], left[m], plane, lanes
-                )
+                node_value[m] = _window_dot(windows, cell[m], top[m], left[m], plane, lanes)
     # Leaf index divisors: a leaf's ancestor at depth j is leaf // A**(n - j).
     divisors = np.ones((n_vehicles, n_depths), dtype=np.int64)
     for i in range(n_vehicles):
