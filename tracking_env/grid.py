@@ -94,21 +94,8 @@ def window_slices(
     return (slice(ra, rb), slice(ca, cb)), (slice(ra - r0, rb - r0), slice(ca - c0, cb - c0))
 
 
-def multiply_window(full: np.ndarray, r0: int, c0: int, window: np.ndarray) -> None:
-    """``full[r0:r0+h, c0:c0+w] *= window`` in place, clipped to ``full``."""
-    pair = window_slices(full.shape, r0, c0, window.shape)
-    if pair is not None:
-        full[pair[0]] *= window[pair[1]]
-
-
 def add_window(full: np.ndarray, r0: int, c0: int, window: np.ndarray) -> None:
     """``full[r0:r0+h, c0:c0+w] += window`` in place, clipped to ``full``."""
     pair = window_slices(full.shape, r0, c0, window.shape)
     if pair is not None:
         full[pair[0]] += window[pair[1]]
-
-
-def window_dot(full: np.ndarray, r0: int, c0: int, window: np.ndarray) -> float:
-    """Σ window * full over the part of a window placed at (r0, c0) that lies inside ``full``."""
-    pair = window_slices(full.shape, r0, c0, window.shape)
-    return 0.0 if pair is None else float(np.sum(full[pair[0]] * window[pair[1]]))
