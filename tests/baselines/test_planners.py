@@ -21,6 +21,8 @@ from typing import Any
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import tracking_env
 from baselines import (
@@ -1321,3 +1323,30 @@ def test_the_tree_kernels_compile_once_for_every_planner_and_belief_precision() 
         for name in ("node_cells", "search_tree", "discount_path", "joint_values")
     }
     assert {name: len(kernel.signatures) for name, kernel in kernels.items()} == dict.fromkeys(kernels, 1)
+
+
+@settings(max_examples=40, deadline=None)
+@given(seed=st.integers(0, 2**32 - 1), n_uav=st.integers(0, 2), n_ugv=st.integers(0, 2))
+def test_a_discount_multiplies_the_weights_by_the_misses_along_the_path_exactly(
+    seed: int, n_uav: int, n_ugv: int
+) -> None:
+    # Each weight is multiplied by 1 - P_D of the path's window at its depth (1 off the windows):
+    # the same product in either code, so equal bit for bit; and the value is the brute force's.
+    if n_uav + n_ugv == 0:
+        n_uav = 1
+    env = small_env(n_uav, n_ugv)
+    model, ref = ReturnModel(env.world, 2), Reference(env.world, 2)
+    rng = np.random.default_rng(seed)
+    knowledge = random_knowledge(env.world, rng)
+    trees = model.trees(knowledge)
+    weights = model.predicted_beliefs(knowledge)
+    expected = weights.copy()
+    for agent, kind, state in zip(knowledge.agents, knowledge.kinds, knowledge.vehicles, strict=True):
+        tree = trees[agent]
+        leaf = int(rng.integers(len(tree.states[-1])))
+        states, _ = ref.rollout(kind, state, tree.sequence(leaf))
+        value = sum(float(np.sum(ref.pd_map(kind, s) * w)) for s, w in zip(states, expected, strict=True))
+        for depth, s in enumerate(states):
+            expected[depth] = expected[depth] * (1.0 - ref.pd_map(kind, s))
+        assert model.discount(kind, tree, leaf, weights) == pytest.approx(value, rel=1e-12, abs=1e-15)
+        np.testing.assert_array_equal(weights, expected)
