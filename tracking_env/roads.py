@@ -12,7 +12,9 @@ Which cells are roads (``config.ugv.road_cells``):
   the street width to a street centre-line) of the *full* layout, every lot built. Heights and
   the density subset never enter, so the height sweep (Fig. 13, where a 0 m building is open
   ground) and the density sweep (Fig. 14, where lots are left empty) change occlusion only:
-  the vehicles' roads are the same at every sweep value. On a GeoJSON map: its free cells.
+  the vehicles' roads are the same at every sweep value. On a GeoJSON map: its free cells. On
+  an OpenStreetMap city: the cells on its UGV highways (``City.road_cells``), of which the
+  largest part connected by legal moves is kept (a vehicle elsewhere could never reach it).
 - ``"free"``: every free cell of the map as built, a lot left empty or a 0 m building included.
 
 Either way a road cell's centre keeps ``ugv.clearance_m`` from every footprint (of the full
@@ -175,6 +177,8 @@ def road_graph(config: Config, city: City) -> RoadGraph:
         key: tuple = ("layout", city.grid, _full_layout(config), config.ugv.clearance_m)
     else:
         key = (city.fingerprint, config.city, config.ugv.road_cells, config.ugv.clearance_m)
+        if city.road_cells is not None:
+            key += (config.ugv.connectivity,)
     return _cached(_ROAD_GRAPHS, key, lambda: _build(config, city))
 
 
@@ -187,6 +191,9 @@ def _build(config: Config, city: City) -> RoadGraph:
     if bounds is not city:
         cells &= bounds.streets.distance_to(centres) < config.city.street_width_m / 2.0
     cells = cells.reshape(grid.shape)
+    own_roads = city.road_cells is not None and config.ugv.road_cells == "streets"
+    if own_roads:
+        cells &= city.road_cells
     if not cells.any():
         raise MapError(
             f"the map has no road cell: no cell centre keeps ugv.clearance_m={clearance} m from every "
@@ -208,6 +215,44 @@ def _build(config: Config, city: City) -> RoadGraph:
             segments = shapely.linestrings(np.stack([start, end], axis=1))
             ok[ok] = ~(shapely.intersects(union, segments) | shapely.dwithin(union, segments, clearance))
         moves[rows, cols, a] = ok
+    if own_roads and cells.any():
+        cells, moves = _largest_part(cells, moves, config.ugv.connectivity)
     cells.flags.writeable = False
     moves.flags.writeable = False
     return RoadGraph(grid, cells, moves)
+
+
+def _largest_part(cells: np.ndarray, moves: np.ndarray, connectivity: int) -> tuple[np.ndarray, np.ndarray]:
+    """The road cells and moves of the largest part of ``cells`` connected by the legal moves of
+    ``connectivity`` (4 or 8); a tie goes to the part holding the lowest (row, col)."""
+    rows, cols = cells.shape
+    label = -np.ones(cells.shape, dtype=np.int64)
+    sizes: list[int] = []
+    offsets = ROAD_OFFSETS[1 : 1 + connectivity]
+    for r0, c0 in zip(*np.nonzero(cells), strict=True):
+        if label[r0, c0] >= 0:
+            continue
+        label[r0, c0] = len(sizes)
+        stack, size = [(int(r0), int(c0))], 0
+        while stack:
+            r, c = stack.pop()
+            size += 1
+            for a, (dr, dc) in enumerate(offsets, start=1):
+                rr, cc = r + int(dr), c + int(dc)
+                if moves[r, c, a] and label[rr, cc] < 0:
+                    label[rr, cc] = len(sizes)
+                    stack.append((rr, cc))
+        sizes.append(size)
+    keep = label == int(np.argmax(sizes))
+    moves = moves & keep[..., None]
+    # A move may end only on a kept cell: a legal move joins two cells of one part, so keeping the
+    # sources keeps exactly the moves within the part (under ``connectivity``; a diagonal move of
+    # a 4-connected vehicle to another part is never taken, and is dropped here too).
+    for a in range(1, len(ROAD_OFFSETS)):
+        dr, dc = ROAD_OFFSETS[a]
+        r, c = np.nonzero(moves[..., a])
+        inside = (r + dr >= 0) & (r + dr < rows) & (c + dc >= 0) & (c + dc < cols)
+        ends_kept = np.zeros(len(r), dtype=bool)
+        ends_kept[inside] = keep[r[inside] + dr, c[inside] + dc]
+        moves[r[~ends_kept], c[~ends_kept], a] = False
+    return keep, moves
