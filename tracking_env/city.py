@@ -621,26 +621,26 @@ def streets_from_lines(lines: list[LineString]) -> StreetNetwork:
 
 
 def largest_street_component(streets: StreetNetwork) -> StreetNetwork:
-    """The connected part of ``streets`` with the most nodes (the first such part, by lowest
-    node, on a tie), its nodes renumbered in their order."""
+    """The connected part of ``streets`` with the greatest street length (the first such part,
+    by lowest node, on a tie), its nodes renumbered in their order."""
     label = -np.ones(streets.n_nodes, dtype=np.int64)
-    sizes = []
+    lengths: list[float] = []
     for seed in range(streets.n_nodes):
         if label[seed] >= 0:
             continue
-        label[seed] = len(sizes)
-        stack, size = [seed], 0
+        label[seed] = len(lengths)
+        stack, length = [seed], 0.0
         while stack:
             node = stack.pop()
-            size += 1
             for nxt in streets.neighbours[node]:
+                length += float(np.hypot(*(streets.nodes[nxt] - streets.nodes[node]))) / 2.0
                 if label[nxt] < 0:
-                    label[nxt] = len(sizes)
+                    label[nxt] = len(lengths)
                     stack.append(nxt)
-        sizes.append(size)
-    if len(sizes) <= 1:
+        lengths.append(length)
+    if len(lengths) <= 1:
         return streets
-    keep = np.flatnonzero(label == int(np.argmax(sizes)))
+    keep = np.flatnonzero(label == int(np.argmax(lengths)))
     new_id = -np.ones(streets.n_nodes, dtype=np.int64)
     new_id[keep] = np.arange(len(keep))
     neighbours = tuple(tuple(int(new_id[b]) for b in streets.neighbours[a]) for a in keep)

@@ -27,16 +27,25 @@ random vehicle starts (always), and, unless fixed by the caller, the team: ``n_u
   built city's fingerprint can be checked against every held-out map
   (:func:`check_not_held_out`), which the training env does at every reset.
 - The test cities (``heldout:cities``): map seeds >= :data:`HELDOUT_CITY_SEED0`.
+- The real cities (``heldout:helsinki``): the ten areas of central Helsinki of
+  :data:`~tracking_env.config.HELSINKI_AREAS` (OpenStreetMap), each with five draws of the
+  episode factors of ``train:mixed`` (a waypoint loop round a street block of the area, found
+  on its street network, instead of a street rectangle). Training draws procedural cities
+  only, so it cannot reach them; their fingerprints join the check when their data can be read
+  (osmium and the extract installed).
 
 Names (:data:`DISTRIBUTIONS`, :data:`HELDOUT`): ``train:mixed`` (every factor),
 ``train:streets`` (street-walking and evasive targets only), ``heldout:cities`` (50 test
-cities, factors drawn as ``train:mixed`` from each city's seed) and ``heldout:paper`` (fig9,
-fig10, fig12, fig13 at every height, fig14 at every density).
+cities, factors drawn as ``train:mixed`` from each city's seed), ``heldout:paper`` (fig9,
+fig10, fig12, fig13 at every height, fig14 at every density) and ``heldout:helsinki`` (50
+members on ten real areas).
 """
 
 from __future__ import annotations
 
 import functools
+import heapq
+import importlib.util
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -44,8 +53,18 @@ from typing import Any
 
 import numpy as np
 
-from tracking_env.city import City, build_city
-from tracking_env.config import SCENARIOS, Config, ConfigError, GridConfig, make_config, sweep_point
+from tracking_env.city import City, MapError, StreetNetwork, build_city, map_path
+from tracking_env.config import (
+    HELSINKI_AREAS,
+    HELSINKI_OSM,
+    SCENARIOS,
+    Config,
+    ConfigError,
+    GridConfig,
+    helsinki_city,
+    make_config,
+    sweep_point,
+)
 
 #: The paper's block pitch and street width (m): no training city may use this pair.
 PAPER_PITCH_WIDTH = (37.5, 12.5)
@@ -55,6 +74,10 @@ HELDOUT_CITY_SEED0 = 1_000_000_000
 N_HELDOUT_CITIES = 50
 #: Salts that keep a map seed's city parameters and a member's factors on separate streams.
 _CITY_SALT, _MEMBER_SALT = 0x5C17, 0xE7A1
+#: Salt of the factor draws of the real cities' members, and the draws per area.
+_REAL_SALT, DRAWS_PER_REAL_AREA = 0x4E15, 5
+#: Lengths (m) a waypoint loop round a street block of a real city may have.
+REAL_LOOP_M = (100.0, 1000.0)
 
 
 class HeldOutMapError(ValueError):
@@ -217,6 +240,108 @@ def _paper_configs(overrides: Mapping[str, Any]) -> list[Config]:
     return configs
 
 
+def street_loop(
+    streets: StreetNetwork, rng: np.random.Generator, length_m: tuple[float, float] = REAL_LOOP_M
+) -> tuple[tuple[float, float], ...] | None:
+    """A closed loop of street nodes round a block: (north, east) points, from a random node
+    of it, in a random direction; None when no loop of ``length_m`` is found in 64 tries.
+
+    Each try picks a street segment (a, b) at random and closes it with the shortest path from b
+    back to a that avoids the segment: the smallest loop through it. Every leg of the loop is a
+    street segment, so a target on it keeps to the streets (and their free cells).
+    """
+    edges = [(a, b) for a, nbrs in enumerate(streets.neighbours) for b in nbrs if a < b]
+    if not edges:
+        return None
+    for _ in range(64):
+        a, b = edges[int(rng.integers(len(edges)))]
+        path = _shortest_path(streets, b, a, avoid=(a, b))
+        if path is None:
+            continue
+        nodes = streets.nodes[path]
+        length = float(np.hypot(*np.diff(np.vstack([nodes, nodes[:1]]), axis=0).T).sum())
+        if not length_m[0] <= length <= length_m[1]:
+            continue
+        start = int(rng.integers(len(path)))
+        order = path[start:] + path[:start]
+        if rng.random() < 0.5:
+            order = order[:1] + order[1:][::-1]
+        return tuple((float(streets.nodes[k, 0]), float(streets.nodes[k, 1])) for k in order)
+    return None
+
+
+def _shortest_path(
+    streets: StreetNetwork, source: int, target: int, avoid: tuple[int, int]
+) -> list[int] | None:
+    """Nodes of the shortest street path from ``source`` to ``target`` (both included) that
+    does not use the segment ``avoid``; None when there is none."""
+    dist = {source: 0.0}
+    prev: dict[int, int] = {}
+    heap = [(0.0, source)]
+    banned = {avoid, avoid[::-1]}
+    while heap:
+        d, k = heapq.heappop(heap)
+        if k == target:
+            path = [k]
+            while path[-1] != source:
+                path.append(prev[path[-1]])
+            return path[::-1]
+        if d > dist[k]:
+            continue
+        for m in streets.neighbours[k]:
+            if (k, m) in banned:
+                continue
+            nd = d + float(np.hypot(*(streets.nodes[m] - streets.nodes[k])))
+            if nd < dist.get(m, math.inf):
+                dist[m], prev[m] = nd, k
+                heapq.heappush(heap, (nd, m))
+    return None
+
+
+@functools.cache
+def _real_area_city(area: int) -> City:
+    """The city of area ``area`` of :data:`HELSINKI_AREAS`, built once per process."""
+    return build_city(make_config(None, city=helsinki_city(area)))
+
+
+def _real_configs(overrides: Mapping[str, Any]) -> list[Config]:
+    """The members of ``heldout:helsinki``: per area, :data:`DRAWS_PER_REAL_AREA` draws of the
+    factors of ``train:mixed`` (its motion weights and point-prior share, 300 s)."""
+    mixed = DISTRIBUTIONS["train:mixed"]
+    team = {"n_uav": overrides.get("n_uav", 1), "n_ugv": overrides.get("n_ugv", 1)}
+    rest = {k: v for k, v in overrides.items() if k not in team}
+    weights = np.asarray(mixed.motion_weights) / sum(mixed.motion_weights)
+    configs = []
+    for area in range(len(HELSINKI_AREAS)):
+        streets = _real_area_city(area).streets
+        for draw in range(DRAWS_PER_REAL_AREA):
+            rng = np.random.default_rng([_REAL_SALT, area, draw])
+            motion = ("waypoints", "streets", "evasive")[int(rng.choice(3, p=weights))]
+            loop = street_loop(streets, rng) if motion == "waypoints" else None
+            member: dict[str, Any] = {"duration_s": mixed.duration_s, "city": helsinki_city(area), **team}
+            if loop is not None:
+                member["target"] = {"motion": "waypoints", "waypoints": loop}
+            else:
+                member["target"] = {"motion": "streets" if motion == "waypoints" else motion}
+                member["target_start_random"] = True
+            if rng.random() < mixed.point_prior:
+                node = streets.nodes[int(rng.integers(streets.n_nodes))]
+                member["belief"] = {"prior": "point", "prior_point": ((float(node[0]), float(node[1])),)}
+            config = make_config(None, **member)
+            configs.append(config.replace(**rest) if rest else config)
+    return configs
+
+
+def real_cities_readable() -> bool:
+    """True when the real cities' data can be read: osmium and the Helsinki extract installed."""
+    if importlib.util.find_spec("osmium") is None:
+        return False
+    try:
+        return map_path(HELSINKI_OSM).is_file()
+    except MapError:
+        return False
+
+
 def _city_configs(overrides: Mapping[str, Any]) -> list[Config]:
     configs = []
     team = {"n_uav": overrides.get("n_uav", 1), "n_ugv": overrides.get("n_ugv", 1)}
@@ -247,6 +372,11 @@ HELDOUT: dict[str, tuple[str, Any]] = {
         "the paper's fig9, fig10, fig12, fig13 (every height) and fig14 (every density)",
         _paper_configs,
     ),
+    "heldout:helsinki": (
+        f"{len(HELSINKI_AREAS)} areas of central Helsinki (OpenStreetMap) x {DRAWS_PER_REAL_AREA} draws of "
+        "train:mixed's factors, 300 s",
+        _real_configs,
+    ),
 }
 
 
@@ -260,7 +390,8 @@ def distribution(name: str) -> ScenarioDistribution:
 
 
 def heldout_configs(name: str, overrides: Mapping[str, Any] | None = None) -> list[Config]:
-    """The member configs of a held-out set (``heldout:cities`` or ``heldout:paper``).
+    """The member configs of a held-out set (``heldout:cities``, ``heldout:paper``,
+    ``heldout:helsinki``; the last reads the Helsinki extract).
 
     Raises:
         ValueError: an unknown name; ConfigError: an override out of range.
@@ -272,16 +403,19 @@ def heldout_configs(name: str, overrides: Mapping[str, Any] | None = None) -> li
 
 @functools.cache
 def heldout_fingerprints() -> frozenset[str]:
-    """Fingerprints of every held-out map: the paper's (all heights and densities) and the test
-    cities'."""
+    """Fingerprints of every held-out map: the paper's (all heights and densities), the test
+    cities' and, when their data can be read (:func:`real_cities_readable`), the real cities'."""
     configs = _paper_configs({}) + _city_configs({})
-    return frozenset(build_city(c).fingerprint for c in configs)
+    real = (
+        [_real_area_city(a).fingerprint for a in range(len(HELSINKI_AREAS))] if real_cities_readable() else []
+    )
+    return frozenset([build_city(c).fingerprint for c in configs] + real)
 
 
 def check_not_held_out(city: City) -> None:
     """Raise :class:`HeldOutMapError` when ``city`` is one of the held-out maps."""
     if city.fingerprint in heldout_fingerprints():
         raise HeldOutMapError(
-            f"map {city.fingerprint} is a held-out map (the paper's or a test city's): training "
+            f"map {city.fingerprint} is a held-out map (the paper's, a test city's or a real city's): training "
             "must never see it"
         )

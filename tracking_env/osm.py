@@ -409,10 +409,11 @@ def _street_lines(lines: list[LineString], buildings: list[Building], grid: Grid
     if obstacles.is_empty:
         return lines
     obstacles = obstacles.buffer(_EPS_M)
-    kept = shapely.difference(shapely.multilinestrings(lines), obstacles) if lines else None
-    if kept is None or kept.is_empty:
-        return []
-    return [p for p in shapely.get_parts(shapely.line_merge(kept)) if p.length > 0]
+    shapely.prepare(obstacles)
+    # Line by line: an overlay of all of them at once would node crossings that share no OSM node
+    # (a bridge over a street), joining streets that do not meet.
+    kept = shapely.difference(np.array(lines, dtype=object), obstacles)
+    return [p for p in shapely.get_parts(kept) if isinstance(p, LineString) and p.length > 0]
 
 
 def _road_cells(grid: Grid, lines: list[LineString], width_m: float) -> np.ndarray:
