@@ -328,7 +328,7 @@ class _VertexBudget:
                 f"OpenStreetMap file {self.path}, {where}: {n_vertices} vertices, more than "
                 f"city.max_feature_vertices={cfg.max_feature_vertices}: raise it to read this feature"
             )
-        self.read += n_vertices
+        self.read += int(n_vertices)
         if self.read > cfg.max_file_vertices:
             raise MapError(
                 f"OpenStreetMap file {self.path}: the area holds more than city.max_file_vertices="
@@ -338,7 +338,7 @@ class _VertexBudget:
 
     def keep(self, n_vertices: int, where: str) -> None:
         """Count vertices kept after simplification."""
-        self.kept += n_vertices
+        self.kept += int(n_vertices)
         if self.kept > self.cfg.max_vertices:
             raise MapError(
                 f"OpenStreetMap file {self.path}, {where}: the map keeps more than city.max_vertices="

@@ -300,9 +300,49 @@ def test_a_400k_vertex_footprint_builds_a_world_in_bounded_time(tmp_path: Path) 
     }
     path = _write(tmp_path, _collection(dense))
     start = time.perf_counter()
-    world = World.from_config(make_config(None, city={"layout": "geojson", "geojson_path": path}))
+    city = {"layout": "geojson", "geojson_path": path, "max_feature_vertices": 500_000}
+    world = World.from_config(make_config(None, city=city))
     assert time.perf_counter() - start < 300.0
     assert len(world.city.buildings[0].footprint.exterior.coords) == 5
+
+
+def _star(n_vertices: int) -> dict:
+    """A footprint of ``n_vertices`` alternating between radii 30 and 33 m round (60, 60)."""
+    angles = np.linspace(0, 2 * np.pi, n_vertices, endpoint=False)
+    radii = np.where(np.arange(n_vertices) % 2 == 0, 30.0, 33.0)
+    ring = np.c_[60 + radii * np.sin(angles), 60 + radii * np.cos(angles)].tolist()
+    return {**_rect(0, 0, 1, 1, 30), "geometry": {"type": "Polygon", "coordinates": [[*ring, ring[0]]]}}
+
+
+def test_a_jagged_footprint_is_counted_and_refused_before_any_polygon_work(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    # Validating and simplifying this star take time quadratic in its vertices (about 5 s at
+    # 100,000, 100 s at 400,000): its vertices are counted first, against
+    # city.max_feature_vertices, and it is refused without either.
+    from shapely.geometry.base import BaseGeometry
+
+    def refuse(*_: object) -> None:
+        raise AssertionError("the footprint was validated or simplified before its vertices were counted")
+
+    path = _write(tmp_path, _collection(_star(20_000)))
+    monkeypatch.setattr(BaseGeometry, "is_valid", property(refuse))
+    monkeypatch.setattr(BaseGeometry, "simplify", refuse)
+    with pytest.raises(
+        MapError,
+        match=r"feature 0: the footprint has 20001 vertices, more than city.max_feature_vertices=10000",
+    ):
+        build_city(_geojson_config(path))
+    monkeypatch.undo()
+    # Under the limit it is read (and refused only if what simplification keeps is too much).
+    square = {
+        **_rect(0, 0, 1, 1, 30),
+        "geometry": {"type": "Polygon", "coordinates": [_dense_square(100, 0.01)]},
+    }
+    small = _write(tmp_path, _collection(square))  # 401 vertices
+    assert len(build_city(_geojson_config(small, max_feature_vertices=401)).buildings) == 1
+    with pytest.raises(MapError, match=r"max_feature_vertices=400"):
+        build_city(_geojson_config(small, max_feature_vertices=400))
 
 
 def test_the_area_is_half_open_so_every_point_in_it_has_a_cell() -> None:
