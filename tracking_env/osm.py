@@ -115,14 +115,23 @@ def parse_levels(text: str) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def _bounds(lat_lon: Sequence[np.ndarray]) -> tuple[float, float, float, float]:
+    """(south, west, north, east) degrees of (K, 2) (lat, lon) arrays."""
+    stacked = np.concatenate(lat_lon)
+    (south, west), (north, east) = stacked.min(axis=0), stacked.max(axis=0)
+    return float(south), float(west), float(north), float(east)
+
+
 @dataclass(frozen=True)
 class OSMBuilding:
     """A building area of the file: its polygons as (outer ring, inner rings) in (lat, lon)
-    degrees, (K, 2) arrays, and the tags the height rules read."""
+    degrees, (K, 2) arrays, the tags the height rules read, and the (south, west, north, east)
+    of its outer rings."""
 
     element: str
     polygons: tuple[tuple[np.ndarray, tuple[np.ndarray, ...]], ...]
     tags: tuple[tuple[str, str], ...]
+    bounds_deg: tuple[float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -133,6 +142,7 @@ class OSMHighway:
     kind: str
     tunnel: bool
     lat_lon: np.ndarray
+    bounds_deg: tuple[float, float, float, float]
 
 
 @dataclass(frozen=True)
@@ -251,14 +261,19 @@ def read_osm(path: Path, max_file_bytes: int) -> OSMData:
                 for outer in element.outer_rings():
                     inners = tuple(_ring(inner) for inner in element.inner_rings(outer))
                     polygons.append((_ring(outer), inners))
+                if not polygons:
+                    continue
                 tags = tuple((k, element.tags[k]) for k in wanted if k in element.tags)
-                buildings.append(OSMBuilding(f"{kind} {element.orig_id()}", tuple(polygons), tags))
+                bounds = _bounds([outer for outer, _ in polygons])
+                buildings.append(OSMBuilding(f"{kind} {element.orig_id()}", tuple(polygons), tags, bounds))
             elif element.is_way() and "highway" in element.tags:
                 runs, cut = _runs(element.nodes)
                 n_cut += cut
                 tunnel = element.tags.get("tunnel", "no") != "no"
                 kind = element.tags["highway"]
-                highways.extend(OSMHighway(f"way {element.id}", kind, tunnel, run) for run in runs)
+                highways.extend(
+                    OSMHighway(f"way {element.id}", kind, tunnel, run, _bounds([run])) for run in runs
+                )
     except RuntimeError as err:
         raise MapError(f"OpenStreetMap file {path} is not readable OpenStreetMap data: {err}") from None
     bounds: tuple[float, float, float, float] | None = None
@@ -268,9 +283,7 @@ def read_osm(path: Path, max_file_bytes: int) -> OSMData:
     else:
         points = [h.lat_lon for h in highways] + [p[0] for b in buildings for p in b.polygons]
         if points:
-            stacked = np.concatenate(points)
-            (south, west), (north, east) = stacked.min(axis=0), stacked.max(axis=0)
-            bounds = (float(south), float(west), float(north), float(east))
+            bounds = _bounds(points)
     data = OSMData(path, tuple(buildings), tuple(highways), bounds, n_cut)
     _CACHE[key] = data
     if len(_CACHE) > _CACHE_ENTRIES:
@@ -304,11 +317,11 @@ def _area_polygon(area: GeoArea) -> Polygon:
     return box(-area.half_north_m, -area.half_east_m, area.half_north_m, area.half_east_m)
 
 
-def _in_box(lat_lon: np.ndarray, degree_box: tuple[float, float, float, float]) -> bool:
-    """True when the (K, 2) points' bounding box meets ``degree_box`` (south, west, north, east)."""
+def _in_box(bounds: tuple[float, float, float, float], degree_box: tuple[float, float, float, float]) -> bool:
+    """True when two (south, west, north, east) boxes meet."""
     south, west, north, east = degree_box
-    (lo_lat, lo_lon), (hi_lat, hi_lon) = lat_lon.min(axis=0), lat_lon.max(axis=0)
-    return bool(lo_lat <= north and hi_lat >= south and lo_lon <= east and hi_lon >= west)
+    lo_lat, lo_lon, hi_lat, hi_lon = bounds
+    return lo_lat <= north and hi_lat >= south and lo_lon <= east and hi_lon >= west
 
 
 class _VertexBudget:
@@ -387,7 +400,7 @@ def _highway_lines(data: OSMData, area: GeoArea, kinds: Sequence[str], tunnels: 
     for highway in data.highways:
         if highway.kind not in wanted or (highway.tunnel and not tunnels):
             continue
-        if not _in_box(highway.lat_lon, degree_box):
+        if not _in_box(highway.bounds_deg, degree_box):
             continue
         points = area.frame.to_north_east(highway.lat_lon[:, 0], highway.lat_lon[:, 1])
         piece = shapely.intersection(shapely.linestrings(points), clip)
@@ -484,7 +497,7 @@ def osm_city(grid: Grid, cfg: CityConfig) -> City:
         tags = dict(building.tags)
         if tags.get("building") in ignored:
             continue
-        if not any(_in_box(outer, degree_box) for outer, _ in building.polygons):
+        if not _in_box(building.bounds_deg, degree_box):
             continue
         footprints = _footprints(building, area, budget, tolerance_m)
         if not footprints:
@@ -525,7 +538,7 @@ def osm_city(grid: Grid, cfg: CityConfig) -> City:
     streets = largest_street_component(full)
     roads = _road_cells(grid, _highway_lines(data, area, geo.ugv_highways, geo.tunnels), geo.road_width_m)
     report = MapReport(
-        source=f"OpenStreetMap file {path}, {ATTRIBUTION}",
+        source=f"OpenStreetMap file {cfg.osm_path}, {ATTRIBUTION}",
         area=area.description,
         n_buildings=sum(rules.values()),
         n_footprints=len(buildings),
@@ -559,19 +572,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--rows", type=int, default=49, help="grid rows (default 49)")
     parser.add_argument("--cols", type=int, default=49, help="grid columns (default 49)")
     parser.add_argument("--cell", type=float, default=5.0, help="cell side in metres (default 5)")
-    args = parser.parse_args(argv)
-    geo = {"centre_deg": [args.centre]} if args.centre else {"bbox_deg": [args.bbox]} if args.bbox else {}
-    config = make_config(
-        None,
-        grid={"rows": args.rows, "cols": args.cols, "cell_size_m": args.cell},
-        city={"layout": "osm", "osm_path": args.file, "geo": geo},
+    defaults = GeoConfig()
+    parser.add_argument(
+        "--storey-height",
+        type=float,
+        default=defaults.storey_height_m,
+        help=f"city.geo.storey_height_m (default {defaults.storey_height_m})",
     )
+    parser.add_argument(
+        "--default-height",
+        type=float,
+        default=defaults.default_height_m,
+        help=f"city.geo.default_height_m (default {defaults.default_height_m})",
+    )
+    args = parser.parse_args(argv)
+    geo: dict = {"storey_height_m": args.storey_height, "default_height_m": args.default_height}
+    if args.centre:
+        geo["centre_deg"] = [args.centre]
+    elif args.bbox:
+        geo["bbox_deg"] = [args.bbox]
     try:
+        config = make_config(
+            None,
+            grid={"rows": args.rows, "cols": args.cols, "cell_size_m": args.cell},
+            city={"layout": "osm", "osm_path": args.file, "geo": geo},
+        )
         city = osm_city(Grid.from_config(config.grid), config.city)
         started = time.perf_counter()
         roads = road_graph(config, city)
         road_s = time.perf_counter() - started
-    except (MapError, ImportError) as err:
+    except (MapError, ImportError, ValueError) as err:
         parser.exit(2, f"error: {err}\n")
     assert city.report is not None
     print(city.report.summary())

@@ -6,9 +6,17 @@ import pytest
 
 import tracking_env
 from tracking_env.config import SCENARIOS, make_config, sweep_point
+from tracking_env.distributions import real_cities_readable
+
+#: The real cities' scenarios need their data (osmium and the Helsinki extract).
+_NEEDS_DATA = pytest.mark.skipif(not real_cities_readable(), reason="the Helsinki extract is not installed")
 
 # Every scenario, the sweeps at their ends, and the evasive target.
-CASES = [(name, None) for name in SCENARIOS if SCENARIOS[name].sweep_path is None] + [
+CASES = [
+    pytest.param(name, None, marks=[_NEEDS_DATA] if make_config(name).city.layout == "osm" else [])
+    for name in SCENARIOS
+    if SCENARIOS[name].sweep_path is None
+] + [
     ("fig13", 0.0),
     ("fig13", 100.0),
     ("fig14", 1 / 6),

@@ -24,6 +24,7 @@ import pytest
 
 import tracking_env
 from tracking_env.config import SCENARIOS, make_config, sweep_point
+from tracking_env.distributions import real_cities_readable
 
 SOAK_STEPS = int(os.environ.get("TRACKING_ENV_SOAK_STEPS", 10**6))
 SOAK_SECONDS = float(os.environ.get("TRACKING_ENV_SOAK_SECONDS", "inf"))
@@ -56,6 +57,8 @@ def _worlds() -> list[tuple[str, tracking_env.UrbanTrackingEnv]]:
     worlds = []
     for name, scenario in SCENARIOS.items():
         base = make_config(name, n_uav=8, n_ugv=8)
+        if base.city.layout == "osm" and not real_cities_readable():
+            continue  # a real city's data (osmium and the extract) is not installed
         points = scenario.sweep_values if scenario.sweep_path else (None,)
         for value in points:
             config = base if value is None else sweep_point(base, scenario.sweep_path, value)
