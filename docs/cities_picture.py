@@ -25,7 +25,7 @@ def main(out: str) -> None:
     image = Image.fromarray(env.render())
     draw = ImageDraw.Draw(image)
     text = f"Map data {ATTRIBUTION}"
-    left, top, right, bottom = draw.textbbox((0, 0), text)
+    _, _, right, bottom = draw.textbbox((0, 0), text)
     x, y = image.width - right - 8, image.height - bottom - 6
     draw.rectangle((x - 4, y - 3, x + right + 4, y + bottom + 3), fill=(255, 255, 255))
     draw.text((x, y), text, fill=(0, 0, 0))
