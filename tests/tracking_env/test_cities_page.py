@@ -4,11 +4,13 @@ areas of heldout:helsinki, and the held-out tables made from the result summarie
 from __future__ import annotations
 
 import contextlib
+import csv
 import io
 import json
 import re
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tracking_env.config import HELSINKI_AREAS, helsinki_city, make_config
@@ -95,6 +97,27 @@ def results_table(folder: str) -> str:
     return "\n".join(rows) + "\n"
 
 
+def paired_difference(folder: str) -> str:
+    """The shipped model's observed % minus the auction's, paired on the members and seeds of a
+    held-out folder: the mean and a 95 % bootstrap interval (10,000 resamples, seed 0)."""
+
+    def rows(kind: str, policy: str) -> list[dict]:
+        with open(RESULTS / folder / kind / "episodes.csv") as handle:
+            return [row for row in csv.DictReader(handle) if row["policy"] == policy]
+
+    learned = rows("learned", "learned:training/models/mppo_mixed_dagger_ppo")
+    auction = rows("planners", "auction")
+    assert [r["seed"] for r in learned] == [r["seed"] for r in auction] and len(learned) == 100
+    difference = np.array(
+        [float(a["rho_percent"]) - float(m["rho_percent"]) for m, a in zip(learned, auction, strict=True)]
+    )
+    means = difference[np.random.default_rng(0).integers(0, len(difference), (10_000, len(difference)))].mean(
+        1
+    )
+    low, high = np.percentile(means, [2.5, 97.5])
+    return f"{difference.mean():.1f} ({low:.1f} to {high:.1f})"
+
+
 def without_times(text: str) -> list[str]:
     return [TIMED.sub("built in … s", line) for line in text.splitlines()]
 
@@ -112,6 +135,9 @@ def test_the_areas_table_is_the_areas_as_built() -> None:
 def test_the_held_out_tables_are_made_from_the_result_summaries() -> None:
     assert page_table("**`heldout:helsinki` (100 episodes)") == results_table("helsinki-1+1")
     assert page_table("**`heldout:cities` (100 episodes)") == results_table("cities-1+1")
+    text = " ".join(PAGE.read_text().split())
+    assert f"auction's is {paired_difference('helsinki-1+1').replace('(', 'points (', 1)} in Helsinki" in text
+    assert f"against {paired_difference('cities-1+1')} on the test cities" in text
 
 
 def test_the_page_carries_the_attribution_and_the_licence() -> None:
