@@ -63,7 +63,11 @@ class MapReport:
         n_street_nodes: nodes of the target's street network (its largest connected part).
         n_street_nodes_dropped: street nodes of smaller parts, left out.
         n_road_cells: cells within reach of a UGV highway (before the clearance from walls).
-        n_cut_ways: ways of the file with nodes missing from it (cut by the extract's edge).
+        n_cut_ways: highway ways of the file with nodes missing from it (cut by the extract's
+            edge): they keep the runs of nodes it has.
+        n_lost_buildings: building ways of the file that form no area (nodes missing, or a
+            broken ring), wherever they lie: not read.
+        n_lost_in_area: those of them with a node in the area (left out, with a warning).
         n_vertices: vertices kept after simplification (footprints and streets).
         n_repaired: invalid footprints (self-touching, self-crossing) repaired by
             ``shapely.make_valid``.
@@ -82,6 +86,8 @@ class MapReport:
     n_road_cells: int
     n_cut_ways: int
     n_vertices: int
+    n_lost_buildings: int = 0
+    n_lost_in_area: int = 0
     n_repaired: int = 0
     n_unusable: int = 0
     build_s: float = 0.0
@@ -94,13 +100,14 @@ class MapReport:
                 self.source,
                 f"area: {self.area}",
                 f"buildings: {self.n_buildings} ({self.n_footprints} footprints, {self.n_vertices} vertices "
-                "with the streets)",
+                f"with the streets); left out as cut by the file's edge: {self.n_lost_in_area}",
                 f"heights from: {rules}; tags that did not parse: {self.n_unparsed_heights}",
                 f"target's streets: {self.n_street_nodes} nodes ({self.n_street_nodes_dropped} of smaller "
                 "disconnected parts dropped)",
                 f"cells on UGV highways: {self.n_road_cells}",
-                f"ways cut by the file's edge: {self.n_cut_ways}; footprints repaired: {self.n_repaired}, "
-                f"dropped as no polygon: {self.n_unusable}",
+                f"in the file: {self.n_cut_ways} highways cut by its edge (kept in part), {self.n_lost_buildings} "
+                "building ways that form no area (cut by its edge, or broken)",
+                f"footprints repaired: {self.n_repaired}, dropped as no polygon: {self.n_unusable}",
                 f"built in {self.build_s:.2f} s",
             ]
         )

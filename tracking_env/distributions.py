@@ -47,13 +47,14 @@ import functools
 import heapq
 import importlib.util
 import math
+import warnings
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from tracking_env.city import City, MapError, StreetNetwork, build_city, map_path
+from tracking_env.city import City, MapError, MapWarning, StreetNetwork, build_city, map_path
 from tracking_env.config import (
     HELSINKI_AREAS,
     HELSINKI_OSM,
@@ -406,9 +407,12 @@ def heldout_fingerprints() -> frozenset[str]:
     """Fingerprints of every held-out map: the paper's (all heights and densities), the test
     cities' and, when their data can be read (:func:`real_cities_readable`), the real cities'."""
     configs = _paper_configs({}) + _city_configs({})
-    real = (
-        [_real_area_city(a).fingerprint for a in range(len(HELSINKI_AREAS))] if real_cities_readable() else []
-    )
+    real = []
+    if real_cities_readable():
+        with warnings.catch_warnings():
+            # Only their fingerprints are wanted here; what a build warns of, playing there shows.
+            warnings.simplefilter("ignore", MapWarning)
+            real = [_real_area_city(a).fingerprint for a in range(len(HELSINKI_AREAS))]
     return frozenset([build_city(c).fingerprint for c in configs] + real)
 
 

@@ -152,7 +152,9 @@ class OSMData:
     Attributes:
         bounds_deg: (south, west, north, east) of the file's header box, else of its data; None
             for a file with neither.
-        n_cut_ways: ways with nodes missing from the file (cut by the extract's edge).
+        n_cut_ways: highway ways with nodes missing from the file (cut by the extract's edge).
+        lost_buildings: building ways that form no area (nodes missing, or a broken ring), as
+            (element, (K, 2) (lat, lon) of the nodes the file has).
     """
 
     path: Path
@@ -160,6 +162,7 @@ class OSMData:
     highways: tuple[OSMHighway, ...]
     bounds_deg: tuple[float, float, float, float] | None
     n_cut_ways: int
+    lost_buildings: tuple[tuple[str, np.ndarray], ...]
 
 
 def _import_osmium() -> ModuleType:
@@ -239,6 +242,8 @@ def read_osm(path: Path, max_file_bytes: int) -> OSMData:
     buildings: list[OSMBuilding] = []
     highways: list[OSMHighway] = []
     n_cut = 0
+    building_ways: dict[int, np.ndarray] = {}
+    area_ways: set[int] = set()
     wanted = ("building", *HEIGHT_TAGS, LEVELS_TAG)
     try:
         reader = osmium.io.Reader(str(path), osmium.osm.osm_entity_bits.NOTHING)
@@ -257,6 +262,8 @@ def read_osm(path: Path, max_file_bytes: int) -> OSMData:
                 if "building" not in element.tags:
                     continue
                 kind = "way" if element.from_way() else "relation"
+                if element.from_way():
+                    area_ways.add(element.orig_id())
                 polygons = []
                 for outer in element.outer_rings():
                     inners = tuple(_ring(inner) for inner in element.inner_rings(outer))
@@ -266,7 +273,10 @@ def read_osm(path: Path, max_file_bytes: int) -> OSMData:
                 tags = tuple((k, element.tags[k]) for k in wanted if k in element.tags)
                 bounds = _bounds([outer for outer, _ in polygons])
                 buildings.append(OSMBuilding(f"{kind} {element.orig_id()}", tuple(polygons), tags, bounds))
-            elif element.is_way() and "highway" in element.tags:
+            elif element.is_way() and "highway" not in element.tags:
+                located = [(n.location.lat, n.location.lon) for n in element.nodes if n.location.valid()]
+                building_ways[element.id] = np.array(located).reshape(-1, 2)
+            elif element.is_way():
                 runs, cut = _runs(element.nodes)
                 n_cut += cut
                 tunnel = element.tags.get("tunnel", "no") != "no"
@@ -284,7 +294,8 @@ def read_osm(path: Path, max_file_bytes: int) -> OSMData:
         points = [h.lat_lon for h in highways] + [p[0] for b in buildings for p in b.polygons]
         if points:
             bounds = _bounds(points)
-    data = OSMData(path, tuple(buildings), tuple(highways), bounds, n_cut)
+    lost = tuple((f"way {k}", nodes) for k, nodes in building_ways.items() if k not in area_ways)
+    data = OSMData(path, tuple(buildings), tuple(highways), bounds, n_cut, lost)
     _CACHE[key] = data
     if len(_CACHE) > _CACHE_ENTRIES:
         _CACHE.popitem(last=False)
@@ -438,6 +449,19 @@ def _road_cells(grid: Grid, lines: list[LineString], width_m: float) -> np.ndarr
     return cells
 
 
+def _lost_in_area(data: OSMData, area: GeoArea) -> list[str]:
+    """The buildings that form no area in the file but have a node in ``area``."""
+    lost = []
+    for element, nodes in data.lost_buildings:
+        if len(nodes) == 0:
+            continue
+        local = area.frame.to_north_east(nodes[:, 0], nodes[:, 1])
+        inside = (np.abs(local[:, 0]) <= area.half_north_m) & (np.abs(local[:, 1]) <= area.half_east_m)
+        if inside.any():
+            lost.append(element)
+    return lost
+
+
 def _check_area(data: OSMData, area: GeoArea) -> None:
     """Refuse an area outside the file's bounds; warn when it reaches past them."""
     if data.bounds_deg is None:
@@ -534,6 +558,15 @@ def osm_city(grid: Grid, cfg: CityConfig) -> City:
             f"OpenStreetMap file {path}: no street of city.geo.target_highways in the area {area.description} "
             "off the buildings"
         )
+    lost_here = _lost_in_area(data, area)
+    if lost_here:
+        warnings.warn(
+            f"OpenStreetMap file {path}: {len(lost_here)} building(s) reach into the area {area.description} "
+            f"but form no area in the file (their outline is cut by the file's edge or broken) and are left "
+            f"out: {', '.join(lost_here[:5])}",
+            MapWarning,
+            stacklevel=3,
+        )
     full = streets_from_lines(target_lines)
     streets = largest_street_component(full)
     roads = _road_cells(grid, _highway_lines(data, area, geo.ugv_highways, geo.tunnels), geo.road_width_m)
@@ -548,6 +581,8 @@ def osm_city(grid: Grid, cfg: CityConfig) -> City:
         n_street_nodes_dropped=full.n_nodes - streets.n_nodes,
         n_road_cells=int(roads.sum()),
         n_cut_ways=data.n_cut_ways,
+        n_lost_buildings=len(data.lost_buildings),
+        n_lost_in_area=len(lost_here),
         n_vertices=budget.kept,
         n_repaired=budget.repaired,
         n_unusable=budget.unusable,

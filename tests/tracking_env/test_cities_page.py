@@ -8,6 +8,7 @@ import csv
 import io
 import json
 import re
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -53,22 +54,26 @@ def report_output() -> str:
 
 
 def areas_table() -> str:
-    from tracking_env.city import build_city
+    from tracking_env.city import MapWarning, build_city
     from tracking_env.roads import road_graph
 
     rows = [
-        "| area | centre (lat, lon) | buildings | heights from | cells built | street nodes | UGV road cells |",
-        "| ---: | --- | ---: | --- | ---: | ---: | ---: |",
+        "| area | centre (lat, lon) | buildings | heights from | cut by the file's edge, left out | cells built "
+        "| street nodes | UGV road cells |",
+        "| ---: | --- | ---: | --- | ---: | ---: | ---: | ---: |",
     ]
     for area, (lat, lon) in enumerate(HELSINKI_AREAS):
         config = make_config("fig12", city=helsinki_city(area))
-        city = build_city(config)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", MapWarning)
+            city = build_city(config)
         report = city.report
         rules = ", ".join(f"{rule} {n}" for rule, n in report.height_rules)
         built = 100 * (1 - city.n_free / city.grid.n_cells)
         roads = road_graph(config, city).n_cells
         rows.append(
-            f"| {area} | {lat}, {lon} | {report.n_buildings} | {rules} | {built:.0f} % | {report.n_street_nodes} "
+            f"| {area} | {lat}, {lon} | {report.n_buildings} | {rules} | {report.n_lost_in_area} | {built:.0f} % "
+            f"| {report.n_street_nodes} "
             f"| {roads} |"
         )
     return "\n".join(rows) + "\n"

@@ -392,9 +392,18 @@ def test_two_points_of_the_extract_are_as_far_apart_as_vincenty_and_haversine_sa
 
 @requires_helsinki
 def test_every_helsinki_area_builds_with_streets_roads_and_buildings() -> None:
+    # Areas 0, 4 and 6 reach the extract's west and east edges, which cut the outlines of 4, 2
+    # and 2 buildings that reach into them: those are left out, with a warning.
+    lost = {0: 4, 4: 2, 6: 2}
     for area in range(len(HELSINKI_AREAS)):
         config = make_config("fig12", city=helsinki_city(area))
-        city = build_city(config)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            city = build_city(config)
+        assert city.report.n_lost_in_area == lost.get(area, 0) and city.report.n_lost_buildings == 48
+        messages = [str(w.message) for w in caught if issubclass(w.category, MapWarning)]
+        expected = [True] if area in lost else []
+        assert [f"{lost.get(area)} building(s) reach into the area" in m for m in messages] == expected
         assert city.report.n_buildings >= 20 and city.streets.n_nodes >= 150
         assert road_graph(config, city).n_cells >= 200
         assert 1 - city.n_free / city.grid.n_cells >= 0.3

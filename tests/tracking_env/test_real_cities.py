@@ -2,11 +2,12 @@
 
 import itertools
 import json
+import warnings
 
 import numpy as np
 import pytest
 
-from tracking_env.city import StreetNetwork, build_city
+from tracking_env.city import MapWarning, StreetNetwork, build_city
 from tracking_env.config import HELSINKI_AREAS, SCENARIOS, Config, ConfigError, make_config
 from tracking_env.distributions import (
     DISTRIBUTIONS,
@@ -115,7 +116,9 @@ def test_heldout_helsinki_members_and_their_fingerprints() -> None:
     assert heldout_configs("heldout:helsinki") == heldout_configs("heldout:helsinki")  # fixed members
     cities = {}
     for config in members[::5]:
-        city = cities[config.city.geo.centre_deg] = build_city(config)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", MapWarning)  # areas 0, 4, 6 lose buildings cut by the edge
+            city = cities[config.city.geo.centre_deg] = build_city(config)
         with pytest.raises(HeldOutMapError, match="a real city's"):
             check_not_held_out(city)
     fingerprints = {city.fingerprint for city in cities.values()}
