@@ -13,7 +13,7 @@ surface distance rho from the centre, R the local radius of curvature. For two p
 rho of the centre, the plane distance differs from the distance on the ellipsoid by a relative
 error of at most ``(rho / R)² / 2`` (:func:`projection_error_bound`, with R = 6,335 km, the
 smallest radius of curvature of the ellipsoid): 1.2e-8 at 1 km, 1.2e-6 at 10 km, 5e-4 at
-200 km, the farthest corner of the largest grid the config allows. The tests check the bound
+200 km, 1.0e-3 at 284 km (the corner of the largest grid the config allows). The tests check the bound
 against Vincenty's geodesic distances and the area's distances against the haversine formula
 on the sphere of the area's own radius of curvature.
 """

@@ -133,6 +133,16 @@ def test_the_report_shown_is_the_one_printed() -> None:
 
 
 @requires_helsinki
+def test_the_example_runs_as_written() -> None:
+    text = PAGE.read_text()
+    start = text.index("```python\n") + len("```python\n")
+    namespace: dict = {}
+    exec(compile(text[start : text.index("```", start)], "docs/cities.md (example)", "exec"), namespace)
+    env, observations = namespace["env"], namespace["observations"]
+    assert env.world.city.report.n_buildings == 40 and set(observations) == {"uav_0", "ugv_0"}
+
+
+@requires_helsinki
 def test_the_areas_table_is_the_areas_as_built() -> None:
     assert page_table("The ten areas") == areas_table()
 
