@@ -57,10 +57,13 @@ def over_chunks(kernel: Callable[..., Any], size: int, *args: Any) -> None:
 
 def _run(kernel: Callable[..., Any], size: int, args: tuple[Any, ...], with_chunk: bool) -> None:
     """Run ``kernel`` over contiguous chunks of ``0 .. size - 1``, the first on this thread."""
-    threads = min(_THREADS, size // MIN_WORLDS_PER_THREAD)
-    if threads <= 1:
-        kernel(*args, *((0,) if with_chunk else ()), 0, size)
+    if _THREADS == 1 or size < 2 * MIN_WORLDS_PER_THREAD:
+        if with_chunk:
+            kernel(*args, 0, 0, size)
+        else:
+            kernel(*args, 0, size)
         return
+    threads = min(_THREADS, size // MIN_WORLDS_PER_THREAD)
     global _pool
     if _pool is None:
         _pool = ThreadPoolExecutor(max_workers=_THREADS - 1, thread_name_prefix="tracking-worlds")

@@ -49,7 +49,7 @@ from tracking_env._jit import jit
 from tracking_env.belief import BeliefFilter, predict_update_batch
 from tracking_env.city import City, build_city
 from tracking_env.config import Config
-from tracking_env.grid import multiply_window
+from tracking_env.grid import window_slices
 from tracking_env.parallel import n_threads, over_chunks, over_worlds
 from tracking_env.roads import street_layout_city
 from tracking_env.sensors import KINDS, SensorModel
@@ -704,8 +704,9 @@ class World:
             first = np.where((first < 0) & detected.any(axis=1), batch.step, first)
         likelihood = np.empty((size, *self.city.grid.shape), dtype=self.belief.dtype)
         over_worlds(_miss_likelihood, size, corners, self.window_sizes, windows, likelihood)
-        for b in np.flatnonzero(detected.any(axis=1)).tolist():
-            likelihood[b] = self._hit_likelihood(corners[b], windows[b], reports[b])
+        if np.count_nonzero(detected):
+            for b in np.flatnonzero(detected.any(axis=1)).tolist():
+                likelihood[b] = self._hit_likelihood(corners[b], windows[b], reports[b])
         if predict:
             posterior, predicted, marginal, recovered = predict_update_batch(
                 self.belief, batch.belief, likelihood
@@ -796,7 +797,10 @@ class World:
             size = self.window_sizes[i]
             window = (int(corners[i, 0]), int(corners[i, 1]), windows[i, :size, :size])
             if report is None:
-                multiply_window(likelihood, *self.sensors.miss_likelihood(window))
+                r0, c0, miss = self.sensors.miss_likelihood(window)
+                pair = window_slices(likelihood.shape, r0, c0, miss.shape)
+                if pair is not None:
+                    likelihood[pair[0]] *= miss[pair[1]]
             else:
                 likelihood *= self.sensors.hit_likelihood(kind, window, report)
         return likelihood
