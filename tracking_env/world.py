@@ -769,20 +769,16 @@ class World:
         """The drawn reports of every world (a draw only for a P_D > 0) and the (B, N) bool
         detections."""
         nothing = (None,) * len(self.agents)
-        reports = []
+        reports = [nothing] * len(streams)
         detected = np.zeros(p_detect.shape, dtype=bool)
-        rows, cols = target_rows.tolist(), target_cols.tolist()
         draw = self.sensors.draw_detection
-        for b, p_row in enumerate(p_detect.tolist()):
-            if not any(p > 0.0 for p in p_row):
-                reports.append(nothing)
-                continue
-            rng, tr, tc = streams[b].sensing, rows[b], cols[b]
+        for b in np.flatnonzero((p_detect > 0.0).any(axis=1)).tolist():
+            rng, tr, tc = streams[b].sensing, int(target_rows[b]), int(target_cols[b])
             world_reports = tuple(
                 draw(rng, p, kind, tr, tc) if p > 0.0 else None
-                for p, kind in zip(p_row, self.kinds, strict=True)
+                for p, kind in zip(p_detect[b].tolist(), self.kinds, strict=True)
             )
-            reports.append(world_reports)
+            reports[b] = world_reports
             if any(report is not None for report in world_reports):
                 detected[b] = [report is not None for report in world_reports]
         return tuple(reports), detected

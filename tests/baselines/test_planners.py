@@ -920,13 +920,15 @@ def test_the_centralized_optimum_breaks_ties_like_the_others(monkeypatch: pytest
     knowledge = random_knowledge(env.world, np.random.default_rng(2200))
     twins = dataclasses.replace(knowledge, vehicles=(knowledge.vehicles[0], knowledge.vehicles[0].copy()))
     use_knowledge(monkeypatch, env, twins)
-    # Twins make every joint plan and its mirror image equal: (a, b) and (b, a) tie.
-    plan = CentralizedPlanner(env, horizon=1).plan({})
+    # Twins make every joint plan and its mirror image equal: (a, b) and (b, a) tie. The joint
+    # return sums the vehicles' terms in agent order, so the two agree to rounding (the tie
+    # tolerance), not always bit for bit.
+    plan = CentralizedPlanner(env, horizon=1, tie_tolerance=1e-12).plan({})
     mirror = {"uav_0": plan["uav_1"], "uav_1": plan["uav_0"]}
     assert plan != mirror
     seen = set()
     for seed in range(20):
-        planner = CentralizedPlanner(env, horizon=1, tie_break="random")
+        planner = CentralizedPlanner(env, horizon=1, tie_break="random", tie_tolerance=1e-12)
         planner.reset(seed)
         seen.add(tuple(sorted(planner.plan({}).items())))
     assert seen == {tuple(sorted(plan.items())), tuple(sorted(mirror.items()))}
