@@ -33,6 +33,8 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
+from baselines.provenance import portable_command
+
 #: The manifest's file name inside every results directory we write.
 MANIFEST = ".tracking_env_results.json"
 #: The manifest's ``format`` value and version.
@@ -100,7 +102,7 @@ def _write_manifest(directory: Path, state: str, command: list[str], files: list
         "format": FORMAT,
         "version": FORMAT_VERSION,
         "state": state,
-        "command": command,
+        "command": portable_command(command),
         "written_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "host": socket.gethostname(),
         "pid": os.getpid(),

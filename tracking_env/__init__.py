@@ -37,7 +37,7 @@ __all__ = [
     "vector_env",
 ]
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 
 def parallel_env(**kwargs: Any) -> UrbanTrackingEnv:

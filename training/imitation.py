@@ -68,6 +68,7 @@ from typing import Any
 import numpy as np
 
 from baselines.evaluate import parse_overrides
+from baselines.provenance import portable_command, portable_path, portable_value
 from training.extra import library_versions, require_training_extra
 from training.extractor_settings import extractor_help, settings_for_run
 from training.run_dir import StagedRun, check_out
@@ -178,9 +179,9 @@ def record(
         for name in ARRAYS + OPTIONAL_ARRAYS:
             np.save(staging / f"{name}.npy", np.stack(columns[name]), allow_pickle=False)
         info = {
-            "command": "python -m training.imitation " + shlex.join(argv),
+            "command": "python -m training.imitation " + shlex.join(portable_command(argv)),
             "policy": "auction",
-            "acted_by": act_with or "auction",
+            "acted_by": "auction" if act_with is None else portable_value(act_with),
             "expert_share": 1.0 if act_with is None else expert_share,
             "threads": threads,
             "horizon": horizon,
@@ -474,19 +475,19 @@ def clone(
             if progress:
                 print(" ".join(f"{key} {value:.4g}" for key, value in row.items()), file=sys.stderr)
         record = {
-            "command": "python -m training.imitation " + shlex.join(argv),
+            "command": "python -m training.imitation " + shlex.join(portable_command(argv)),
             "algo": "maskable_ppo",
             "method": "behaviour cloning of the auction planner",
             "seed": seed,
             "data": {
-                "paths": [str(d) for d in directories],
+                "paths": [portable_path(d) for d in directories],
                 "samples": sum(info["samples"] for info in infos),
                 "episodes": sum(info["episodes"] for info in infos),
                 "datasets": [
                     {
-                        "path": str(d),
+                        "path": portable_path(d),
                         **{k: info[k] for k in ("samples", "episodes", "distribution", "heldout", "seed")},
-                        "acted_by": info.get("acted_by", "auction"),
+                        "acted_by": portable_value(info.get("acted_by", "auction")),
                     }
                     for d, info in zip(directories, infos, strict=True)
                 ],
@@ -495,7 +496,7 @@ def clone(
             "features_extractor_kwargs": dict(extractor or {}),
             "eval_data": [
                 {
-                    "path": str(p),
+                    "path": portable_path(p),
                     **{k: i[k] for k in ("samples", "episodes", "distribution", "heldout", "seed")},
                 }
                 for p, (_, i) in zip(eval_data, extra, strict=True)

@@ -59,6 +59,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.provenance import portable_command
 from tracking_env.config import Config
 from training.extra import TrainingExtraMissingError, library_versions
 from training.extractor_settings import parse_extractor_settings
@@ -252,7 +253,7 @@ def train_rllib(args: argparse.Namespace, argv: Sequence[str], configs: Sequence
     started_ray = False
     with run as staging:
         record: dict[str, Any] = {
-            "command": "python -m training.train " + shlex.join(argv),
+            "command": "python -m training.train " + shlex.join(portable_command(argv)),
             "backend": "rllib",
             "algo": "ppo",
             "masked": True,

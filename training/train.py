@@ -79,6 +79,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from baselines.evaluate import parse_overrides, scenario_config
+from baselines.provenance import portable_command, portable_path
 from tracking_env.config import SCENARIOS, Config, ConfigError
 from tracking_env.distributions import DISTRIBUTIONS, distribution
 from tracking_env.env import UrbanTrackingEnv
@@ -272,7 +273,7 @@ def init_from(model: BaseAlgorithm, directory: Path) -> dict[str, Any]:
             f"this run's {ours}"
         )
     model.policy.load_state_dict(policy.state_dict())
-    return {"directory": str(directory), "sha256": settings["weights"]["sha256"]}
+    return {"directory": portable_path(directory), "sha256": settings["weights"]["sha256"]}
 
 
 def fine_tuning_record(args: argparse.Namespace) -> dict[str, Any] | None:
@@ -426,14 +427,14 @@ def train(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
     run = StagedRun(args.out)
     with run as staging:
         record: dict[str, Any] = {
-            "command": "python -m training.train " + shlex.join(argv),
+            "command": "python -m training.train " + shlex.join(portable_command(argv)),
             "algo": args.algo,
             "seed": args.seed,
             "timesteps": args.timesteps,
             "n_copies": args.n_envs,
             "scenarios": list(args.scenario) if args.scenario_distribution is None else [],
             "scenario_distribution": args.scenario_distribution,
-            "init_from": None if args.init_from is None else str(args.init_from),
+            "init_from": None if args.init_from is None else portable_path(args.init_from),
             "fine_tuning": fine_tuning_record(args),
             "overrides": parse_overrides(args.overrides),
             "subprocess": args.subprocess,

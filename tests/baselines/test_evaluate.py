@@ -87,7 +87,15 @@ def test_fig6_two_policies_write_every_output(tmp_path: Path) -> None:
     assert manifest["state"] == "complete"
     assert manifest["files"] == ["episode.gif", "episodes.csv", "observed.png", "returns.png", "summary.json"]
     assert manifest["command"][:3] == ["python", "-m", "baselines.evaluate"]
-    assert manifest["command"][3:] == [*argv, "--set", "duration_s=20", "--out", str(out), "--quiet"]
+    # The output folder is recorded relative to the working directory.
+    assert manifest["command"][3:] == [
+        *argv,
+        "--set",
+        "duration_s=20",
+        "--out",
+        os.path.relpath(out),
+        "--quiet",
+    ]
     rows = read_csv(out / "episodes.csv")
     # 2 policies x 2 seeds; 20 s are 10 samples, one 20 s window.
     assert len(rows) == 4

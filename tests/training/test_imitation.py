@@ -1,6 +1,7 @@
 """Behaviour cloning of the auction planner: recorded datasets, the fit, and starting PPO from it."""
 
 import json
+import os
 
 import numpy as np
 import pytest
@@ -189,7 +190,8 @@ def test_training_on_a_distribution_from_the_clone_records_both(dataset, tmp_pat
     run = json.loads((out / "run.json").read_text())
     saved = json.loads((bc / "policy.json").read_text())
     assert run["scenario_distribution"] == "train:mixed" and run["timesteps_trained"] == 64
-    assert run["init_from"] == {"directory": str(bc), "sha256": saved["weights"]["sha256"]}
+    # Paths are recorded relative to the working directory, never as the machine's absolute path.
+    assert run["init_from"] == {"directory": os.path.relpath(bc), "sha256": saved["weights"]["sha256"]}
     assert load_policy(out)[1]["training"]["scenario_distribution"] == "train:mixed"
 
 
@@ -234,7 +236,11 @@ def test_dagger_recording_follows_the_model_and_labels_with_the_auction(cloned, 
         assert torch.get_num_threads() == 2
     finally:
         torch.set_num_threads(1)
-    assert info["acted_by"] == f"learned:{cloned}" and info["expert_share"] == 0.0 and info["threads"] == 2
+    assert (
+        info["acted_by"] == f"learned:{os.path.relpath(cloned)}"
+        and info["expert_share"] == 0.0
+        and info["threads"] == 2
+    )
     arrays, _ = load_dataset(out)
     # Replay independently: the auction labels every state, the model's actions move the team.
     env = UrbanTrackingEnv(config=heldout_configs("heldout:cities", SHORT)[0])
@@ -401,7 +407,7 @@ def test_clone_from_a_saved_model_starts_at_its_weights(dataset, cloned, tmp_pat
         init_from=cloned,
     )
     saved = json.loads((cloned / "policy.json").read_text())
-    assert result["init_from"] == {"directory": str(cloned), "sha256": saved["weights"]["sha256"]}
+    assert result["init_from"] == {"directory": os.path.relpath(cloned), "sha256": saved["weights"]["sha256"]}
     assert result["data"]["samples"] == 160 and result["data"]["episodes"] == 4
     # A step of 1e-12 leaves every decision where the saved weights put it.
     assert result["history"][0]["train_accuracy"] == pytest.approx(start)

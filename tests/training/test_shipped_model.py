@@ -14,13 +14,16 @@ import numpy as np
 import pytest
 import torch
 
+import training
 from baselines.evaluate import run_episode
 from baselines.policies import make_policy
 from tracking_env.distributions import heldout_configs
 from tracking_env.env import UrbanTrackingEnv
 from training import LearnedPolicy
 
-MODELS = Path(__file__).resolve().parents[2] / "training" / "models"
+# The models as installed: the package's own data (in a checkout, the source tree; from a wheel,
+# the installed copy).
+MODELS = Path(training.__file__).resolve().parent / "models"
 SHIPPED = MODELS / "mppo_mixed_dagger_ppo"
 CLONE = MODELS / "mppo_mixed_dagger"
 # Each model README's short check: the first 6 held-out test cities (never trained on), seed 0,
