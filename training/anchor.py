@@ -36,7 +36,8 @@ def masked_kl(anchor_logits: torch.Tensor, logits: torch.Tensor, mask: torch.Ten
     """``KL(anchor || policy)`` per row over the legal actions, in nats.
 
     Args:
-        anchor_logits, logits: ``(batch, n_actions)`` unnormalized log-probabilities.
+        anchor_logits: ``(batch, n_actions)`` unnormalized log-probabilities of the anchor.
+        logits: ``(batch, n_actions)`` unnormalized log-probabilities of the policy.
         mask: ``(batch, n_actions)`` bool, True where legal (None: every action legal). Every row
             needs a legal action.
 

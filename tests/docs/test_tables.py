@@ -1,6 +1,6 @@
-"""The results tables of the README and the docs are what docs/results/ holds today.
+"""The generated tables of the README and the docs are what docs/results/ and the config hold today.
 
-``docs/scripts/results_tables.py`` writes them; a results file changed without the tables
+``docs/scripts/tables.py`` writes them; a results file or a default changed without the tables
 rewritten fails here, as does a table edited by hand.
 """
 
@@ -15,23 +15,21 @@ from pathlib import Path
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
-_SPEC = importlib.util.spec_from_file_location(
-    "results_tables", ROOT / "docs" / "scripts" / "results_tables.py"
-)
+_SPEC = importlib.util.spec_from_file_location("tables", ROOT / "docs" / "scripts" / "tables.py")
 assert _SPEC is not None and _SPEC.loader is not None
-results_tables = importlib.util.module_from_spec(_SPEC)
-_SPEC.loader.exec_module(results_tables)
+tables = importlib.util.module_from_spec(_SPEC)
+_SPEC.loader.exec_module(tables)
 
 
 def test_every_table_of_the_pages_is_up_to_date() -> None:
-    assert results_tables.stale_pages() == []
+    assert tables.stale_pages() == []
 
 
 def test_the_pages_hold_the_tables_a_reader_looks_for() -> None:
     names = {
         match["name"]
-        for page in results_tables.PAGES
-        for match in results_tables.REGION.finditer(page.read_text(encoding="utf-8"))
+        for page in tables.PAGES
+        for match in tables.REGION.finditer(page.read_text(encoding="utf-8"))
     }
     assert {"readme", "experiments", "sweep:fig13", "sweep:fig14", "policies", "paired"} <= names
     assert {f"heldout:{s}-{t}" for s in ("cities", "paper") for t in ("1+1", "2+2", "4+4")} <= names
@@ -39,21 +37,21 @@ def test_the_pages_hold_the_tables_a_reader_looks_for() -> None:
 
 def test_a_changed_result_makes_its_table_stale(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     results = tmp_path / "results"
-    shutil.copytree(results_tables.RESULTS / "fig13", results / "fig13")
+    shutil.copytree(tables.RESULTS / "fig13", results / "fig13")
     page = tmp_path / "page.md"
-    page.write_text(f"<!-- results: sweep:fig13 -->\n{results_tables.sweep('fig13')}<!-- /results -->\n")
-    monkeypatch.setattr(results_tables, "RESULTS", results)
-    monkeypatch.setattr(results_tables, "ROOT", tmp_path)
-    assert results_tables.stale_pages([page]) == []
+    page.write_text(f"<!-- generated: sweep:fig13 -->\n{tables.sweep('fig13')}<!-- /generated -->\n")
+    monkeypatch.setattr(tables, "RESULTS", results)
+    monkeypatch.setattr(tables, "ROOT", tmp_path)
+    assert tables.stale_pages([page]) == []
     summary = json.loads((results / "fig13" / "summary.json").read_text())
     summary["groups"][0]["rho_percent"]["mean"] += 1.0
     (results / "fig13" / "summary.json").write_text(json.dumps(summary))
-    assert results_tables.stale_pages([page]) == ["page.md: sweep:fig13"]
+    assert tables.stale_pages([page]) == ["page.md: sweep:fig13"]
 
 
 def test_an_unknown_table_name_is_refused() -> None:
-    with pytest.raises(KeyError, match="no results table is named 'fig99'"):
-        results_tables.render("<!-- results: fig99 -->\n<!-- /results -->", results_tables.generators())
+    with pytest.raises(KeyError, match="no generated table is named 'fig99'"):
+        tables.render("<!-- generated: fig99 -->\n<!-- /generated -->", tables.generators())
 
 
 @pytest.mark.parametrize(
@@ -69,12 +67,12 @@ def test_an_unknown_table_name_is_refused() -> None:
     ],
 )
 def test_trend_words(means, lows, highs, word: str) -> None:
-    assert results_tables.trend(means, lows, highs) == word
+    assert tables.trend(means, lows, highs) == word
 
 
 def test_the_median_of_all_runs_counts_a_censored_run_as_never() -> None:
     def median(*times: str) -> float:
-        return results_tables.median_all_runs([{"first_detection_s": t} for t in times])
+        return tables.median_all_runs([{"first_detection_s": t} for t in times])
 
     assert median("10.0", "", "20.0") == 20.0  # 10, 20, never
     assert median("10.0", "30.0", "20.0", "") == 25.0  # 10, 20, 30, never

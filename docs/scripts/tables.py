@@ -1,16 +1,18 @@
-"""The results tables of the README and the docs, written from the files under docs/results/.
+"""The generated tables of the README and the docs: the results, from the files under
+docs/results/, and the configuration reference and scenarios, from ``tracking_env.config``.
 
-Each table stands in its page between two comments, ``<!-- results: NAME -->`` and
-``<!-- /results -->``; this script rewrites what stands between them from the evaluation's files
-(``summary.json``, ``episodes.csv``, the figures' JSON), so that no figure of a results page is
-typed by hand. The words of a trend ("rises", "flat within its intervals") are decided here too,
-from the same numbers (see :func:`trend`).
+Each table stands in its page between two comments, ``<!-- generated: NAME -->`` and
+``<!-- /generated -->``; this script rewrites what stands between them, so that no figure of a
+results page and no default of the reference is typed by hand. Results come from the
+evaluation's files (``summary.json``, ``episodes.csv``, the figures' JSON); the words of a trend
+("rises", "flat within its intervals") are decided here too, from the same numbers (see
+:func:`trend`).
 
-    python docs/scripts/results_tables.py           # rewrite the tables in README.md and docs/*.md
-    python docs/scripts/results_tables.py --check   # exit 1, naming each table that is out of date
+    python docs/scripts/tables.py           # rewrite the tables in README.md and docs/*.md
+    python docs/scripts/tables.py --check   # exit 1, naming each table that is out of date
 
-The test suite runs the check (``tests/docs/test_results_tables.py``): a new results file with
-the old tables fails it.
+The test suite runs the check (``tests/docs/test_tables.py``): a new results file or a changed
+default with the old tables fails it.
 """
 
 from __future__ import annotations
@@ -30,7 +32,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[2]
 RESULTS = ROOT / "docs" / "results"
 PAGES = (ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md")))
-REGION = re.compile(r"(<!-- results: (?P<name>[\w:+.-]+) -->\n)(?P<body>.*?)(<!-- /results -->)", re.DOTALL)
+REGION = re.compile(
+    r"(<!-- generated: (?P<name>[\w:+.-]+) -->\n)(?P<body>.*?)(<!-- /generated -->)", re.DOTALL
+)
 BUILDINGS = 36  # fig14's density is the fraction of the paper's 36 buildings present
 TEAMS = ("1+1", "2+2", "4+4")
 HELDOUT_SETS = {"cities": "`heldout:cities` (100 episodes)", "paper": "`heldout:paper` (105 episodes)"}
@@ -254,6 +258,26 @@ def experiments(links: str) -> str:
     return table(["experiment", "the paper", "ours (auction planner)"], "lll", rows)
 
 
+def sweep_trends() -> str:
+    """One sentence per measure of Figs. 13 and 14: how it moves with height and with density,
+    in the words of :func:`trend`."""
+
+    def both(key: str, *bounds: str) -> str:
+        words = []
+        for folder, what in (("fig13", "height"), ("fig14", "density")):
+            f = sweep_facts(folder)
+            words.append((trend(f[key], *(f[b] for b in bounds)), what))
+        if words[0][0] == words[1][0]:
+            return f"{words[0][0]} with {words[0][1]} and with {words[1][1]}"
+        return f"{words[0][0]} with {words[0][1]} and {words[1][0]} with {words[1][1]}"
+
+    return (
+        f"In these runs ρ {both('rho')}. The mean T_s of the detected runs is"
+        f" {both('det', 'det_low', 'det_high')}. The median T_s of all runs, a run without a detection"
+        f" counted as never, {both('median_all')}. The restricted mean T_s {both('rmst')}.\n"
+    )
+
+
 def sweep(folder: str) -> str:
     """One sweep (fig13 or fig14) value by value: every T_s measure and ρ, with 95 % intervals."""
     rows = []
@@ -378,6 +402,26 @@ def paired_table() -> str:
     return table(header, "lrrr", rows)
 
 
+def _paired_sets() -> list[tuple[str, str]]:
+    """(folder, label) of every held-out comparison, in the paired table's order."""
+    sets = [(f"heldout/{s}-{t}", f"{s} {t.replace('+', ' + ')}") for t in TEAMS for s in HELDOUT_SETS]
+    return [*sets[:2], ("heldout/fig12", "fig12 1 + 1"), *sets[2:]]
+
+
+def paired_summary() -> str:
+    """Where the shipped model stands against each other policy, in words: on which sets its
+    paired interval lies above 0 (ahead), below 0 (behind) or straddles it (within the noise)."""
+    sentences = []
+    for other, name in (("auction", "the auction"), ("greedy", "the greedy planner"), ("clone", "its clone")):
+        verdicts: dict[str, list[str]] = {"ahead of": [], "behind": [], "within the noise of": []}
+        for folder, label in _paired_sets():
+            _, low, high = paired(folder, other)
+            verdicts["ahead of" if low > 0 else "behind" if high < 0 else "within the noise of"].append(label)
+        parts = [f"{verdict} {name} on {', '.join(sets)}" for verdict, sets in verdicts.items() if sets]
+        sentences.append("The shipped model is " + "; ".join(parts) + ".")
+    return " ".join(sentences) + "\n"
+
+
 def cost(name: str) -> str:
     """The single run's mean horizon return J before and after the first detection (Fig. 8)."""
     data = json.loads((RESULTS / "figures" / name / "cost.json").read_text(encoding="utf-8"))
@@ -408,6 +452,72 @@ def starts() -> str:
     return table(header, "rrrrr", [row])
 
 
+def _bound(x: float) -> str:
+    """A range bound: an integer with thousands separators up to 10^9, else 3 significant digits."""
+    if float(x).is_integer() and abs(x) < 1e9:
+        return f"{int(x):,}"
+    return f"{x:.3g}"
+
+
+def _allowed(f: Any) -> str:
+    """A config field's allowed values, from its metadata."""
+    meta = f.metadata
+    if "range" in meta:
+        lo, hi, lo_open = meta["range"]
+        return f"{'(' if lo_open else '['}{_bound(lo)}, {_bound(hi)}]"
+    if "choices" in meta:
+        return ", ".join(f"`{c}`" for c in meta["choices"])
+    if "points" in meta:
+        width, lo, hi = meta["points"]
+        return f"rows of {width} numbers in [{_bound(lo)}, {_bound(hi)}]"
+    return ""
+
+
+def _default(value: Any) -> str:
+    if isinstance(value, float):
+        return f"`{value:g}`"
+    return f"`{value!r}`"
+
+
+def config_reference() -> str:
+    """Every config field: its dotted name, default, allowed values and meaning."""
+    import dataclasses
+
+    from tracking_env.config import Config
+
+    rows = []
+    root = Config()
+    for f in dataclasses.fields(Config):
+        value = getattr(root, f.name)
+        if dataclasses.is_dataclass(value):
+            for g in dataclasses.fields(value):
+                if not g.name.startswith("_"):
+                    rows.append(
+                        [
+                            f"`{f.name}.{g.name}`",
+                            _default(getattr(value, g.name)),
+                            _allowed(g),
+                            g.metadata.get("doc", ""),
+                        ]
+                    )
+        else:
+            rows.append([f"`{f.name}`", _default(value), _allowed(f), f.metadata.get("doc", "")])
+    return table(["field", "default", "allowed", "meaning"], "llll", rows)
+
+
+def scenarios() -> str:
+    """The paper's scenario presets: what each sets, its default episode count and sweep."""
+    from tracking_env.config import SCENARIOS
+
+    rows = []
+    for s in SCENARIOS.values():
+        sweep = ""
+        if s.sweep_path:
+            sweep = f"`{s.sweep_path}` over " + ", ".join(f"{v:.3g}" for v in s.sweep_values)
+        rows.append([f"`{s.name}`", s.description, str(s.episodes), sweep])
+    return table(["scenario", "what", "episodes", "sweep"], "llrl", rows)
+
+
 def generators() -> dict[str, Callable[[], str]]:
     """Every table by the name its region carries."""
     found: dict[str, Callable[[], str]] = {
@@ -415,12 +525,16 @@ def generators() -> dict[str, Callable[[], str]]:
         "experiments": lambda: experiments("results/"),
         "sweep:fig13": lambda: sweep("fig13"),
         "sweep:fig14": lambda: sweep("fig14"),
+        "trends:fig13-14": sweep_trends,
         "policies": policies,
         "paired": paired_table,
+        "paired:summary": paired_summary,
         "cost:fig6": lambda: cost("fig6"),
         "cost:fig10": lambda: cost("fig10"),
         "starts:fig6": starts,
         "heldout:fig12": lambda: heldout("heldout/fig12"),
+        "config": config_reference,
+        "scenarios": scenarios,
     }
     for s in HELDOUT_SETS:
         for t in TEAMS:
@@ -432,19 +546,19 @@ def generators() -> dict[str, Callable[[], str]]:
 
 
 def render(text: str, tables: dict[str, Callable[[], str]]) -> str:
-    """``text`` with every results region's body written anew; an unknown name raises."""
+    """``text`` with every generated region's body written anew; an unknown name raises."""
 
     def fill(match: re.Match[str]) -> str:
         name = match["name"]
         if name not in tables:
-            raise KeyError(f"no results table is named {name!r}; known: {sorted(tables)}")
+            raise KeyError(f"no generated table is named {name!r}; known: {sorted(tables)}")
         return match.group(1) + tables[name]() + match.group(4)
 
     return REGION.sub(fill, text)
 
 
 def stale_pages(pages: Sequence[Path] = PAGES) -> list[str]:
-    """``page: table`` for every region whose body is not what the results give."""
+    """``page: table`` for every region whose body is not what the results and the config give."""
     tables = generators()
     stale = []
     for page in pages:
@@ -464,7 +578,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     if args.check:
         stale = stale_pages()
         for entry in stale:
-            print(f"out of date: {entry} (run python docs/scripts/results_tables.py)", file=sys.stderr)
+            print(f"out of date: {entry} (run python docs/scripts/tables.py)", file=sys.stderr)
         return 1 if stale else 0
     tables = generators()
     for page in PAGES:
