@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The learned-against-planners comparison on the held-out scenarios (README, "Learned policies"):
+# The learned-against-planners comparison on the held-out scenarios (docs/learned.md):
 # every policy on the same seeds of heldout:cities (50 test cities x 2 seeds) and heldout:paper
 # (15 paper scenarios x 7 seeds: 105 episodes), for 1 + 1, 2 + 2 and 4 + 4 teams, and fig12 (100 seeds).
 # The planners and the model run as separate commands (the planners' rows do not depend on the
@@ -7,7 +7,7 @@
 # Usage: bash docs/heldout.sh [MODEL_DIR] [OUT_DIR] [learned [SUBDIR]]
 #   (default training/models/mppo_mixed_dagger_ppo and docs/results/heldout; with "learned" only
 #   the model's runs, for a new model beside the planners' rows already there, into SUBDIR of each
-#   set's folder, default "learned"; the README's clone rows are
+#   set's folder, default "learned"; the clone rows of docs/learned.md are
 #   bash docs/heldout.sh training/models/mppo_mixed_dagger docs/results/heldout learned clone)
 set -euo pipefail
 model=${1:-training/models/mppo_mixed_dagger_ppo}

@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Every figure of the paper's Sections III and V (Figs. 3-14, SPEC §8) and the policy comparison,
-# as reported in the README.
+# as reported on the docs pages (docs/figures.md; python docs/scripts/tables.py writes their tables).
 # Usage: bash docs/reproduce.sh [OUT_DIR]   (default docs/results/)
 # Each baselines.evaluate run owns its folder (OUT/fig6, OUT/fig9, ...: replaced on a re-run); the
 # model and single-run figures of baselines.figures go to OUT/figures/.
