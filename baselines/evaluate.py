@@ -46,6 +46,7 @@ from baselines.metrics import DEFAULT_WINDOW_S, EpisodeRecord, episode_metrics, 
 from baselines.outputs import ResultsDir, ResultsDirError
 from baselines.planning import TIE_BREAKS
 from baselines.policies import POLICIES, PlannerOptions, Policy, is_learned_spec, make_policy
+from baselines.provenance import portable_value
 from baselines.runners import BACKENDS, Terminated, require_ray, run_jobs, run_jobs_ray, sigterm_as_interrupt
 from tracking_env.config import SCENARIOS, Config, make_config, sweep_point
 from tracking_env.distributions import HELDOUT, heldout_configs
@@ -289,13 +290,13 @@ def write_results(
             {
                 "scenario": group.scenario,
                 "sweep_value": group.sweep_value,
-                "policy": group.policy,
+                "policy": portable_value(group.policy),
                 "seed": seed,
                 **metrics,
                 "wall_s": seconds,
             }
         )
-        grouped.setdefault((group.scenario, group.sweep_value, group.policy), []).append(rows[-1])
+        grouped.setdefault((group.scenario, group.sweep_value, rows[-1]["policy"]), []).append(rows[-1])
     _write_csv(directory / "episodes.csv", rows)
     summary = {
         "groups": [
@@ -305,7 +306,7 @@ def write_results(
     }
     group, seed, record, _ = showcase(results)
     plots.returns_plot(record, directory / "returns.png", title=f"{_label(group)}, seed {seed}")
-    summary["shown"] = {"returns_png": {"policy": group.policy, "seed": seed}}
+    summary["shown"] = {"returns_png": {"policy": portable_value(group.policy), "seed": seed}}
     plots.observed_plot(summary["groups"], directory / "observed.png", window_s)
     if any(g["sweep_value"] is not None for g in summary["groups"]):
         plots.sweep_plot(summary["groups"], directory / "sweep.png")
@@ -314,7 +315,7 @@ def write_results(
         shown = plots.episode_gif(
             group.config, group.policy, seed, directory / "episode.gif", planner=planner
         )
-        summary["shown"]["episode_gif"] = {"policy": group.policy, "seed": shown.seed}
+        summary["shown"]["episode_gif"] = {"policy": portable_value(group.policy), "seed": shown.seed}
     (directory / "summary.json").write_text(json.dumps(_finite(summary), indent=2, allow_nan=False))
     return summary
 
@@ -363,7 +364,7 @@ def _label(group: Group) -> str:
         if group.sweep_value is None
         else f" @ {SCENARIOS[group.scenario].sweep_path}={group.sweep_value:g}"
     )
-    return f"{group.scenario}{sweep}, {group.policy}"
+    return f"{group.scenario}{sweep}, {portable_value(group.policy)}"
 
 
 def _finite(value: Any) -> Any:

@@ -50,7 +50,9 @@ def absolute_paths(value: Any) -> Iterator[str]:
 
 
 def _walk(top: Path) -> Iterator[Path]:
+    """The JSON files under ``top``, outside hidden and build folders and virtual environments."""
     for folder, names, files in os.walk(top):
+        names[:] = [n for n in names if not (Path(folder) / n / "pyvenv.cfg").exists()]
         names[:] = [
             n
             for n in names

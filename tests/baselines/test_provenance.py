@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import csv
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -87,3 +89,30 @@ def test_a_results_manifest_records_its_command_without_absolute_paths(
     manifest = json.loads((results.staging / MANIFEST).read_text())
     results.discard()
     assert manifest["command"] == ["python", "-m", "baselines.evaluate", "--out", "results/fig9"]
+
+
+def test_the_evaluation_records_a_model_given_by_absolute_path_relative(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The policy column, the summary and the printed table name a model by its relative path."""
+    pytest.importorskip("torch")
+    import training
+    from baselines.evaluate import main
+
+    model = Path(training.__file__).resolve().parent / "models" / "mppo_mixed_dagger_ppo"
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    lines: list[str] = []
+    argv = ["--scenario", "fig12", "--policy", f"learned:{model}", "--episodes", "1", "--workers", "1"]
+    argv += ["--set", "duration_s=20", "--no-gif", "--quiet", "--out", str(work / "out")]
+    assert main(argv, echo=lines.append) == 0
+    relative = f"learned:{os.path.relpath(model, work)}"
+    assert relative.startswith("learned:../")
+    summary = json.loads((work / "out" / "summary.json").read_text())
+    assert [g["policy"] for g in summary["groups"]] == [relative]
+    assert summary["shown"]["returns_png"]["policy"] == relative
+    with (work / "out" / "episodes.csv").open(newline="") as handle:
+        assert [row["policy"] for row in csv.DictReader(handle)] == [relative]
+    table_row = next(line for text in lines for line in text.splitlines() if line.startswith("fig12"))
+    assert table_row.split()[1] == relative
