@@ -208,8 +208,13 @@ def experiments(links: str) -> str:
     fig6 = episodes("fig6", "auction")[0]
     starts = json.loads((RESULTS / "figures" / "fig6-starts" / "first_detection.json").read_text())
     fig10 = episodes("fig10", "auction")[0]
-    fig9_early, fig9_late = early_late(group("fig9", "auction"))
-    fig12_early, fig12_late = early_late(group("fig12", "auction"))
+
+    def observed_over_time(folder: str) -> str:
+        early, late = early_late(group(folder, "auction"))
+        return f"{number(early)} % in the first 100 s, {number(late)} % in the last 200 s" + link(
+            "plot", f"{folder}/observed.png"
+        )
+
     rows = [
         [
             "Figs. 6-8, 1 run x 300 s",
@@ -218,24 +223,14 @@ def experiments(links: str) -> str:
             f" starts of the same setup: median {number(starts['median_s'])} s, {starts['censored']} never detect"
             + link("plot", "figures/fig6-starts/first_detection.png"),
         ],
-        [
-            "Fig. 9, 100 x 1000 s",
-            "observed % per 20 s rises with time",
-            f"{number(fig9_early)} % in the first 100 s, {number(fig9_late)} % in the last 200 s"
-            + link("plot", "fig9/observed.png"),
-        ],
+        ["Fig. 9, 100 x 1000 s", "observed % per 20 s rises with time", observed_over_time("fig9")],
         [
             "Figs. 10-11, 1 run x 500 s",
             "first detection at about 80 s",
             f"{number(float(fig10['first_detection_s']))} s (seed {fig10['seed']})"
             + link("snapshots", "figures/fig10/snapshots.png"),
         ],
-        [
-            "Fig. 12, 100 x 1000 s",
-            "observed % per 20 s (no trend stated)",
-            f"{number(fig12_early)} % in the first 100 s, {number(fig12_late)} % in the last 200 s"
-            + link("plot", "fig12/observed.png"),
-        ],
+        ["Fig. 12, 100 x 1000 s", "observed % per 20 s (no trend stated)", observed_over_time("fig12")],
     ]
     for folder, paper, what in (
         ("fig13", "Fig. 13, 100 x 300 s per height", "height"),
