@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -105,7 +106,8 @@ def test_the_harness_evaluates_the_run_and_refuses_a_bare_checkpoint(
         == 0
     )
     with (tmp_path / "ev" / "episodes.csv").open() as handle:
-        assert [r["policy"] for r in csv.DictReader(handle)] == [f"learned:{out}"] * 2
+        # The policy is recorded with its path relative to the working directory.
+        assert [r["policy"] for r in csv.DictReader(handle)] == [f"learned:{os.path.relpath(out)}"] * 2
     bare = tmp_path / "bare"
     shutil.copytree(out / "checkpoints" / "final", bare)
     with pytest.raises(SystemExit) as stop:
