@@ -26,6 +26,7 @@ nav:
   - Home: index.md
   - Getting started: getting-started.md
   - The environment: environment.md
+  - Real cities: cities.md
   - The model and the paper: model.md
   - Planners: planners.md
   - Evaluation: evaluation.md
@@ -45,9 +46,11 @@ nav:
       - baselines: api/baselines.md
       - training: api/training.md
 
-# The results-tables script lives beside the pages it writes; it is not a page.
+# The results-tables script lives beside the pages it writes, and a results folder's README (its
+# data's attribution, kept beside the data) is not a page either.
 exclude_docs: |
   scripts/
+  results/**/README.md
 
 validation:
   omitted_files: warn
