@@ -87,7 +87,8 @@ class Snapshot:
         events: that step's events.
         streams: one random stream per world (copied before each call that draws).
         actions: (B, N) random legal actions at ``batch``.
-        likelihood: (B, rows, cols) float64 Π_i (1 - P_D,i): the likelihood of no detection.
+        likelihood: (B, rows, cols) Π_i (1 - P_D,i) in the belief's precision: the likelihood
+            of no detection.
         positions: (B, N, 2) float64 vehicle positions.
         env_mask: (B, N, A) the env's action masks at its own batch.
         rng: draws the actions of the env-step row.
@@ -134,7 +135,7 @@ def take_snapshot(num_envs: int, precision: str, warm_steps: int, seed: int = 0)
         events=events,
         streams=streams,
         actions=actions,
-        likelihood=np.prod(1.0 - events.pd_maps, axis=1),
+        likelihood=np.prod(1.0 - events.pd_maps, axis=1).astype(world.belief.dtype),
         positions=np.ascontiguousarray(batch.vehicles[:, :, :2]),
         env_mask=observations["action_mask"],
         rng=rng,
@@ -214,40 +215,52 @@ def _filter_in_cache(snap: Snapshot) -> Callable[[], Any]:
 
 
 def _filter_traffic(snap: Snapshot) -> Traffic:
-    """The belief in and the posterior out (state); the likelihood in and the marginal out."""
+    """The belief in and the posterior out (state); the likelihood in, the predicted and the
+    posterior marginals out."""
     cells, _, p, _ = _sizes(snap)
     belief = 8 * cells * p
-    return Traffic(state_read=belief, state_written=belief, step_read=cells * p, step_written=cells * p)
+    return Traffic(state_read=belief, state_written=belief, step_read=cells * p, step_written=2 * cells * p)
 
 
 def _builder(snap: Snapshot) -> Any:
     from tracking_env.observations import ObservationBuilder
 
-    return ObservationBuilder(snap.world.config, snap.world.city, snap.world.kinds)
+    world = snap.world
+    return ObservationBuilder(world.config, world.city, world.kinds, world.window_sizes)
+
+
+def _map_inputs(snap: Snapshot, worlds: slice) -> tuple[np.ndarray, ...]:
+    """The maps' inputs of ``worlds``: posterior marginals, P_D window corners and windows,
+    vehicle positions (copies)."""
+    events = snap.events
+    return tuple(
+        np.ascontiguousarray(array[worlds])
+        for array in (events.marginal, events.pd_corners, events.pd_windows, snap.positions)
+    )
 
 
 def _maps(snap: Snapshot) -> tuple[Callable[[], Any], Callable[[Any], Any]]:
     builder = _builder(snap)
-    belief, pd_maps, positions = snap.batch.belief, snap.events.pd_maps, snap.positions
-    out = builder.maps(belief, pd_maps, positions)
-    return _untimed, lambda _: builder.maps(belief, pd_maps, positions, out)
+    inputs = _map_inputs(snap, slice(None))
+    out = builder.maps(*inputs)
+    return _untimed, lambda _: builder.maps(*inputs, out)
 
 
 def _maps_in_cache(snap: Snapshot) -> Callable[[], Any]:
     builder = _builder(snap)
-    belief, pd_maps = snap.batch.belief[:1].copy(), snap.events.pd_maps[:1].copy()
-    positions = snap.positions[:1].copy()
-    out = builder.maps(belief, pd_maps, positions)
-    return lambda: builder.maps(belief, pd_maps, positions, out)
+    inputs = _map_inputs(snap, slice(0, 1))
+    out = builder.maps(*inputs)
+    return lambda: builder.maps(*inputs, out)
 
 
 def _maps_traffic(snap: Snapshot) -> Traffic:
-    """Every agent's 8 float32 planes out (state); the marginal, the P_D maps, the heights in."""
+    """Every agent's 8 float32 planes out (state); the posterior's marginal, the P_D windows and
+    the heights in."""
     from tracking_env.observations import MAP_CHANNELS
 
-    cells, n, p, _ = _sizes(snap)
+    cells, n, p, windows = _sizes(snap)
     planes = n * len(MAP_CHANNELS) * cells * 4
-    return Traffic(state_written=planes, step_read=cells * p + n * cells * p + cells * 4)
+    return Traffic(state_written=planes, step_read=cells * p + windows * p + cells * 4)
 
 
 def _pd_windows(snap: Snapshot) -> tuple[Callable[[], Any], Callable[[Any], Any]]:
@@ -287,9 +300,10 @@ def _target(snap: Snapshot) -> tuple[Callable[[], Any], Callable[[Any], Any]]:
 
 
 def _detection_traffic(snap: Snapshot) -> Traffic:
-    """The windows, the marginal and the miss likelihood in; the P_D maps and the miss out."""
-    cells, n, p, windows = _sizes(snap)
-    return Traffic(step_read=windows * p + 2 * cells * p, step_written=(n + 1) * cells * p)
+    """The P_D windows in twice (the miss likelihood, the expected detections) and the predicted
+    marginal once; the miss likelihood out."""
+    cells, _, p, windows = _sizes(snap)
+    return Traffic(step_read=2 * windows * p + cells * p, step_written=cells * p)
 
 
 def _core_step(snap: Snapshot) -> tuple[Callable[[], Any], Callable[[Any], Any]]:

@@ -20,6 +20,10 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
 
 
+#: The auction's decision-time case: (policy, scenario, UAVs, UGVs, horizon).
+AUCTION_CASE = ("auction", "fig9", 1, 1, 3)
+
+
 def _log(message: str) -> None:
     print(message, file=sys.stderr, flush=True)
 
@@ -41,8 +45,9 @@ def rates(
     decisions: int,
     episodes: int,
 ) -> dict[str, Any]:
-    """Env-steps/s of every case (ours and the peers), then the auction's decision times."""
-    from benchmarks.planners import decision_ms_in_rollout
+    """Env-steps/s of every case (ours and the peers), then the auction's decision times: about
+    ``decisions`` of them over ``episodes`` real episodes (seeds 0, 1, ...)."""
+    from benchmarks.planners import rollout_seconds
     from benchmarks.rates import measure, our_cases, peer_cases, peer_versions
 
     count = threads()
@@ -58,8 +63,8 @@ def rates(
     planner: dict[str, Any] = {}
     if decisions > 0:
         try:
-            wall, cpu = decision_ms_in_rollout(decisions=decisions, episodes=episodes)
-            planner = {"wall_ms": wall, "cpu_ms": cpu}
+            seconds = rollout_seconds(AUCTION_CASE, tuple(range(episodes)), -(-decisions // episodes))
+            planner = {f"{clock}_ms": [1e3 * t for t in seconds[clock]] for clock in ("wall", "cpu")}
         except Exception as err:  # reported with the reason
             planner = {"error": f"{type(err).__name__}: {err}"}
     return {

@@ -152,11 +152,11 @@ def test_a_kernel_that_fails_is_reported_and_the_rest_measured(monkeypatch: pyte
     for label in (kernels.FILTER, kernels.MAPS, kernels.CORE_STEP, kernels.REST, kernels.ENV_STEP):
         assert rows[label].us is not None and rows[label].error is None
     # The filter's floor: 2 worlds' float32 beliefs in and out and the maps out (2 x 2 x 76.8 kB
-    # + 2 x 153.7 kB = 0.6 MB) live in L2 on the test machine; its 9.6 kB likelihood and
-    # marginal in L1.
+    # + 2 x 153.7 kB = 0.6 MB) live in L2 on the test machine; its 9.6 kB likelihood in and its two
+    # 9.6 kB marginals out (28.8 kB) in L1.
     cells = 49 * 49
     belief = 8 * cells * 4
-    expected = MACHINE.levels[1].seconds(belief, belief) + MACHINE.levels[0].seconds(4 * cells, 4 * cells)
+    expected = MACHINE.levels[1].seconds(belief, belief) + MACHINE.levels[0].seconds(4 * cells, 8 * cells)
     assert rows[kernels.FILTER].floor_us == pytest.approx(expected * 1e6)
     assert rows[kernels.FILTER].levels == "state in L2, step data in L1"
 
@@ -229,3 +229,15 @@ def test_quick_run_on_tiny_sizes(tmp_path: Path) -> None:
     again = run_benchmarks("--from-json", str(figures_file), timeout=60)
     assert again.returncode == 0, again.stderr
     assert again.stdout.rstrip() == markdown.rsplit("Whole run:", 1)[0].rstrip()
+
+
+def test_the_documented_commands_parse() -> None:
+    from benchmarks.__main__ import parse
+
+    page = (ROOT / "docs" / "speed.md").read_text(encoding="utf-8")
+    commands = [
+        line.split("#", 1)[0].split() for line in page.splitlines() if line.startswith("python -m benchmarks")
+    ]
+    assert len(commands) >= 3
+    for words in commands:
+        parse(words[3:])
