@@ -19,8 +19,9 @@ episode; the kernels and line-of-sight tables are then prepared once in this pro
 may be missing, empty or a results directory of ours (replaced); anything else is refused unless
 ``--overwrite`` moves it aside (see :mod:`baselines.outputs`). The files appear together at the
 end, by renames: an interrupted run (Ctrl-C, SIGTERM) leaves the previous results as they were.
-Policies: the names of :data:`baselines.policies.POLICIES`, or ``learned:PATH`` for a model
-saved by ``python -m training.train``.
+Policies: the names of :data:`baselines.policies.POLICIES`, ``learned:PATH`` for a model
+saved by ``python -m training.train``, or ``auction+value:DIR`` for the auction with a leaf value
+fitted by ``python -m training.value``.
 """
 
 from __future__ import annotations
@@ -45,7 +46,15 @@ from baselines.batched import can_batch, run_episodes
 from baselines.metrics import DEFAULT_WINDOW_S, EpisodeRecord, episode_metrics, summarize
 from baselines.outputs import ResultsDir, ResultsDirError
 from baselines.planning import TIE_BREAKS
-from baselines.policies import POLICIES, PlannerOptions, Policy, is_learned_spec, make_policy
+from baselines.policies import (
+    LEAF_VALUE_PREFIX,
+    POLICIES,
+    PlannerOptions,
+    Policy,
+    is_leaf_value_spec,
+    is_learned_spec,
+    make_policy,
+)
 from baselines.provenance import portable_value
 from baselines.runners import BACKENDS, Terminated, require_ray, run_jobs, run_jobs_ray, sigterm_as_interrupt
 from tracking_env.config import SCENARIOS, Config, make_config, sweep_point
@@ -467,7 +476,8 @@ def _parser() -> argparse.ArgumentParser:
         "--policy",
         nargs="+",
         default=["auction"],
-        help=f"one or more of {sorted(POLICIES)}, learned:PATH or learned+trust:PATH (default: auction)",
+        help=f"one or more of {sorted(POLICIES)}, learned:PATH, learned+trust:PATH or {LEAF_VALUE_PREFIX}DIR "
+        "(the auction with a learned leaf value) (default: auction)",
     )
     parser.add_argument(
         "--episodes",
@@ -571,10 +581,10 @@ def _groups_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace)
                 f"unknown scenario(s) {unknown}: expected some of {sorted(SCENARIOS)} or {sorted(HELDOUT)}"
             )
         for spec in args.policy:
-            if spec not in POLICIES and not is_learned_spec(spec):
+            if spec not in POLICIES and not is_learned_spec(spec) and not is_leaf_value_spec(spec):
                 raise ValueError(
-                    f"policy={spec!r} is not known: expected one of {sorted(POLICIES)}, learned:PATH "
-                    "or learned+trust:PATH"
+                    f"policy={spec!r} is not known: expected one of {sorted(POLICIES)}, learned:PATH, "
+                    f"learned+trust:PATH or {LEAF_VALUE_PREFIX}DIR"
                 )
         if args.episodes is not None and args.episodes < 1:
             raise ValueError(f"--episodes={args.episodes} must be at least 1")

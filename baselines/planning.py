@@ -349,11 +349,18 @@ class ReturnModel:
 
     # ------------------------------------------------------------------ search
     def best_path(
-        self, kind: str, tree: Tree, weights: np.ndarray, tie_break: TieBreak | None = None
+        self,
+        kind: str,
+        tree: Tree,
+        weights: np.ndarray,
+        tie_break: TieBreak | None = None,
+        leaf_values: np.ndarray | None = None,
     ) -> PathValue:
         """For (n+1, rows, cols) weights, the legal path maximizing Σ_j Σ_x P_D(x_j, x) w_j(x) over
         the tree (dynamic programming over depths: the value of a leaf is the sum of its
-        ancestors' node values); equal paths are decided by ``tie_break`` (default: the first leaf)."""
+        ancestors' node values), plus ``leaf_values[leaf]`` when given ((A**n,) float64, finite:
+        a learned estimate of what lies beyond the leaf, :mod:`baselines.leaf_value`); equal paths
+        are decided by ``tie_break`` (default: the first leaf)."""
         totals = np.empty(len(tree.states[-1]))
         first_values = np.empty(tree.n_actions)
         nodes = tree.nodes
@@ -366,6 +373,13 @@ class ReturnModel:
             totals,
             first_values,
         )
+        if leaf_values is not None:
+            if np.shape(leaf_values) != totals.shape or not np.all(np.isfinite(leaf_values)):
+                raise ValueError(
+                    f"leaf values of shape {np.shape(leaf_values)}: expected {totals.shape} finite numbers"
+                )
+            totals += leaf_values
+            first_values = totals.reshape(tree.n_actions, -1).max(axis=1)
         leaf = int(np.argmax(totals)) if tie_break is None else tie_break.pick(totals)
         return PathValue(float(totals[leaf]), tree.sequence(leaf), leaf, first_values)
 

@@ -26,6 +26,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.leaf_value import LeafValueModel
 from baselines.planning import ReturnModel, TieBreak, Tree
 from tracking_env.env import UrbanTrackingEnv
 from tracking_env.world import TeamKnowledge
@@ -93,15 +94,24 @@ class Planner(Policy):
             "first" (default: the first leaf in action order, the first bidder in agent
             order) or "random" (seeded by :meth:`reset`).
         tie_tolerance: values within this of the best count as tied (default 0: exact ties).
+        leaf_value: a learned estimate of what the team detects after each leaf, added to the
+            leaf's return (:mod:`baselines.leaf_value`; default None: the paper's tree alone).
     """
 
     name = "planner"
 
     def __init__(
-        self, env: UrbanTrackingEnv, horizon: int = 3, tie_break: str = "first", tie_tolerance: float = 0.0
+        self,
+        env: UrbanTrackingEnv,
+        horizon: int = 3,
+        tie_break: str = "first",
+        tie_tolerance: float = 0.0,
+        leaf_value: LeafValueModel | None = None,
     ) -> None:
         super().__init__(env)
         self.model = ReturnModel(env.world, horizon)
+        #: The leaf value bound to this env's world, or None.
+        self.leaf_scorer = None if leaf_value is None else leaf_value.bind(env.world, horizon)
         self.horizon = horizon
         self.tie_break = TieBreak(tie_break, tie_tolerance)
         #: Single-vehicle tree optimizations run by the last ``plan`` call, per agent.
@@ -141,6 +151,24 @@ class Planner(Policy):
     def _kind(self, knowledge: TeamKnowledge, agent: str) -> str:
         return knowledge.kinds[knowledge.agents.index(agent)]
 
+    def _leaf_values(
+        self,
+        knowledge: TeamKnowledge,
+        trees: dict[str, Tree],
+        agents: list[str],
+        weights: np.ndarray,
+        teammates: list[np.ndarray],
+    ) -> dict[str, np.ndarray | None]:
+        """The leaf value of every leaf of the ``agents``' trees against the last depth's
+        ``weights``, with the (2,) leaf positions of the ``teammates`` already assigned: one
+        batched call; None per agent without a leaf value."""
+        if self.leaf_scorer is None:
+            return dict.fromkeys(agents)
+        requests = [(self._kind(knowledge, agent), trees[agent].states[-1]) for agent in agents]
+        positions = np.array(teammates, dtype=np.float64).reshape(-1, 2)
+        values = self.leaf_scorer.values(weights[-1], knowledge.step, requests, positions)
+        return dict(zip(agents, values, strict=True))
+
     def _plan(
         self, knowledge: TeamKnowledge, trees: dict[str, Tree], weights: np.ndarray
     ) -> dict[str, tuple[int, ...]]:
@@ -161,9 +189,12 @@ class LookaheadPlanner(Planner):
         self, knowledge: TeamKnowledge, trees: dict[str, Tree], weights: np.ndarray
     ) -> dict[str, tuple[int, ...]]:
         plans = {}
+        leaf_values = self._leaf_values(knowledge, trees, list(trees), weights, [])
         for agent, tree in trees.items():
             self.optimizations[agent] += 1
-            path = self.model.best_path(self._kind(knowledge, agent), tree, weights, self.tie_break)
+            path = self.model.best_path(
+                self._kind(knowledge, agent), tree, weights, self.tie_break, leaf_values[agent]
+            )
             plans[agent] = path.sequence
             self.action_values[agent] = path.first_values
         return plans
@@ -192,15 +223,22 @@ class AuctionPlanner(Planner):
     fixed and bids its value; the best bidder (ties: see ``tie_break``) is assigned its path. N
     rounds of at most N single-vehicle optimizations each, instead of one optimization over
     |Θ_i|^N joint paths; Theorem 1: J is at least half the joint optimum. ``rounds`` keeps the
-    last decision's bids and winners.
+    last decision's bids and winners. With a ``leaf_value``, each round scores the unassigned
+    vehicles' leaves in one call against the round's residual weights and the assigned vehicles'
+    leaf positions, and a bid is the path's return plus its leaf value.
     """
 
     name = "auction"
 
     def __init__(
-        self, env: UrbanTrackingEnv, horizon: int = 3, tie_break: str = "first", tie_tolerance: float = 0.0
+        self,
+        env: UrbanTrackingEnv,
+        horizon: int = 3,
+        tie_break: str = "first",
+        tie_tolerance: float = 0.0,
+        leaf_value: LeafValueModel | None = None,
     ) -> None:
-        super().__init__(env, horizon, tie_break, tie_tolerance)
+        super().__init__(env, horizon, tie_break, tie_tolerance, leaf_value)
         self.rounds: list[AuctionRound] = []
 
     def _plan(
@@ -211,12 +249,14 @@ class AuctionPlanner(Planner):
         unassigned = list(knowledge.agents)
         plans: dict[str, tuple[int, ...]] = {}
         self.rounds = []
+        teammates: list[np.ndarray] = []
         while unassigned:
+            leaf_values = self._leaf_values(knowledge, trees, unassigned, weights, teammates)
             best = {}
             for agent in unassigned:
                 self.optimizations[agent] += 1
                 best[agent] = self.model.best_path(
-                    self._kind(knowledge, agent), trees[agent], weights, self.tie_break
+                    self._kind(knowledge, agent), trees[agent], weights, self.tie_break, leaf_values[agent]
                 )
             winner = unassigned[self.tie_break.pick(np.array([best[a].value for a in unassigned]))]
             path = best[winner]
@@ -226,6 +266,9 @@ class AuctionPlanner(Planner):
             assigned_value += self.model.discount(
                 self._kind(knowledge, winner), trees[winner], path.leaf, weights
             )
+            if leaf_values[winner] is not None:
+                assigned_value += float(leaf_values[winner][path.leaf])
+                teammates.append(trees[winner].states[-1][path.leaf, :2])
             plans[winner] = path.sequence
             self.action_values[winner] = path.first_values
             unassigned.remove(winner)
@@ -312,7 +355,7 @@ class PlannerOptions:
 
     def for_policy(self, name: str) -> dict[str, Any]:
         """The keyword options these give the policy called ``name`` (empty for non-planners)."""
-        cls = POLICIES.get(name)
+        cls = POLICIES.get(AuctionPlanner.name if is_leaf_value_spec(name) else name)
         if cls is None or not issubclass(cls, Planner):
             return {}
         options: dict[str, Any] = {"tie_break": self.tie_break, "tie_tolerance": self.tie_tolerance}
@@ -369,11 +412,45 @@ def make_learned_policy(spec: str, env: UrbanTrackingEnv, **options: Any) -> Pol
     return loader.load(path, env, trust=LEARNED_PREFIXES[prefix], **options)
 
 
+#: Policy-spec prefix of the auction planner with a learned leaf value (``auction+value:DIR``).
+LEAF_VALUE_PREFIX = "auction+value:"
+
+
+def is_leaf_value_spec(spec: str) -> bool:
+    """Whether ``spec`` names the auction with a learned leaf value (``auction+value:DIR``)."""
+    return spec.startswith(LEAF_VALUE_PREFIX)
+
+
+def make_leaf_value_policy(spec: str, env: UrbanTrackingEnv, **options: Any) -> AuctionPlanner:
+    """The auction planner with the learned leaf value of ``auction+value:DIR`` (a model folder of
+    ``python -m training.value fit``, read without unpickling; :mod:`baselines.leaf_value`), built
+    from ``env`` with the auction's ``options``.
+
+    Raises:
+        ValueError: not such a spec, an empty path, bad options, a malformed model folder or a
+            missing ``training`` extra; FileNotFoundError: no model at DIR.
+    """
+    path = spec[len(LEAF_VALUE_PREFIX) :] if is_leaf_value_spec(spec) else ""
+    if not path:
+        raise ValueError(f"policy={spec!r} is not a leaf-value spec: expected {LEAF_VALUE_PREFIX}DIR")
+    if "leaf_value" in options:
+        raise ValueError(f"policy {spec!r}: the leaf value comes from the spec's folder, not an option")
+    try:
+        inspect.signature(AuctionPlanner).bind(env, **options)
+    except TypeError as err:
+        raise ValueError(f"bad options {options} for policy {spec!r}: {err}") from err
+    from baselines.leaf_value import load_leaf_value
+
+    return AuctionPlanner(env, leaf_value=load_leaf_value(path), **options)
+
+
 def make_policy(name: str, env: UrbanTrackingEnv, **options: Any) -> Policy:
-    """A policy by name (see :data:`POLICIES`) or learned-policy spec (:func:`make_learned_policy`),
-    built from ``env`` with ``options``."""
+    """A policy by name (see :data:`POLICIES`), learned-policy spec (:func:`make_learned_policy`)
+    or leaf-value spec (:func:`make_leaf_value_policy`), built from ``env`` with ``options``."""
     if is_learned_spec(name):
         return make_learned_policy(name, env, **options)
+    if is_leaf_value_spec(name):
+        return make_leaf_value_policy(name, env, **options)
     if name not in POLICIES:
         raise ValueError(f"policy={name!r} is not known: expected one of {sorted(POLICIES)}")
     cls = POLICIES[name]

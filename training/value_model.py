@@ -1,0 +1,261 @@
+"""The learned leaf value: a small network over the leaf features, and its model folder.
+
+:class:`ValueNet` maps the F features of :class:`baselines.leaf_value.LeafFeatures` (standardized
+by the training data's mean and spread, kept with the weights) through ``hidden`` ReLU layers to
+one value per leaf, made non-negative by a softplus (a detection reward is never negative). Every
+leaf of one auction round goes through it in one batched call on one torch thread.
+
+A model folder holds:
+
+- ``value.json``: the format name and version, the features' settings, the target (H, gamma),
+  the network's widths, the SHA-256 of the weights, library versions and the training record
+  (command, seed, data, per-round figures);
+- ``value.safetensors``: the network's tensors (float32), read with ``safetensors`` (a JSON
+  header and raw bytes: nothing in the file can run code).
+
+:class:`LeafValue` loads a folder, checks every field and tensor shape against the settings
+before it builds anything, and binds to a world (:meth:`LeafValue.bind`) for a planner's
+``leaf_value``. Needs the ``training`` extra.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import safetensors.torch
+import torch
+from torch import nn
+
+from baselines.leaf_value import BoundLeafValue, Featurizer, LeafFeatures, ValueTarget
+from tracking_env.world import World
+from training.extra import library_versions
+from training.model_format import ModelFormatError, sha256
+
+FORMAT = "tracking-env-leaf-value"
+FORMAT_VERSION = 1
+SETTINGS_FILE, WEIGHTS_FILE = "value.json", "value.safetensors"
+#: Largest hidden width and number of hidden layers a model may name.
+MAX_WIDTH, MAX_LAYERS = 1024, 8
+#: Largest settings file read (bytes).
+MAX_SETTINGS_BYTES = 1 << 22
+
+
+class ValueNet(nn.Module):
+    """Standardized features (N, F) -> values (N,): ``hidden`` ReLU layers, then a softplus.
+
+    Args:
+        n_features: F.
+        hidden: the hidden layers' widths.
+    """
+
+    def __init__(self, n_features: int, hidden: tuple[int, ...]) -> None:
+        super().__init__()
+        self.register_buffer("mean", torch.zeros(n_features))
+        self.register_buffer("scale", torch.ones(n_features))
+        layers: list[nn.Module] = []
+        width = n_features
+        for size in hidden:
+            layers += [nn.Linear(width, size), nn.ReLU()]
+            width = size
+        layers.append(nn.Linear(width, 1))
+        self.body = nn.Sequential(*layers)
+
+    def forward(self, features: torch.Tensor) -> torch.Tensor:
+        return nn.functional.softplus(self.body((features - self.mean) / self.scale)).squeeze(-1)
+
+    def set_normalization(self, features: np.ndarray) -> None:
+        """Standardize by the mean and standard deviation of (N, F) ``features`` (a constant
+        feature is only centred)."""
+        mean = features.mean(axis=0)
+        scale = features.std(axis=0)
+        self.mean.copy_(torch.from_numpy(mean.astype(np.float32)))
+        self.scale.copy_(torch.from_numpy(np.where(scale > 1e-6, scale, 1.0).astype(np.float32)))
+
+
+@dataclass(frozen=True)
+class ValueSettings:
+    """Everything that builds a leaf value: the features, the target and the network's widths."""
+
+    features: LeafFeatures
+    target: ValueTarget
+    hidden: tuple[int, ...] = (64, 64)
+
+    def __post_init__(self) -> None:
+        ok = (
+            isinstance(self.hidden, tuple)
+            and 1 <= len(self.hidden) <= MAX_LAYERS
+            and all(
+                isinstance(w, int) and not isinstance(w, bool) and 1 <= w <= MAX_WIDTH for w in self.hidden
+            )
+        )
+        if not ok:
+            raise ValueError(
+                f"leaf value: hidden={self.hidden!r} is not allowed: expected 1 to {MAX_LAYERS} widths in [1, {MAX_WIDTH}]"
+            )
+
+    def to_json(self) -> dict[str, Any]:
+        return {
+            "features": self.features.to_json(),
+            "target": {"steps": self.target.steps, "gamma": self.target.gamma, "reward": "joint_pd"},
+            "hidden": list(self.hidden),
+        }
+
+    @classmethod
+    def from_json(cls, data: Any, where: str) -> ValueSettings:
+        """The settings of :meth:`to_json`.
+
+        Raises:
+            ModelFormatError: a missing or malformed field (naming ``where``).
+        """
+        try:
+            target = data["target"]
+            if target.get("reward") != "joint_pd" or set(target) != {"steps", "gamma", "reward"}:
+                raise ValueError(f"target must be {{steps, gamma, reward: 'joint_pd'}}, got {target!r:.200}")
+            hidden = data["hidden"]
+            if not isinstance(hidden, list):
+                raise ValueError(f"hidden must be a list of widths, got {hidden!r:.100}")
+            return cls(
+                LeafFeatures.from_json(data["features"]),
+                ValueTarget(target["steps"], target["gamma"]),
+                tuple(hidden),
+            )
+        except (KeyError, TypeError, AttributeError, ValueError) as err:
+            raise ModelFormatError(f"{where}: malformed leaf-value settings ({err})") from err
+
+
+class LeafValue:
+    """A learned leaf value: settings and a :class:`ValueNet`; a planner's ``leaf_value``.
+
+    Args:
+        settings: the features, target and widths.
+        net: the network (built from ``settings`` when None).
+        weight: the leaf term's factor in the tree's score (1: the value as learned).
+        record: the settings file's other fields (training record, versions), when loaded.
+    """
+
+    def __init__(
+        self,
+        settings: ValueSettings,
+        net: ValueNet | None = None,
+        weight: float = 1.0,
+        record: dict[str, Any] | None = None,
+    ) -> None:
+        if (
+            isinstance(weight, bool)
+            or not isinstance(weight, (int, float))
+            or not 0.0 <= weight < float("inf")
+        ):
+            raise ValueError(f"leaf value weight={weight!r} is not allowed: expected a finite number >= 0")
+        self.settings = settings
+        self.net = net if net is not None else ValueNet(settings.features.size, settings.hidden)
+        self.net.eval()
+        self.weight = float(weight)
+        self.record = record or {}
+
+    def predict(self, features: np.ndarray) -> np.ndarray:
+        """(N, F) float32 features -> (N,) float64 values, in one forward pass."""
+        with torch.inference_mode():
+            return (
+                self.net(torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))).double().numpy()
+            )
+
+    def featurizer(self, world: World) -> Featurizer:
+        """The features of this model on ``world``'s grid and map."""
+        return Featurizer.build(self.settings.features, world.city.grid, world.city.free)
+
+    def bind(self, world: World, horizon: int) -> BoundLeafValue:
+        """The value on ``world`` for a tree of depth ``horizon``."""
+        steps = round(world.config.duration_s / world.config.dt_s)
+        return BoundLeafValue(
+            self.featurizer(world), self.settings.target, horizon, steps, self.predict, self.weight
+        )
+
+    # ------------------------------------------------------------------ files
+    def save(self, directory: str | Path, training: dict[str, Any] | None = None) -> Path:
+        """Write ``value.json`` and ``value.safetensors`` into ``directory`` (created; each file
+        written beside and renamed over)."""
+        directory = Path(directory)
+        directory.mkdir(parents=True, exist_ok=True)
+        partial = directory / f".{WEIGHTS_FILE}.partial"
+        state = {name: tensor.detach().contiguous() for name, tensor in self.net.state_dict().items()}
+        safetensors.torch.save_file(state, str(partial))
+        mask = os.umask(0)
+        os.umask(mask)
+        partial.chmod(0o666 & ~mask)
+        os.replace(partial, directory / WEIGHTS_FILE)
+        settings = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            **self.settings.to_json(),
+            "weights": {"file": WEIGHTS_FILE, "sha256": sha256(directory / WEIGHTS_FILE)},
+            "versions": library_versions(),
+            "training": training or {},
+        }
+        partial = directory / f".{SETTINGS_FILE}.partial"
+        partial.write_text(json.dumps(settings, indent=2) + "\n")
+        os.replace(partial, directory / SETTINGS_FILE)
+        return directory
+
+    @classmethod
+    def load(cls, directory: str | Path, weight: float = 1.0, num_threads: int | None = 1) -> LeafValue:
+        """The model saved in ``directory`` (see the module docstring); nothing is unpickled.
+        ``num_threads``: torch intra-op threads of this process (``torch.set_num_threads``; None
+        leaves it alone; one is the fastest for one round's batch of leaves).
+
+        Raises:
+            FileNotFoundError: no ``value.json`` there.
+            ModelFormatError: another format or version, a malformed field, weights whose
+                SHA-256 or tensors do not match the settings.
+        """
+        directory = Path(directory)
+        path = directory / SETTINGS_FILE
+        if not path.is_file():
+            raise FileNotFoundError(f"no {SETTINGS_FILE} in {directory}: not a leaf-value model folder")
+        if path.stat().st_size > MAX_SETTINGS_BYTES:
+            raise ModelFormatError(
+                f"{path} is larger than {MAX_SETTINGS_BYTES} bytes: not a leaf-value model"
+            )
+        try:
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except (UnicodeDecodeError, json.JSONDecodeError) as err:
+            raise ModelFormatError(f"{path} is not valid JSON: {err}") from err
+        if not isinstance(data, dict) or data.get("format") != FORMAT:
+            raise ModelFormatError(f"{path}: 'format' must be {FORMAT!r}; this is not a leaf-value model")
+        if data.get("format_version") != FORMAT_VERSION:
+            raise ModelFormatError(
+                f"{path}: format_version {data.get('format_version')!r} is not supported (expected {FORMAT_VERSION})"
+            )
+        settings = ValueSettings.from_json(data, str(path))
+        weights = data.get("weights")
+        if (
+            not isinstance(weights, dict)
+            or weights.get("file") != WEIGHTS_FILE
+            or not isinstance(weights.get("sha256"), str)
+        ):
+            raise ModelFormatError(f"{path}: 'weights' must name {WEIGHTS_FILE!r} and give its sha256")
+        file = directory / WEIGHTS_FILE
+        if not file.is_file():
+            raise ModelFormatError(f"{directory}: {WEIGHTS_FILE} is missing")
+        if sha256(file) != weights["sha256"]:
+            raise ModelFormatError(
+                f"{file}: its SHA-256 is not the one {SETTINGS_FILE} records (a changed or damaged file)"
+            )
+        net = ValueNet(settings.features.size, settings.hidden)
+        expected = {name: tuple(t.shape) for name, t in net.state_dict().items()}
+        try:
+            tensors = safetensors.torch.load_file(str(file))
+        except Exception as err:  # safetensors raises its own error types for a damaged header
+            raise ModelFormatError(f"{file} is not a safetensors file: {err}") from err
+        found = {name: tuple(t.shape) for name, t in tensors.items()}
+        if found != expected:
+            raise ModelFormatError(f"{file}: tensors {found} do not match the settings' network {expected}")
+        net.load_state_dict({name: t.float() for name, t in tensors.items()})
+        if num_threads is not None:
+            torch.set_num_threads(num_threads)
+        record = {k: v for k, v in data.items() if k in ("versions", "training")}
+        return cls(settings, net, weight, record)
