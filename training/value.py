@@ -83,12 +83,14 @@ def record(
     leaf_value: Path | None = None,
     argv: Sequence[str] = (),
     progress: bool = True,
+    overrides: dict[str, Any] | None = None,
 ) -> dict[str, Any]:
     """Record ``episodes`` episodes of the auction's leaves into ``out`` (see the module).
 
     Exactly one of ``distribution`` and ``heldout`` is given (a held-out set's members are played
-    in turn with seeds ``seed``, ``seed + 1``, …). ``leaf_value``: a leaf-value model folder that
-    the recorded auction plans with.
+    in turn with seeds ``seed``, ``seed + 1``, …; ``overrides``, nested config fields such as
+    ``{"duration_s": 40}``, change them). ``leaf_value``: a leaf-value model folder that the
+    recorded auction plans with.
 
     Returns:
         The dataset record (also ``out/dataset.json``).
@@ -110,7 +112,7 @@ def record(
     if distribution is not None:
         source = DistributionEnv(get_distribution(distribution), n_uav, n_ugv)
     else:
-        members = heldout_configs(heldout or "", {"n_uav": n_uav, "n_ugv": n_ugv})
+        members = heldout_configs(heldout or "", {"n_uav": n_uav, "n_ugv": n_ugv, **(overrides or {})})
     columns: dict[str, list[np.ndarray]] = {name: [] for name in ARRAYS if name != "offsets"}
     offsets = [0]
     map_seeds: list[int] = []

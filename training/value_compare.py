@@ -17,6 +17,7 @@ import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -69,10 +70,17 @@ def build(spec: str, env: UrbanTrackingEnv) -> Policy:
 
 
 def episodes(
-    distribution: str | None, scenario: str | None, count: int, seed: int, n_uav: int, n_ugv: int
+    distribution: str | None,
+    scenario: str | None,
+    count: int,
+    seed: int,
+    n_uav: int,
+    n_ugv: int,
+    overrides: dict[str, Any] | None = None,
 ) -> Iterator[tuple[UrbanTrackingEnv, int]]:
     """``count`` (env, episode seed) pairs: a training distribution's draws from ``seed``, a
-    scenario's seeds ``seed, seed + 1, …``, or a held-out set's members in turn with those seeds."""
+    scenario's seeds ``seed, seed + 1, …``, or a held-out set's members in turn with those seeds;
+    ``overrides`` (nested config fields) change a scenario's or a held-out member's config."""
     from tracking_env.config import make_config
     from tracking_env.distributions import HELDOUT, check_not_held_out, heldout_configs
     from tracking_env.distributions import distribution as get_distribution
@@ -87,11 +95,11 @@ def episodes(
         return
     assert scenario is not None
     if scenario in HELDOUT:
-        members = heldout_configs(scenario, {"n_uav": n_uav, "n_ugv": n_ugv})
+        members = heldout_configs(scenario, {"n_uav": n_uav, "n_ugv": n_ugv, **(overrides or {})})
         for k in range(count):
             yield UrbanTrackingEnv(config=members[k % len(members)]), seed + k // len(members)
         return
-    env = UrbanTrackingEnv(config=make_config(scenario, n_uav=n_uav, n_ugv=n_ugv))
+    env = UrbanTrackingEnv(config=make_config(scenario, n_uav=n_uav, n_ugv=n_ugv, **(overrides or {})))
     for k in range(count):
         yield env, seed + k
 
@@ -118,13 +126,17 @@ def compare(
     seed: int = 0,
     n_uav: int = 1,
     n_ugv: int = 1,
+    overrides: dict[str, Any] | None = None,
 ) -> tuple[list[Row], list[float], list[float]]:
-    """Play every policy of ``specs`` on the same ``count`` episodes; per-episode rows and, per
-    policy in order, every decision's CPU and wall times pooled (ms)."""
+    """Play every policy of ``specs`` on the same ``count`` episodes (see :func:`episodes`); the
+    per-episode rows and, per policy in order, the median of all its decisions' CPU and wall
+    times (ms)."""
     rows: list[Row] = []
     cpu: dict[str, list[float]] = {spec: [] for spec in specs}
     wall: dict[str, list[float]] = {spec: [] for spec in specs}
-    for k, (env, episode_seed) in enumerate(episodes(distribution, scenario, count, seed, n_uav, n_ugv)):
+    for k, (env, episode_seed) in enumerate(
+        episodes(distribution, scenario, count, seed, n_uav, n_ugv, overrides)
+    ):
         for spec in specs:
             policy = TimedPolicy(build(spec, env))
             record = run_episode(env, policy, episode_seed)

@@ -1,0 +1,239 @@
+"""Leaf values from rollouts: the recorded leaves, the targets, the fit, the model folder and the
+``auction+value:DIR`` policy."""
+
+from __future__ import annotations
+
+import json
+import pickle
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from baselines.evaluate import main as evaluate_main
+from baselines.leaf_value import LeafFeatures, ValueTarget, load_leaf_value
+from baselines.policies import AuctionPlanner, make_policy
+from tracking_env.distributions import heldout_configs
+from tracking_env.env import UrbanTrackingEnv
+from training.model_format import ModelFormatError
+from training.value import check, fit, load_dataset, main, record, targets
+from training.value_compare import TimedPolicy, compare, parse_spec
+from training.value_model import LeafValue, ValueSettings
+
+SHORT = {"duration_s": 30.0}  # 15 steps
+
+
+@pytest.fixture(scope="module")
+def leaves(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two recorded episodes of the auction's leaves on the first two test cities, 30 s each."""
+    out = tmp_path_factory.mktemp("value") / "leaves"
+    record(2, 4, out, heldout="heldout:cities", progress=False, overrides=SHORT)
+    return out
+
+
+@pytest.fixture(scope="module")
+def model(leaves: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("value") / "model"
+    fit(
+        [leaves],
+        out,
+        ValueTarget(steps=5, gamma=0.9),
+        hidden=(8,),
+        epochs=3,
+        val_fraction=0.5,
+        progress=False,
+    )
+    return out
+
+
+def test_the_recorded_leaves_are_where_the_vehicles_went_and_what_the_tree_saw(leaves: Path) -> None:
+    arrays, info = load_dataset(leaves)
+    n = info["horizon"]
+    assert info["episodes"] == 2 and info["samples"] == 2 * (15 - n + 1)
+    # Replay episode 0 (the first test city, seed 4) with the plain auction.
+    env = UrbanTrackingEnv(config=heldout_configs("heldout:cities", SHORT)[0])
+    observations, _ = env.reset(seed=4)
+    planner = AuctionPlanner(env)
+    positions, beliefs, winners, rewards = (
+        [env.team_knowledge().vehicles],
+        [env.team_knowledge().belief],
+        [],
+        [],
+    )
+    while env.agents:
+        actions = planner.act(observations)
+        winners.append([r.winner for r in planner.rounds])
+        observations, step_rewards, *_ = env.step(actions)
+        rewards.append(step_rewards["uav_0"])
+        positions.append(env.team_knowledge().vehicles)
+        beliefs.append(env.team_knowledge().belief)
+    np.testing.assert_array_equal(arrays["rewards"][: arrays["offsets"][1]], np.float32(rewards))
+    first = np.flatnonzero(arrays["episode"] == 0)
+    for s in first:
+        step = int(arrays["leaf_step"][s])
+        order = winners[step - n]
+        for k, agent in enumerate(order):
+            i = env.possible_agents.index(agent)
+            np.testing.assert_allclose(arrays["leaves"][s, k, :2], positions[step][i][:2], atol=1e-4)
+            assert arrays["leaves"][s, k, 3] == (1.0 if agent.startswith("uav") else 0.0)
+        # Round 1 sees the whole predicted belief; round 2 the part the winner's leaf misses.
+        predicted = env.world.belief.predict(beliefs[step - n], n).sum(axis=0)
+        assert arrays["mass"][s, 0].sum() == pytest.approx(predicted.sum(), rel=1e-5)
+        winner = order[0]
+        kind = "uav" if winner.startswith("uav") else "ugv"
+        # The tree's P_D is that of a camera at the centre of the leaf's cell.
+        grid = env.world.city.grid
+        centre = grid.centre_of(
+            *grid.cell_of(*(float(x) for x in positions[step][env.possible_agents.index(winner)][:2]))
+        )
+        r0, c0, window = env.world.sensors.pd_window(kind, float(centre[0]), float(centre[1]))
+        miss = np.ones_like(predicted)
+        rows, cols = predicted.shape
+        for a in range(window.shape[0]):
+            for b in range(window.shape[1]):
+                if 0 <= r0 + a < rows and 0 <= c0 + b < cols:
+                    miss[r0 + a, c0 + b] = 1.0 - window[a, b]
+        assert arrays["mass"][s, 1].sum() == pytest.approx((predicted * miss).sum(), rel=1e-5)
+
+
+def test_targets_sum_the_discounted_rewards_after_the_leaf_up_to_the_end() -> None:
+    arrays = {
+        "rewards": np.array([1.0, 2.0, 3.0, 4.0, 10.0, 20.0], dtype=np.float32),
+        "offsets": np.array([0, 4, 6]),
+        "episode": np.array([0, 0, 1]),
+        "leaf_step": np.array([1, 3, 0]),
+    }
+    got = targets(arrays, ValueTarget(steps=2, gamma=0.5))
+    # Leaf at step 1 of episode 0: rewards[1] + 0.5 rewards[2]; at step 3: rewards[3] alone (the end).
+    np.testing.assert_allclose(got, [2.0 + 1.5, 4.0, 10.0 + 10.0])
+
+
+def test_the_fitted_model_folder_loads_without_pickle_and_predicts_as_fitted(
+    model: Path, leaves: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    names = sorted(p.name for p in model.iterdir())
+    assert names == ["history.csv", "learning_curve.png", "value.json", "value.safetensors"]
+    settings = json.loads((model / "value.json").read_text())
+    assert settings["target"] == {"steps": 5, "gamma": 0.9, "reward": "joint_pd"}
+    assert settings["training"]["seed"] == 0 and settings["training"]["command"].startswith(
+        "python -m training.value"
+    )
+    assert len(settings["training"]["history"]) == 3
+
+    def refuse(*args: Any, **kwargs: Any) -> None:
+        raise AssertionError("something unpickled")
+
+    with monkeypatch.context() as patch:
+        for owner, name in [(pickle, "loads"), (pickle, "load"), (pickle, "Unpickler"), (torch, "load")]:
+            patch.setattr(owner, name, refuse)
+        loaded = LeafValue.load(model)
+    features = np.random.default_rng(0).random((7, LeafFeatures().size)).astype(np.float32)
+    with torch.inference_mode():
+        direct = loaded.net(torch.from_numpy(features)).double().numpy()
+    np.testing.assert_array_equal(loaded.predict(features), direct)
+    assert (loaded.predict(features) >= 0).all()
+    figures = check(model, [leaves])
+    assert figures["samples"] == load_dataset(leaves)[1]["samples"]
+    assert sum(b["samples"] for b in figures["bins"]) == figures["samples"]
+
+
+def test_a_changed_or_malformed_model_folder_is_refused(model: Path, tmp_path: Path) -> None:
+    copy = tmp_path / "m"
+    copy.mkdir()
+    for name in ("value.json", "value.safetensors"):
+        (copy / name).write_bytes((model / name).read_bytes())
+    weights = bytearray((copy / "value.safetensors").read_bytes())
+    weights[-1] ^= 1
+    (copy / "value.safetensors").write_bytes(bytes(weights))
+    with pytest.raises(ModelFormatError, match="SHA-256"):
+        LeafValue.load(copy)
+    settings = json.loads((model / "value.json").read_text())
+    for change, message in [
+        ({"format": "other"}, "'format' must be"),
+        ({"format_version": 9}, "format_version 9"),
+        ({"hidden": [8, 8]}, "do not match"),
+        ({"target": {"steps": 0, "gamma": 1.0, "reward": "joint_pd"}}, "steps=0"),
+    ]:
+        (copy / "value.safetensors").write_bytes((model / "value.safetensors").read_bytes())
+        (copy / "value.json").write_text(json.dumps({**settings, **change}))
+        with pytest.raises(ModelFormatError, match=message):
+            LeafValue.load(copy)
+    with pytest.raises(FileNotFoundError, match=r"no value\.json"):
+        LeafValue.load(tmp_path / "nothing")
+
+
+def test_the_leaf_value_spec_builds_the_auction_with_the_model(model: Path) -> None:
+    env = UrbanTrackingEnv(config=heldout_configs("heldout:cities", SHORT)[0])
+    env.reset(seed=0)
+    planner = make_policy(f"auction+value:{model}", env, horizon=2)
+    assert isinstance(planner, AuctionPlanner) and planner.horizon == 2 and planner.leaf_scorer is not None
+    assert planner.leaf_scorer.target == ValueTarget(5, 0.9)
+    with pytest.raises(ValueError, match="bad options"):
+        make_policy(f"auction+value:{model}", env, depth=2)
+    with pytest.raises(ValueError, match="not an option"):
+        make_policy(f"auction+value:{model}", env, leaf_value=None)
+    with pytest.raises(ValueError, match="expected auction\\+value:DIR"):
+        make_policy("auction+value:", env)
+    assert load_leaf_value(model, weight=0.5).weight == 0.5
+
+
+def test_the_evaluation_runs_the_leaf_value_spec(model: Path, tmp_path: Path) -> None:
+    out = tmp_path / "results"
+    lines: list[str] = []
+    argv = ["--scenario", "fig12", "--policy", "auction", f"auction+value:{model}", "--episodes", "1"]
+    argv += ["--workers", "1", "--set", "duration_s=20", "--no-gif", "--quiet", "--out", str(out)]
+    code = evaluate_main(
+        argv,
+        echo=lines.append,
+    )
+    assert code == 0
+    policies = [g["policy"] for g in json.loads((out / "summary.json").read_text())["groups"]]
+    assert policies[0] == "auction" and policies[1].startswith("auction+value:")
+
+
+def test_compare_times_every_decision_and_pairs_the_episodes() -> None:
+    assert parse_spec("auction@4") == ("auction", 4)
+    assert parse_spec("auction+value:runs/a@b") == ("auction+value:runs/a@b", None)
+    with pytest.raises(ValueError, match="at least 1"):
+        parse_spec("auction@0")
+    rows, cpu, wall = compare(
+        ["auction", "greedy"], scenario="fig12", count=2, seed=3, overrides={"duration_s": 10.0}
+    )
+    assert [(r.policy, r.seed) for r in rows] == [
+        ("auction", 3),
+        ("greedy", 3),
+        ("auction", 4),
+        ("greedy", 4),
+    ]
+    assert all(c > 0 for c in cpu) and all(w >= c * 0.5 for w, c in zip(wall, cpu, strict=True))
+    env = UrbanTrackingEnv(config=heldout_configs("heldout:cities", SHORT)[0])
+    observations, _ = env.reset(seed=0)
+    timed = TimedPolicy(make_policy("greedy", env))
+    timed.act(observations)
+    assert len(timed.cpu_s) == len(timed.wall_s) == 1
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["fit", "--data", "d", "--gamma", "0", "--out", "o"], "--gamma=0.0"),
+        (["fit", "--data", "d", "--steps", "0", "--out", "o"], "--steps=0"),
+        (["record", "--distribution", "train:nowhere", "--episodes", "1", "--out", "o"], "train:nowhere"),
+        (["record", "--distribution", "train:mixed", "--episodes", "0", "--out", "o"], "--episodes=0"),
+    ],
+)
+def test_bad_options_are_refused_by_name(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture
+) -> None:
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2 and message in capsys.readouterr().err
+
+
+def test_settings_round_trip_and_bad_widths_are_refused() -> None:
+    settings = ValueSettings(LeafFeatures(), ValueTarget(20, 0.95), (16, 4))
+    assert ValueSettings.from_json(settings.to_json(), "here") == settings
+    with pytest.raises(ValueError, match="hidden="):
+        ValueSettings(LeafFeatures(), ValueTarget(), (0,))
