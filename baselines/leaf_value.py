@@ -16,9 +16,11 @@ assigned vehicles at their leaves, and the steps left in the episode after the l
 **Features** (:class:`LeafFeatures`, one implementation for planning and for fitting). The leaf
 weights are summed over blocks of ``block_cells`` x ``block_cells`` cells (the *coarse mass*,
 (Rc, Cc)); for each scale sigma of ``scales_m`` the coarse mass is blurred with a Gaussian of
-that width on the coarse grid and a margin of ``margin_blocks`` blocks around it (the UAV may
-fly off the grid), with the blur's two derivatives, by separable matrix products; every leaf
-then reads, by bilinear interpolation at its position:
+that width on the coarse grid and a margin of ``margin_m`` around it (the UAV may fly off the
+grid: the default, three times the widest scale, lets the blurs fall to about 1 % of their peak
+before a leaf beyond the margin reads its edge, so that a UAV far off the grid sees no mass
+instead of the mass at the grid's border), with the blur's two derivatives, by separable matrix
+products; every leaf then reads, by bilinear interpolation at its position:
 
 - ``mass@s``: Σ_c m_c exp(-|p - c|² / 2 sigma²), the mass within about sigma of the leaf;
 - ``ahead@s``: sigma times the blur's derivative along the UAV's heading (> 0: more mass ahead
@@ -84,8 +86,8 @@ class LeafFeatures:
 
     #: side of the blocks the leaf weights are summed over (cells)
     block_cells: int = 3
-    #: blocks of margin around the grid where the blurs are kept (off-grid leaves beyond it are clamped)
-    margin_blocks: int = 4
+    #: margin around the grid where the blurs are kept (m; leaves beyond it read its edge)
+    margin_m: float = 480.0
     #: widths sigma of the Gaussian blurs of the mass (m)
     scales_m: tuple[float, ...] = (20.0, 40.0, 80.0, 160.0)
     #: widths of the building-coverage blurs (m)
@@ -94,10 +96,12 @@ class LeafFeatures:
     teammate_scale_m: float = 200.0
 
     def __post_init__(self) -> None:
-        for name, low, high in (("block_cells", 1, 16), ("margin_blocks", 0, 32)):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
-                _fail(name, value, f"an integer in [{low}, {high}]")
+        block = self.block_cells
+        if isinstance(block, bool) or not isinstance(block, int) or not 1 <= block <= 16:
+            _fail("block_cells", block, "an integer in [1, 16]")
+        margin = self.margin_m
+        if isinstance(margin, bool) or not isinstance(margin, (int, float)) or not 0.0 <= margin <= 5000.0:
+            _fail("margin_m", margin, "a length in [0, 5000] m")
         _scales("scales_m", self.scales_m)
         _scales("coverage_scales_m", self.coverage_scales_m)
         scale = self.teammate_scale_m
@@ -128,7 +132,7 @@ class LeafFeatures:
     def to_json(self) -> dict[str, Any]:
         return {
             "block_cells": self.block_cells,
-            "margin_blocks": self.margin_blocks,
+            "margin_m": self.margin_m,
             "scales_m": list(self.scales_m),
             "coverage_scales_m": list(self.coverage_scales_m),
             "teammate_scale_m": self.teammate_scale_m,
@@ -141,14 +145,14 @@ class LeafFeatures:
         Raises:
             ValueError: not an object of these fields, or a value out of range.
         """
-        names = {"block_cells", "margin_blocks", "scales_m", "coverage_scales_m", "teammate_scale_m"}
+        names = {"block_cells", "margin_m", "scales_m", "coverage_scales_m", "teammate_scale_m"}
         if not isinstance(data, dict) or set(data) != names:
             raise ValueError(
                 f"leaf features: expected an object with the fields {sorted(names)}, got {data!r:.200}"
             )
         return cls(
             block_cells=data["block_cells"],
-            margin_blocks=data["margin_blocks"],
+            margin_m=data["margin_m"],
             scales_m=tuple(data["scales_m"]) if isinstance(data["scales_m"], list) else data["scales_m"],
             coverage_scales_m=tuple(data["coverage_scales_m"])
             if isinstance(data["coverage_scales_m"], list)
@@ -271,7 +275,8 @@ class Featurizer:
         free = np.asarray(free, dtype=bool)
         if free.shape != grid.shape:
             raise ValueError(f"free has shape {free.shape}: expected the grid's {grid.shape}")
-        block, margin, cell = settings.block_cells, settings.margin_blocks, grid.cell_size_m
+        block, cell = settings.block_cells, grid.cell_size_m
+        margin = math.ceil(settings.margin_m / (block * cell) - 1e-9)
         inner = (math.ceil(grid.rows / block), math.ceil(grid.cols / block))
 
         def centres(n_cells: int, n_inner: int) -> tuple[np.ndarray, np.ndarray]:

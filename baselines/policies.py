@@ -159,15 +159,23 @@ class Planner(Policy):
         weights: np.ndarray,
         teammates: list[np.ndarray],
     ) -> dict[str, np.ndarray | None]:
-        """The leaf value of every leaf of the ``agents``' trees against the last depth's
-        ``weights``, with the (2,) leaf positions of the ``teammates`` already assigned: one
-        batched call; None per agent without a leaf value."""
+        """The leaf value of every legal leaf of the ``agents``' trees (0 at the others, whose
+        paths are never chosen) against the last depth's ``weights``, with the (2,) leaf positions
+        of the ``teammates`` already assigned: one batched call; None per agent without a leaf value."""
         if self.leaf_scorer is None:
             return dict.fromkeys(agents)
-        requests = [(self._kind(knowledge, agent), trees[agent].states[-1]) for agent in agents]
+        legal = [trees[agent].legal[-1] for agent in agents]
+        requests = [
+            (self._kind(knowledge, agent), trees[agent].states[-1][mask])
+            for agent, mask in zip(agents, legal, strict=True)
+        ]
         positions = np.array(teammates, dtype=np.float64).reshape(-1, 2)
         values = self.leaf_scorer.values(weights[-1], knowledge.step, requests, positions)
-        return dict(zip(agents, values, strict=True))
+        out: dict[str, np.ndarray | None] = {}
+        for agent, mask, value in zip(agents, legal, values, strict=True):
+            out[agent] = np.zeros(len(mask))
+            out[agent][mask] = value
+        return out
 
     def _plan(
         self, knowledge: TeamKnowledge, trees: dict[str, Tree], weights: np.ndarray

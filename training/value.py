@@ -52,7 +52,7 @@ import shlex
 import sys
 import time
 from collections import deque
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -388,14 +388,28 @@ def _rows_of(joined: Joined, samples: np.ndarray) -> tuple[np.ndarray, np.ndarra
     return np.repeat(starts, counts) + np.arange(len(owner)) - first, owner
 
 
-def team_values(model: Any, joined: Joined, samples: np.ndarray, chunk: int = 8192) -> np.ndarray:
-    """(len(samples),) float64 the model's team value of each sample (the sum over its vehicles)."""
+def team_values(
+    predict: Callable[[np.ndarray], np.ndarray], joined: Joined, samples: np.ndarray, chunk: int = 8192
+) -> np.ndarray:
+    """(len(samples),) float64 each sample's team value, the sum of ``predict`` over its vehicles'
+    feature rows."""
     out = np.zeros(len(samples))
     for lo in range(0, len(samples), chunk):
         part = samples[lo : lo + chunk]
         rows, owner = _rows_of(joined, part)
-        np.add.at(out[lo : lo + chunk], owner, model.predict(joined.features[rows]))
+        np.add.at(out[lo : lo + chunk], owner, predict(joined.features[rows]))
     return out
+
+
+def _forward(net: Any) -> Callable[[np.ndarray], np.ndarray]:
+    """The values of a network being fitted (its current weights), without gradients."""
+    import torch
+
+    def predict(features: np.ndarray) -> np.ndarray:
+        with torch.no_grad():
+            return net(torch.from_numpy(features)).double().numpy()
+
+    return predict
 
 
 def fit(
@@ -403,7 +417,7 @@ def fit(
     out: Path,
     target: ValueTarget,
     features: LeafFeatures | None = None,
-    hidden: tuple[int, ...] = (64, 64),
+    hidden: tuple[int, ...] = (32, 32),
     epochs: int = 30,
     batch_size: int = 512,
     learning_rate: float = 1e-3,
@@ -477,11 +491,8 @@ def fit(
                 "loss": float(np.mean(losses)),
             }
             for split, index in (("train", train_idx), ("val", val_idx)):
-                quality = (
-                    fit_quality(team_values(model, joined, index), joined.targets[index])
-                    if len(index)
-                    else {}
-                )
+                predicted = team_values(_forward(model.net), joined, index) if len(index) else None
+                quality = fit_quality(predicted, joined.targets[index]) if predicted is not None else {}
                 row.update({f"{split}_{k}": v for k, v in quality.items() if k in ("r2", "mse", "bias")})
             history.append(row)
             if progress:
@@ -564,7 +575,7 @@ def check(model_dir: Path, data: Sequence[Path], bins: int = 10) -> dict[str, An
     model = LeafValue.load(model_dir)
     joined, infos = join([Path(d) for d in data], model.settings.features, model.settings.target)
     samples = np.arange(len(joined.targets))
-    predicted = team_values(model, joined, samples)
+    predicted = team_values(model.predict, joined, samples)
     edges = np.quantile(predicted, np.linspace(0, 1, bins + 1))
     which = np.clip(np.searchsorted(edges, predicted, side="right") - 1, 0, bins - 1)
     deciles = [
@@ -629,7 +640,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="discount per step, in (0, 1] (default: %(default)s, undiscounted)",
     )
     fit_parser.add_argument(
-        "--hidden", type=int, nargs="+", default=[64, 64], help="hidden widths (default: %(default)s)"
+        "--hidden", type=int, nargs="+", default=[32, 32], help="hidden widths (default: %(default)s)"
     )
     fit_parser.add_argument(
         "--epochs", type=int, default=30, help="passes over the data, >= 1 (default: %(default)s)"

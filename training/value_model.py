@@ -1,9 +1,19 @@
 """The learned leaf value: a small network over the leaf features, and its model folder.
 
-:class:`ValueNet` maps the F features of :class:`baselines.leaf_value.LeafFeatures` (standardized
-by the training data's mean and spread, kept with the weights) through ``hidden`` ReLU layers to
-one value per leaf, made non-negative by a softplus (a detection reward is never negative). Every
-leaf of one auction round goes through it in one batched call on one torch thread.
+:class:`ValueNet` gives a leaf the value V = Σ_s c_s mass@s: the ``mass@s`` features of the leaf
+(the belief mass within about sigma of it, :class:`baselines.leaf_value.LeafFeatures`) weighted
+by non-negative coefficients c_s = softplus(f_s(context)), where f is a small ReLU network over the
+features that are the same for every leaf of a vehicle's round (the context: the residual's total
+mass and concentration, the steps left, the kind, whether a teammate is assigned), standardized by
+the training data's mean and spread (kept with the weights). So within a round, the learned part
+says how much the mass near a leaf is worth at each scale, and a leaf is never worth less for
+having more mass around it; where there is none (a UAV far off the grid) the value is 0 by
+construction. The network is fitted on the leaves the recorded planner executed, and a planner
+searches over every leaf: a value that could read the leaf's other features (its heading, the
+buildings around it) would be asked for leaves unlike any it was fitted on, and the tree would
+steer into whatever it extrapolates to (measured: the auction then observes the target a small
+fraction of the time it otherwise does). Every leaf of one auction round goes through it in one
+batched call on one torch thread.
 
 A model folder holds:
 
@@ -41,38 +51,57 @@ FORMAT_VERSION = 1
 SETTINGS_FILE, WEIGHTS_FILE = "value.json", "value.safetensors"
 #: Largest hidden width and number of hidden layers a model may name.
 MAX_WIDTH, MAX_LAYERS = 1024, 8
+#: The features the coefficients of the mass features depend on: those of the round, not the leaf.
+CONTEXT = ("total_mass", "concentration", "steps_left", "is_uav", "has_teammate")
 #: Largest settings file read (bytes).
 MAX_SETTINGS_BYTES = 1 << 22
 
 
 class ValueNet(nn.Module):
-    """Standardized features (N, F) -> values (N,): ``hidden`` ReLU layers, then a softplus.
+    """Features (N, F) -> values (N,): ``hidden`` ReLU layers over the standardized features of
+    ``context_columns`` give a softplus coefficient per column of ``gate_columns``, and the value
+    is their sum with the raw features of those columns (the ``mass@s`` features, never negative).
 
     Args:
         n_features: F.
         hidden: the hidden layers' widths.
+        gate_columns: the feature columns the coefficients multiply.
+        context_columns: the feature columns the coefficients are a function of.
     """
 
-    def __init__(self, n_features: int, hidden: tuple[int, ...]) -> None:
+    def __init__(
+        self,
+        n_features: int,
+        hidden: tuple[int, ...],
+        gate_columns: tuple[int, ...],
+        context_columns: tuple[int, ...],
+    ) -> None:
         super().__init__()
-        self.register_buffer("mean", torch.zeros(n_features))
-        self.register_buffer("scale", torch.ones(n_features))
+        if not all(0 <= c < n_features for c in (*gate_columns, *context_columns)):
+            raise ValueError(f"feature columns outside [0, {n_features}): {gate_columns}, {context_columns}")
+        self.register_buffer("mean", torch.zeros(len(context_columns)))
+        self.register_buffer("scale", torch.ones(len(context_columns)))
+        self.gate_columns = list(gate_columns)
+        self.context_columns = list(context_columns)
         layers: list[nn.Module] = []
-        width = n_features
+        width = len(context_columns)
         for size in hidden:
             layers += [nn.Linear(width, size), nn.ReLU()]
             width = size
-        layers.append(nn.Linear(width, 1))
+        layers.append(nn.Linear(width, len(gate_columns)))
         self.body = nn.Sequential(*layers)
 
     def forward(self, features: torch.Tensor) -> torch.Tensor:
-        return nn.functional.softplus(self.body((features - self.mean) / self.scale)).squeeze(-1)
+        context = (features[:, self.context_columns] - self.mean) / self.scale
+        coefficients = nn.functional.softplus(self.body(context))
+        return (coefficients * features[:, self.gate_columns]).sum(-1)
 
     def set_normalization(self, features: np.ndarray) -> None:
-        """Standardize by the mean and standard deviation of (N, F) ``features`` (a constant
-        feature is only centred)."""
-        mean = features.mean(axis=0)
-        scale = features.std(axis=0)
+        """Standardize the context by its mean and standard deviation in (N, F) ``features`` (a
+        constant feature is only centred)."""
+        context = features[:, self.context_columns]
+        mean = context.mean(axis=0)
+        scale = context.std(axis=0)
         self.mean.copy_(torch.from_numpy(mean.astype(np.float32)))
         self.scale.copy_(torch.from_numpy(np.where(scale > 1e-6, scale, 1.0).astype(np.float32)))
 
@@ -83,7 +112,7 @@ class ValueSettings:
 
     features: LeafFeatures
     target: ValueTarget
-    hidden: tuple[int, ...] = (64, 64)
+    hidden: tuple[int, ...] = (32, 32)
 
     def __post_init__(self) -> None:
         ok = (
@@ -97,6 +126,21 @@ class ValueSettings:
             raise ValueError(
                 f"leaf value: hidden={self.hidden!r} is not allowed: expected 1 to {MAX_LAYERS} widths in [1, {MAX_WIDTH}]"
             )
+
+    @property
+    def gate_columns(self) -> tuple[int, ...]:
+        """The columns of the ``mass@s`` features, one per scale."""
+        names = self.features.names
+        return tuple(names.index(f"mass@{s:g}m") for s in self.features.scales_m)
+
+    @property
+    def context_columns(self) -> tuple[int, ...]:
+        """The columns of the features every leaf of a vehicle's round shares (:data:`CONTEXT`)."""
+        return tuple(self.features.names.index(name) for name in CONTEXT)
+
+    def network(self) -> ValueNet:
+        """A fresh network of these settings."""
+        return ValueNet(self.features.size, self.hidden, self.gate_columns, self.context_columns)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -152,17 +196,36 @@ class LeafValue:
         ):
             raise ValueError(f"leaf value weight={weight!r} is not allowed: expected a finite number >= 0")
         self.settings = settings
-        self.net = net if net is not None else ValueNet(settings.features.size, settings.hidden)
+        self.net = net if net is not None else settings.network()
         self.net.eval()
         self.weight = float(weight)
         self.record = record or {}
+        self._layers: list[tuple[torch.Tensor, torch.Tensor]] | None = None
 
     def predict(self, features: np.ndarray) -> np.ndarray:
-        """(N, F) float32 features -> (N,) float64 values, in one forward pass."""
-        with torch.inference_mode():
-            return (
-                self.net(torch.from_numpy(np.ascontiguousarray(features, dtype=np.float32))).double().numpy()
-            )
+        """(N, F) float32 features -> (N,) float64 values, in one forward pass: the layers as
+        plain tensors with the standardization folded into the first (a planner's call is
+        mostly per-layer overhead: no module calls, no autograd), the softplus in numpy."""
+        if self._layers is None:
+            self._layers = self._fold()
+        features = np.ascontiguousarray(features, dtype=np.float32)
+        x = torch.from_numpy(np.ascontiguousarray(features[:, self.net.context_columns]))
+        *hidden, (weight, bias) = self._layers
+        for w, b in hidden:
+            x = nn.functional.linear(x, w, b).relu_()
+        raw = nn.functional.linear(x, weight, bias).numpy().astype(np.float64)
+        gated = features[:, self.net.gate_columns].astype(np.float64)
+        return (np.logaddexp(0.0, raw) * gated).sum(axis=1)
+
+    def _fold(self) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """The network's (weight, bias) per layer, detached, with (x - mean) / scale folded into
+        the first layer."""
+        linears = [layer for layer in self.net.body if isinstance(layer, nn.Linear)]
+        layers = [(layer.weight.detach().clone(), layer.bias.detach().clone()) for layer in linears]
+        weight, bias = layers[0]
+        weight = weight / self.net.scale
+        layers[0] = (weight.contiguous(), bias - weight @ self.net.mean)
+        return layers
 
     def featurizer(self, world: World) -> Featurizer:
         """The features of this model on ``world``'s grid and map."""
@@ -245,7 +308,7 @@ class LeafValue:
             raise ModelFormatError(
                 f"{file}: its SHA-256 is not the one {SETTINGS_FILE} records (a changed or damaged file)"
             )
-        net = ValueNet(settings.features.size, settings.hidden)
+        net = settings.network()
         expected = {name: tuple(t.shape) for name, t in net.state_dict().items()}
         try:
             tensors = safetensors.torch.load_file(str(file))

@@ -216,7 +216,7 @@ def block_centres(featurizer: Featurizer) -> tuple[np.ndarray, np.ndarray]:
 
 
 def test_features_at_block_centres_are_the_sums_they_stand_for() -> None:
-    settings = LeafFeatures(block_cells=3, margin_blocks=2, scales_m=(15.0, 50.0), coverage_scales_m=(30.0,))
+    settings = LeafFeatures(block_cells=3, margin_m=30.0, scales_m=(15.0, 50.0), coverage_scales_m=(30.0,))
     grid = Grid(13, 10, 5.0)
     rng = np.random.default_rng(2)
     free = rng.random(grid.shape) > 0.3
@@ -266,13 +266,27 @@ def test_features_without_teammates_or_mass() -> None:
 
 
 def test_a_leaf_far_off_the_grid_reads_the_margins_edge() -> None:
-    featurizer = Featurizer.build(LeafFeatures(margin_blocks=1), Grid(9, 9, 5.0), np.ones((9, 9), dtype=bool))
+    featurizer = Featurizer.build(LeafFeatures(margin_m=15.0), Grid(9, 9, 5.0), np.ones((9, 9), dtype=bool))
     mass = featurizer.coarse(np.full((9, 9), 1 / 81))
     far, edge = np.array([[900.0, 0.0, 0.0, 1.0]]), np.array([[featurizer.origin[0] * -1, 0.0, 0.0, 1.0]])
     np.testing.assert_array_equal(
         featurizer.features(mass, 1.0, far, np.empty((0, 2))),
         featurizer.features(mass, 1.0, edge, np.empty((0, 2))),
     )
+
+
+def test_a_uav_far_off_the_grid_sees_no_mass_with_the_default_margin() -> None:
+    """Beyond the default margin (three times the widest scale) every blur has fallen below
+    exp(-4.5) of the mass, so a leaf there cannot read the mass of the grid's border."""
+    settings = LeafFeatures()
+    featurizer = Featurizer.build(settings, Grid(49, 49, 5.0), np.ones((49, 49), dtype=bool))
+    mass = featurizer.coarse(np.full((49, 49), 1 / 49**2))
+    leaves = np.array([[0.0, x, 0.0, 1.0] for x in (0.0, 122.5, 2000.0, 10_000.0)])
+    got = featurizer.features(mass, 1.0, leaves, np.empty((0, 2)))
+    for s, sigma in enumerate(settings.scales_m):
+        column = got[:, settings.names.index(f"mass@{sigma:g}m")]
+        assert column[0] > 0.5 * column[1] > 0.0
+        assert (column[2:] <= math.exp(-4.5) + 1e-6).all(), (s, column)
 
 
 def test_steps_left_counts_from_the_leaf_and_caps_at_one() -> None:
@@ -289,7 +303,7 @@ def test_steps_left_counts_from_the_leaf_and_caps_at_one() -> None:
     ("field", "value", "message"),
     [
         ("block_cells", 0, "block_cells=0"),
-        ("margin_blocks", 1.5, "margin_blocks=1.5"),
+        ("margin_m", -1.0, "margin_m=-1.0"),
         ("scales_m", (), "scales_m=()"),
         ("scales_m", (10.0, -1.0), "scales_m="),
         ("coverage_scales_m", [20.0], "coverage_scales_m="),

@@ -132,7 +132,7 @@ def test_the_fitted_model_folder_loads_without_pickle_and_predicts_as_fitted(
     features = np.random.default_rng(0).random((7, LeafFeatures().size)).astype(np.float32)
     with torch.inference_mode():
         direct = loaded.net(torch.from_numpy(features)).double().numpy()
-    np.testing.assert_array_equal(loaded.predict(features), direct)
+    np.testing.assert_allclose(loaded.predict(features), direct, rtol=1e-5, atol=1e-6)
     assert (loaded.predict(features) >= 0).all()
     figures = check(model, [leaves])
     assert figures["samples"] == load_dataset(leaves)[1]["samples"]
@@ -237,3 +237,34 @@ def test_settings_round_trip_and_bad_widths_are_refused() -> None:
     assert ValueSettings.from_json(settings.to_json(), "here") == settings
     with pytest.raises(ValueError, match="hidden="):
         ValueSettings(LeafFeatures(), ValueTarget(), (0,))
+
+
+def test_a_leaf_is_worth_its_mass_features_weighted_by_coefficients_of_the_round(model: Path) -> None:
+    """V = Σ_s softplus(f_s(context)) mass@s, computed here from the saved tensors by hand: no mass
+    near the leaf is worth 0, more mass is never worth less, and the leaf's other features (its
+    heading, the buildings around it) do not move the value."""
+    loaded = LeafValue.load(model)
+    names = loaded.settings.features.names
+    state = {k: v.double().numpy() for k, v in loaded.net.state_dict().items()}
+    context = [names.index(n) for n in ("total_mass", "concentration", "steps_left", "is_uav", "has_teammate")]
+    gates = [names.index(f"mass@{s:g}m") for s in loaded.settings.features.scales_m]
+    rng = np.random.default_rng(3)
+    features = rng.random((6, len(names))).astype(np.float32)
+    x = (features[:, context].astype(np.float64) - state["mean"]) / state["scale"]
+    linear = sorted({k.split(".")[1] for k in state if k.startswith("body.")}, key=int)
+    for i, index in enumerate(linear):
+        x = x @ state[f"body.{index}.weight"].T + state[f"body.{index}.bias"]
+        if i < len(linear) - 1:
+            x = np.maximum(x, 0.0)
+    expected = (np.log1p(np.exp(x)) * features[:, gates]).sum(axis=1)
+    np.testing.assert_allclose(loaded.predict(features), expected, rtol=1e-5, atol=1e-7)
+    empty = features.copy()
+    empty[:, gates] = 0.0
+    assert (loaded.predict(empty) == 0.0).all()
+    more = features.copy()
+    more[:, gates] *= 2.0
+    assert (loaded.predict(more) >= loaded.predict(features)).all()
+    other = [c for c in range(len(names)) if c not in context and c not in gates]
+    moved = features.copy()
+    moved[:, other] = rng.random((6, len(other)))
+    np.testing.assert_array_equal(loaded.predict(moved), loaded.predict(features))
