@@ -246,7 +246,9 @@ def test_a_leaf_is_worth_its_mass_features_weighted_by_coefficients_of_the_round
     loaded = LeafValue.load(model)
     names = loaded.settings.features.names
     state = {k: v.double().numpy() for k, v in loaded.net.state_dict().items()}
-    context = [names.index(n) for n in ("total_mass", "concentration", "steps_left", "is_uav", "has_teammate")]
+    context = [
+        names.index(n) for n in ("total_mass", "concentration", "steps_left", "is_uav", "has_teammate")
+    ]
     gates = [names.index(f"mass@{s:g}m") for s in loaded.settings.features.scales_m]
     rng = np.random.default_rng(3)
     features = rng.random((6, len(names))).astype(np.float32)
