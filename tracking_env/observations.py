@@ -80,6 +80,12 @@ class ObservationBuilder:
         # all-ones (rows * cols,) float64 grid for the teammates' product of misses.
         self._scratch = np.zeros((n_threads(), 3, rows * cols), dtype=np.float32)
         self._misses = np.ones((n_threads(), rows * cols))
+        # The array the last maps() call filled, and per (world, vehicle) the cell it marked and
+        # the regions of the P_D channels that hold non-zeros (see _fill_maps).
+        self._written: np.ndarray | None = None
+        self._written_shape: tuple[int, ...] = ()
+        self._regions: np.ndarray | None = None
+        self._cells = np.zeros((0, len(kinds)), dtype=np.int64)
         self.half_extent = (rows * self.cell_m / 2.0, cols * self.cell_m / 2.0)
         self.max_roll_rad = math.radians(max(abs(a) for a in config.uav.roll_angles_deg)) or 1.0
         self.uav_speed = float(config.uav.speed_mps)
@@ -102,7 +108,11 @@ class ObservationBuilder:
             pd_windows: (B, N, S, S) float64 each vehicle's P_D window (see
                 :meth:`SensorModel.pd_windows <tracking_env.sensors.SensorModel.pd_windows>`).
             positions: (B, N, 2) float64 (north, east) metres of each vehicle.
-            out: optional (B, N, 8, rows, cols) float32 C-contiguous array to fill.
+            out: optional (B, N, 8, rows, cols) float32 C-contiguous array to fill. When it is the
+                array this builder filled last time (an env's persistent observation buffer,
+                which nobody else writes), only what changed is written: the belief channels,
+                and the position and P_D channels where the vehicles and their windows were and
+                are; the heights are not written again. The result is bit for bit a full write.
 
         Returns:
             ``out`` (a new array when not given).
@@ -110,10 +120,17 @@ class ObservationBuilder:
         b, n = positions.shape[:2]
         if out is None:
             out = np.empty((b, n, len(MAP_CHANNELS), self.rows, self.cols), dtype=np.float32)
+        incremental = self._written is out and self._written_shape == out.shape
+        if not incremental or self._regions is None or len(self._regions) != b:
+            self._regions = np.zeros((b, n, 2, 4), dtype=np.int64)
+            self._cells = np.full((b, n), -1, dtype=np.int64)
         over_chunks(
             _fill_maps,
             b,
             out,
+            incremental,
+            self._cells,
+            self._regions,
             marginal,
             self.heights,
             pd_corners,
@@ -125,6 +142,7 @@ class ObservationBuilder:
             self._scratch,
             self._misses,
         )
+        self._written, self._written_shape = out, out.shape
         return out
 
     def vectors(
@@ -283,6 +301,9 @@ def _peak(values: np.ndarray) -> float:
 @jit(nogil=True)
 def _fill_maps(
     maps: np.ndarray,
+    incremental: bool,
+    last_cells: np.ndarray,
+    regions: np.ndarray,
     marginal: np.ndarray,
     heights: np.ndarray,
     corners: np.ndarray,
@@ -300,13 +321,17 @@ def _fill_maps(
     """Fill every agent's ``map`` channels (see :data:`MAP_CHANNELS`) of the worlds
     ``lo .. hi - 1`` (see :func:`~tracking_env.parallel.over_chunks`).
 
-    Each agent's 8 channels are written in order, one contiguous stream: the belief's marginal
-    (capped at 1: a float32 belief sums to 1 within a few millionths, and a float64 marginal
-    never rounds to a float32 above 1) and the marginal over its peak, computed once per world
-    into the ``chunk``-th ``scratch`` (3, rows * cols) with the heights; the position channels
-    and the P_D channels zero but for the cells the vehicles and their windows cover (the
-    ``chunk``-th of ``misses`` (threads, rows * cols) float64, all ones, is the teammates'
-    product's scratch).
+    The belief's marginal (capped at 1: a float32 belief sums to 1 within a few millionths, and a
+    float64 marginal never rounds to a float32 above 1) and the marginal over its peak are
+    computed once per world into the ``chunk``-th ``scratch`` (3, rows * cols) with the heights,
+    then written for every agent; the position and P_D channels are zero but for the cells the
+    vehicles and their windows cover. A full write (not ``incremental``) writes every channel of
+    every agent in order, one contiguous stream. An ``incremental`` write updates the maps of the
+    previous call: it zeroes the position channels at the cells ``last_cells`` (B, N) (flat, -1
+    for none) marked and the P_D channels where ``regions`` (B, N, 2, 4) says they held non-zeros
+    (rows ``top .. bottom - 1``, cols ``left .. right - 1`` of the own and of the team's P_D),
+    then writes the new non-zeros; the heights are kept. Either way ``last_cells`` and
+    ``regions`` are set for the next call.
 
     Args:
         maps: (B, N, 8, rows, cols) float32 output.
@@ -316,6 +341,8 @@ def _fill_maps(
         positions: (B, N, 2) each vehicle's (north, east) metres.
         cell_m: cell side (m).
         is_uav: (N,) vehicle types.
+        misses: (threads, rows * cols) float64 all ones, the teammates' product's scratch (the
+            ``chunk``-th is used and left all ones).
     """
     n, n_channels, rows, cols = maps.shape[1], maps.shape[2], maps.shape[3], maps.shape[4]
     n_cells = rows * cols
@@ -338,37 +365,64 @@ def _fill_maps(
             cells[i] = r * cols + c if (0 <= r < rows and 0 <= c < cols) else -1
         for i in range(n):
             out = maps[b, i].reshape(n_channels, n_cells)
-            for channel in range(3):
+            region = regions[b, i]
+            for channel in range(2 if incremental else 3):
                 src = shared[channel]
                 dst = out[channel]
                 for k in range(n_cells):
                     dst[k] = src[k]
-            for channel in range(3, n_channels):
-                dst = out[channel]
-                for k in range(n_cells):
-                    dst[k] = 0.0
+            if incremental:
+                for j in range(n):
+                    if last_cells[b, j] >= 0:
+                        out[3, last_cells[b, j]] = 0.0
+                        out[4, last_cells[b, j]] = 0.0
+                        out[5, last_cells[b, j]] = 0.0
+                _clear(out[6], cols, region[0])
+                _clear(out[7], cols, region[1])
+            else:
+                for channel in range(3, n_channels):
+                    dst = out[channel]
+                    for k in range(n_cells):
+                        dst[k] = 0.0
             for j in range(n):
-                if cells[j] < 0:
-                    continue
-                if j == i:
-                    out[3, cells[j]] = 1.0
-                else:
-                    out[4 if is_uav[j] else 5, cells[j]] = 1.0
-            _window_into(out[6], rows, cols, corners[b, i], windows[b, i], sizes[i])
-            _team_pd_into(out[7], rows, cols, corners[b], windows[b], sizes, i, misses[chunk])
+                if cells[j] >= 0:
+                    out[3 if j == i else (4 if is_uav[j] else 5), cells[j]] = 1.0
+            _window_into(out[6], rows, cols, corners[b, i], windows[b, i], sizes[i], region[0])
+            _team_pd_into(out[7], rows, cols, corners[b], windows[b], sizes, i, misses[chunk], region[1])
+        for i in range(n):
+            last_cells[b, i] = cells[i]
+
+
+@jit
+def _clear(plane: np.ndarray, cols: int, box: np.ndarray) -> None:
+    """Zero rows ``box[0] .. box[1] - 1``, cols ``box[2] .. box[3] - 1`` of the flat ``plane``."""
+    for r in range(box[0], box[1]):
+        for c in range(box[2], box[3]):
+            plane[r * cols + c] = 0.0
 
 
 @jit
 def _window_into(
-    plane: np.ndarray, rows: int, cols: int, corner: np.ndarray, window: np.ndarray, size: int
+    plane: np.ndarray,
+    rows: int,
+    cols: int,
+    corner: np.ndarray,
+    window: np.ndarray,
+    size: int,
+    box: np.ndarray,
 ) -> None:
     """Write the (S, S) ``window`` at ``corner`` (r0, c0) (its first ``size`` rows and columns)
-    into the flat (rows * cols,) ``plane``, clipped to the grid."""
+    into the flat (rows * cols,) ``plane``, clipped to the grid; ``box`` (4,) receives the rows
+    and cols written (top, bottom, left, right; an empty range when none)."""
     r0, c0 = corner[0], corner[1]
-    for wi in range(max(0, -r0), min(size, rows - r0)):
+    r_lo, r_hi = max(0, -r0), min(size, rows - r0)
+    c_lo, c_hi = max(0, -c0), min(size, cols - c0)
+    for wi in range(r_lo, r_hi):
         base = (r0 + wi) * cols + c0
-        for wj in range(max(0, -c0), min(size, cols - c0)):
+        for wj in range(c_lo, c_hi):
             plane[base + wj] = window[wi, wj]
+    box[0], box[1] = r0 + r_lo, r0 + max(r_lo, r_hi)
+    box[2], box[3] = c0 + c_lo, c0 + max(c_lo, c_hi)
 
 
 @jit
@@ -381,14 +435,17 @@ def _team_pd_into(
     sizes: np.ndarray,
     own: int,
     misses: np.ndarray,
+    box: np.ndarray,
 ) -> None:
     """Write the teammates' joint P_D ``1 - Π_{j != own} (1 - P_D,j)`` into the flat zero (rows *
-    cols,) float32 ``plane`` (one teammate: its window as it is). ``misses`` (rows * cols,) float64
-    all ones holds the product over the windows' bounding box and is left all ones."""
+    cols,) float32 ``plane`` (one teammate: its window as it is); ``box`` (4,) receives the rows
+    and cols written (see :func:`_window_into`). ``misses`` (rows * cols,) float64 all ones holds
+    the product over the windows' bounding box and is left all ones."""
     n = corners.shape[0]
+    box[0], box[1], box[2], box[3] = 0, 0, 0, 0
     if n == 2:
         other = 1 - own
-        _window_into(plane, rows, cols, corners[other], windows[other], sizes[other])
+        _window_into(plane, rows, cols, corners[other], windows[other], sizes[other], box)
         return
     top, bottom, left, right = rows, 0, cols, 0
     for j in range(n):
@@ -409,3 +466,5 @@ def _team_pd_into(
             k = r * cols + c
             plane[k] = 1.0 - misses[k]
             misses[k] = 1.0
+    if top < bottom:
+        box[0], box[1], box[2], box[3] = top, bottom, left, right

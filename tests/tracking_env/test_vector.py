@@ -168,6 +168,29 @@ def test_copy_false_reuses_the_observation_buffers() -> None:
     assert copied.step(np.zeros((2, 2), dtype=np.int64))[0]["map"] is not a
 
 
+@pytest.mark.parametrize(("n_uav", "n_ugv"), [(1, 1), (2, 2), (1, 0)])
+def test_maps_updated_in_place_are_bit_for_bit_a_full_write(n_uav: int, n_ugv: int) -> None:
+    # copy=False updates only what changed in its buffer (belief channels, the cells and windows
+    # the vehicles left and reached); over episodes that end and restart (max_cycles=12) and
+    # vehicles that leave the grid, it must equal writing every channel afresh.
+    kwargs = {"scenario": "fig9", "n_uav": n_uav, "n_ugv": n_ugv, "max_cycles": 12}
+    in_place = tracking_env.vector_env(num_envs=3, copy=False, **kwargs)
+    fresh = tracking_env.vector_env(num_envs=3, **kwargs)
+    obs, _ = in_place.reset(seed=5)
+    reference, _ = fresh.reset(seed=5)
+    np.testing.assert_array_equal(obs["map"], reference["map"])
+    rng = np.random.default_rng(0)
+    moved = 0
+    for _ in range(40):
+        mask = reference["action_mask"]
+        actions = np.argmax(rng.random(mask.shape) * mask, axis=-1)
+        obs = in_place.step(actions)[0]
+        reference = fresh.step(actions)[0]
+        np.testing.assert_array_equal(obs["map"], reference["map"])
+        moved += int(reference["map"][:, :, 3].any(axis=(2, 3)).sum())
+    assert moved > 0
+
+
 @pytest.mark.parametrize(
     ("actions", "message"),
     [
