@@ -53,7 +53,8 @@ from tracking_env.grid import window_slices
 from tracking_env.parallel import n_threads, over_chunks, over_worlds
 from tracking_env.roads import street_layout_city
 from tracking_env.sensors import KINDS, SensorModel
-from tracking_env.target import TargetMotion, TargetState, make_target
+from tracking_env.streams import addresses, uniform
+from tracking_env.target import TargetArrays, TargetMotion, TargetState, make_target
 from tracking_env.vehicles import (
     Dynamics,
     RoadUGVDynamics,
@@ -179,8 +180,7 @@ class Batch:
     Attributes:
         step: (B,) int64 env steps since each world's reset.
         vehicles: (B, N, 6) float64 vehicle states in agent order (UGV rows padded with zeros).
-        targets: (B,) each world's true target (the motion model's state).
-        target_position: (B, 2) float64 (north, east) metres of each target.
+        target: each world's true target (the motion model's state), as arrays.
         belief: (B, 8, rows, cols) each world's posterior, in the filter's dtype (float64, or float32
             with ``belief.precision="float32"``).
         first_detection_step: (B,) int64 step of the first drawn detection, -1 before it.
@@ -188,8 +188,7 @@ class Batch:
 
     step: np.ndarray
     vehicles: np.ndarray
-    targets: tuple[TargetState, ...]
-    target_position: np.ndarray
+    target: TargetArrays
     belief: np.ndarray
     first_detection_step: np.ndarray
 
@@ -197,6 +196,16 @@ class Batch:
     def size(self) -> int:
         """B, the number of worlds."""
         return len(self.step)
+
+    @property
+    def target_position(self) -> np.ndarray:
+        """(B, 2) float64 (north, east) metres of each target."""
+        return self.target.position
+
+    @property
+    def targets(self) -> tuple[TargetState, ...]:
+        """Each world's target as a :class:`~tracking_env.target.TargetState` (built on demand)."""
+        return tuple(self.target.state(b) for b in range(self.size))
 
     def take(self, indices: np.ndarray) -> Batch:
         """The worlds ``indices`` (K,) of this batch, as a new batch of K worlds (copies)."""
@@ -264,22 +273,31 @@ def merge(size: int, parts: Sequence[tuple[np.ndarray, Batch, BatchEvents]]) -> 
 
 
 def _take(item: Any, indices: np.ndarray) -> Any:
-    """A :class:`Batch` or :class:`BatchEvents` of the worlds ``indices``."""
+    """A :class:`Batch`, :class:`BatchEvents` or :class:`~tracking_env.target.TargetArrays` of the
+    worlds ``indices``."""
     picked = indices.tolist()
     values = {}
     for name in item.__dataclass_fields__:
         value = getattr(item, name)
-        values[name] = value[indices] if isinstance(value, np.ndarray) else tuple(value[k] for k in picked)
+        if isinstance(value, np.ndarray):
+            values[name] = value[indices]
+        elif isinstance(value, TargetArrays):
+            values[name] = _take(value, indices)
+        else:
+            values[name] = tuple(value[k] for k in picked)
     return type(item)(**values)
 
 
 def _merge(size: int, parts: Sequence[tuple[np.ndarray, Any]]) -> Any:
-    """A :class:`Batch` or :class:`BatchEvents` of ``size`` worlds assembled from its parts."""
+    """A :class:`Batch`, :class:`BatchEvents` or :class:`~tracking_env.target.TargetArrays` of
+    ``size`` worlds assembled from its parts."""
     first = parts[0][1]
     values = {}
     for name in first.__dataclass_fields__:
         value = getattr(first, name)
-        if isinstance(value, np.ndarray):
+        if isinstance(value, TargetArrays):
+            values[name] = _merge(size, [(indices, getattr(part, name)) for indices, part in parts])
+        elif isinstance(value, np.ndarray):
             out = np.empty((size, *value.shape[1:]), dtype=value.dtype)
             for indices, part in parts:
                 out[indices] = getattr(part, name)
@@ -317,6 +335,7 @@ class World:
     _tiled_kinds: dict[int, np.ndarray] = field(init=False, repr=False)
     _team: TeamKernel | None = field(init=False, repr=False)
     _miss_scratch: np.ndarray = field(init=False, repr=False)
+    _exact_reports: bool = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         # Per vehicle, in agent order: its dynamics, camera kind code and P_D window side.
@@ -348,6 +367,9 @@ class World:
         object.__setattr__(self, "_team", team)
         # Per thread, an all-ones grid the detection terms multiply windows into (and restore).
         object.__setattr__(self, "_miss_scratch", np.ones((n_threads(), *self.city.grid.shape)))
+        # Every camera reports the target's cell exactly: the detections are drawn in a kernel.
+        noise = [self.sensors.camera(kind).report_noise_cells for kind in set(self.kinds)]
+        object.__setattr__(self, "_exact_reports", all(value == 0.0 for value in noise))
 
     @classmethod
     def from_config(cls, config: Config) -> World:
@@ -414,15 +436,14 @@ class World:
         for b, (rows, _) in enumerate(worlds):
             for i, row in enumerate(rows):
                 vehicles[b, i, : row.size] = row
-        targets = tuple(target for _, target in worlds)
+        target = TargetArrays.pack([t for _, t in worlds], self.target_motion.route_capacity)
         size = len(worlds)
         belief = np.empty((size, *self.belief.shape), dtype=self.belief.dtype)
         belief[:] = self.belief.prior()
         batch = Batch(
             step=np.zeros(size, dtype=np.int64),
             vehicles=vehicles,
-            targets=targets,
-            target_position=_target_positions(targets),
+            target=target,
             belief=belief,
             first_detection_step=np.full(size, -1, dtype=np.int64),
         )
@@ -495,20 +516,13 @@ class World:
         else:
             vehicles, blocked = self._advance_by_kind(batch.vehicles, actions, legal)
         positions = np.ascontiguousarray(vehicles[:, :, :2])
-        motion = self.target_motion
-        targets = tuple(
-            [
-                motion.step(target, s.target, dt, position)
-                for target, s, position in zip(batch.targets, streams, positions, strict=True)
-            ]
-        )
+        target = self.target_motion.step_batch(batch.target, [s.target for s in streams], dt, positions)
         moved_batch = _build(
             Batch,
             {
                 "step": batch.step + 1,
                 "vehicles": vehicles,
-                "targets": targets,
-                "target_position": _target_positions(targets),
+                "target": target,
                 "belief": batch.belief,
                 "first_detection_step": batch.first_detection_step,
             },
@@ -574,8 +588,7 @@ class World:
         return Batch(
             step=np.array([state.step], dtype=np.int64),
             vehicles=vehicles,
-            targets=(state.target,),
-            target_position=np.array([state.target.position], dtype=np.float64),
+            target=TargetArrays.pack([state.target], self.target_motion.route_capacity),
             belief=np.ascontiguousarray(state.belief, dtype=self.belief.dtype).reshape(1, *self.belief.shape),
             first_detection_step=np.array([state.first_detection_step], dtype=np.int64),
         )
@@ -588,7 +601,7 @@ class World:
             {
                 "step": int(batch.step[b]),
                 "vehicles": tuple(batch.vehicles[b, i, :width] for i, width in enumerate(self._widths)),
-                "target": batch.targets[b],
+                "target": batch.target.state(b),
                 "belief": batch.belief[b],
                 "first_detection_step": int(batch.first_detection_step[b]),
             },
@@ -751,8 +764,7 @@ class World:
             {
                 "step": batch.step,
                 "vehicles": batch.vehicles,
-                "targets": batch.targets,
-                "target_position": batch.target_position,
+                "target": batch.target,
                 "belief": posterior,
                 "first_detection_step": first,
             },
@@ -766,21 +778,36 @@ class World:
         target_rows: np.ndarray,
         target_cols: np.ndarray,
     ) -> tuple[tuple[tuple[tuple[int, int] | None, ...], ...], np.ndarray]:
-        """The drawn reports of every world (a draw only for a P_D > 0) and the (B, N) bool
-        detections."""
+        """The drawn reports of every world (a draw only for a P_D > 0, in vehicle order, from the
+        world's sensing stream) and the (B, N) bool detections.
+
+        With exact reports every draw is made in one kernel (:func:`_draw_detections`); a camera
+        whose reports carry noise draws them in :meth:`SensorModel.draw_detection
+        <tracking_env.sensors.SensorModel.draw_detection>`, world by world.
+        """
         nothing = (None,) * len(self.agents)
         reports = [nothing] * len(streams)
+        seen = np.flatnonzero((p_detect > 0.0).any(axis=1))
+        if not seen.size:
+            return tuple(reports), np.zeros(p_detect.shape, dtype=bool)
+        if self._exact_reports:
+            detected = np.zeros(p_detect.shape, dtype=bool)
+            functions, states = addresses([streams[b].sensing for b in seen.tolist()])
+            _draw_detections(p_detect, seen, functions, states, detected)
+            for b in np.flatnonzero(detected.any(axis=1)).tolist():
+                cell = (int(target_rows[b]), int(target_cols[b]))
+                reports[b] = tuple(cell if hit else None for hit in detected[b].tolist())
+            return tuple(reports), detected
         detected = np.zeros(p_detect.shape, dtype=bool)
         draw = self.sensors.draw_detection
-        for b in np.flatnonzero((p_detect > 0.0).any(axis=1)).tolist():
+        for b in seen.tolist():
             rng, tr, tc = streams[b].sensing, int(target_rows[b]), int(target_cols[b])
             world_reports = tuple(
                 draw(rng, p, kind, tr, tc) if p > 0.0 else None
                 for p, kind in zip(p_detect[b].tolist(), self.kinds, strict=True)
             )
             reports[b] = world_reports
-            if any(report is not None for report in world_reports):
-                detected[b] = [report is not None for report in world_reports]
+            detected[b] = [report is not None for report in world_reports]
         return tuple(reports), detected
 
     def _hit_likelihood(
@@ -816,12 +843,6 @@ def _belief_city(config: Config, city: City) -> City:
     route = [*config.target.waypoints, config.target.waypoints[0]]
     on_streets = all(streets.segment_free(a, b) for a, b in itertools.pairwise(route))
     return streets if on_streets else city
-
-
-def _target_positions(targets: Sequence[TargetState]) -> np.ndarray:
-    """(B, 2) float64 positions of B targets."""
-    positions = np.array([target.position for target in targets], dtype=np.float64)
-    return positions if positions.ndim == 2 else positions.reshape(len(targets), 2)
 
 
 def _advance(
@@ -880,6 +901,22 @@ def _detect_at_target(
             wj = col - corners[b, i, 1]
             inside = 0 <= wi < sizes[i] and 0 <= wj < sizes[i]
             p_detect[b, i] = windows[b, i, wi, wj] if inside else 0.0
+
+
+@jit
+def _draw_detections(
+    p_detect: np.ndarray, worlds: np.ndarray, functions: np.ndarray, states: np.ndarray, detected: np.ndarray
+) -> None:
+    """For each of the (K,) ``worlds`` (the k-th's sensing stream at ``states[k]``) and each of its
+    vehicles in order with a P_D > 0, one uniform draw: detected when it falls below the P_D (as
+    :meth:`SensorModel.draw_detection <tracking_env.sensors.SensorModel.draw_detection>` draws
+    it). ``p_detect`` and ``detected`` (B, N)."""
+    for k in range(worlds.size):
+        b = worlds[k]
+        for i in range(p_detect.shape[1]):
+            p = p_detect[b, i]
+            if p > 0.0:
+                detected[b, i] = uniform(functions, states[k]) < p
 
 
 @jit(nogil=True)

@@ -88,7 +88,12 @@ def test_take_and_merge_rebuild_the_batch() -> None:
     whole, whole_events = merge(5, parts)
     for name in batch.__dataclass_fields__:
         x, y = getattr(batch, name), getattr(whole, name)
-        assert np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y
+        if name == "target":
+            assert whole.targets == batch.targets
+            for field in x.__dataclass_fields__:
+                np.testing.assert_array_equal(getattr(x, field), getattr(y, field))
+        else:
+            assert np.array_equal(x, y) if isinstance(x, np.ndarray) else x == y
     assert whole_events.reports == events.reports
     np.testing.assert_array_equal(whole_events.pd_maps, events.pd_maps)
 
