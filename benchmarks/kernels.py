@@ -181,7 +181,7 @@ FILTER = "belief filter: predict + update"
 MAPS = "observation maps"
 PD_WINDOWS = "P_D windows"
 VEHICLES = "vehicles: moves and next action masks"
-TARGET = "target motion, world by world"
+TARGET = "target motion"
 DETECTION = "detection maps, draws, expectations, the core's bookkeeping"
 CORE_STEP = "the core's step"
 REST = "the rest of the env step: checks, vectors, rewards, infos, new arrays"
@@ -291,10 +291,7 @@ def _target(snap: Snapshot) -> tuple[Callable[[], Any], Callable[[Any], Any]]:
     motion, dt = snap.world.target_motion, snap.world.config.dt_s
 
     def call(rngs: list[np.random.Generator]) -> Any:
-        return [
-            motion.step(target, rng, dt, position)
-            for target, rng, position in zip(snap.batch.targets, rngs, snap.positions, strict=True)
-        ]
+        return motion.step_batch(snap.batch.target, rngs, dt, snap.positions)
 
     return (lambda: [copy.deepcopy(s.target) for s in snap.streams]), call
 
@@ -353,7 +350,7 @@ def probes() -> tuple[Probe, ...]:
         Probe(MAPS, "ObservationBuilder.maps", _maps, _maps_traffic, _maps_in_cache),
         Probe(PD_WINDOWS, "SensorModel.pd_windows", _pd_windows, _pd_windows_traffic),
         Probe(VEHICLES, "TeamKernel.step", _vehicles),
-        Probe(TARGET, "TargetMotion.step", _target),
+        Probe(TARGET, "TargetMotion.step_batch", _target),
         Probe(CORE_STEP, "World.step_batch", _core_step),
         Probe(ENV_STEP, "VectorTrackingEnv.step", _env_step),
     )

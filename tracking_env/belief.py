@@ -70,6 +70,8 @@ from __future__ import annotations
 
 import math
 import operator
+from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -840,7 +842,10 @@ def _moves_between(free: np.ndarray) -> np.ndarray:
 
 
 def predict_update_batch(
-    belief_filter: BeliefFilter, belief: np.ndarray, likelihood: np.ndarray
+    belief_filter: BeliefFilter,
+    belief: np.ndarray,
+    likelihood: np.ndarray,
+    empty: Callable[[tuple[int, ...], Any], np.ndarray] = np.empty,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """:meth:`BeliefFilter.predict_update` of B worlds in one kernel, in chunks of worlds on
     threads (:func:`~tracking_env.parallel.over_worlds`), with the posterior's marginal.
@@ -852,6 +857,8 @@ def predict_update_batch(
         belief_filter: the filter (its motion model and floor).
         belief: (B, 8, rows, cols) C-contiguous, of the filter's dtype.
         likelihood: (B, rows, cols) floating point, >= 0 (converted to the filter's dtype).
+        empty: how the returned arrays are made (``np.empty``, or a
+            :meth:`Recycler.empty <tracking_env.buffers.Recycler.empty>`).
 
     Returns:
         (posterior (B, 8, rows, cols), predicted_marginal (B, rows, cols) float64, marginal (B,
@@ -871,9 +878,9 @@ def predict_update_batch(
             f"(B, *{grid_shape}) floating point"
         )
     lik = np.ascontiguousarray(likelihood, dtype=f.dtype)
-    out = np.empty_like(b4)
-    predicted = np.empty((n, *grid_shape))
-    marginal = np.empty((n, *grid_shape))
+    out = empty(b4.shape, f.dtype)
+    predicted = empty((n, *grid_shape), np.float64)
+    marginal = empty((n, *grid_shape), np.float64)
     status = np.empty(n, dtype=np.int64)
     over_chunks(
         _predict_update_worlds,

@@ -99,6 +99,7 @@ class ObservationBuilder:
         pd_windows: np.ndarray,
         positions: np.ndarray,
         out: np.ndarray | None = None,
+        in_place: bool = False,
     ) -> np.ndarray:
         """Every agent's ``map`` channels.
 
@@ -108,11 +109,12 @@ class ObservationBuilder:
             pd_windows: (B, N, S, S) float64 each vehicle's P_D window (see
                 :meth:`SensorModel.pd_windows <tracking_env.sensors.SensorModel.pd_windows>`).
             positions: (B, N, 2) float64 (north, east) metres of each vehicle.
-            out: optional (B, N, 8, rows, cols) float32 C-contiguous array to fill. When it is the
-                array this builder filled last time (an env's persistent observation buffer,
-                which nobody else writes), only what changed is written: the belief channels,
-                and the position and P_D channels where the vehicles and their windows were and
-                are; the heights are not written again. The result is bit for bit a full write.
+            out: optional (B, N, 8, rows, cols) float32 C-contiguous array to fill.
+            in_place: ``out`` is the array this builder filled last time (an env's persistent
+                observation buffer, which nobody else writes): only what changed is written, the
+                belief channels, and the position and P_D channels where the vehicles and their
+                windows were and are; the heights are not written again. The result is bit for
+                bit a full write. (On another array, or the first time, everything is written.)
 
         Returns:
             ``out`` (a new array when not given).
@@ -120,7 +122,7 @@ class ObservationBuilder:
         b, n = positions.shape[:2]
         if out is None:
             out = np.empty((b, n, len(MAP_CHANNELS), self.rows, self.cols), dtype=np.float32)
-        incremental = self._written is out and self._written_shape == out.shape
+        incremental = in_place and self._written is out and self._written_shape == out.shape
         if not incremental or self._regions is None or len(self._regions) != b:
             self._regions = np.zeros((b, n, 2, 4), dtype=np.int64)
             self._cells = np.full((b, n), -1, dtype=np.int64)
@@ -142,7 +144,9 @@ class ObservationBuilder:
             self._scratch,
             self._misses,
         )
-        self._written, self._written_shape = out, out.shape
+        # Only a persistent buffer is remembered: a reference to any other array would keep it
+        # from being handed out again (tracking_env.buffers).
+        self._written, self._written_shape = (out, out.shape) if in_place else (None, ())
         return out
 
     def vectors(

@@ -104,16 +104,21 @@ def _pd_kernel(
     out: np.ndarray,
 ) -> None:
     """Write into ``out`` (S, S) P_D over target cells ``r0 + i, c0 + j``, ``clear`` (S, S) the
-    line of sight."""
+    line of sight. The Gaussian factors into a row's and a column's (exp(-(dn² + de²) k) =
+    exp(-dn² k) exp(-de² k)): 2S exponentials per window instead of S²."""
     size = clear.shape[0]
     reach2 = reach_m * reach_m
+    across = np.empty(size)
+    for j in range(size):
+        de = (c0 + j - half_cols) * cell_m - east
+        across[j] = math.exp(-de * de * inv_two_sigma2)
     for i in range(size):
         dn = (r0 + i - half_rows) * cell_m - north
+        along = p_max * math.exp(-dn * dn * inv_two_sigma2)
         for j in range(size):
             de = (c0 + j - half_cols) * cell_m - east
-            d2 = dn * dn + de * de
-            inside = d2 <= reach2 if disc else abs(dn) <= reach_m and abs(de) <= reach_m
-            out[i, j] = p_max * math.exp(-d2 * inv_two_sigma2) if inside and clear[i, j] else 0.0
+            inside = dn * dn + de * de <= reach2 if disc else abs(dn) <= reach_m and abs(de) <= reach_m
+            out[i, j] = along * across[j] if inside and clear[i, j] else 0.0
 
 
 @jit

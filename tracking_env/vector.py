@@ -13,9 +13,10 @@ from typing import Any, ClassVar
 import numpy as np
 from gymnasium import spaces
 
+from tracking_env.buffers import Recycler
 from tracking_env.env import UrbanTrackingEnv, _parse_starts
 from tracking_env.observations import MAP_CHANNELS, VECTOR_FIELDS, ObservationBuilder
-from tracking_env.world import Batch, BatchEvents, Streams, merge
+from tracking_env.world import Batch, BatchEvents, Streams, merge, overwrite
 
 #: The largest share of the machine's physical memory a vector env may plan to use.
 MEMORY_SHARE = 0.8
@@ -148,6 +149,9 @@ class VectorTrackingEnv:
         self._events: BatchEvents | None = None
         self._ended = np.zeros(num_envs, dtype=bool)
         self._maps = np.empty((num_envs, n, len(MAP_CHANNELS), *grid.shape), dtype=np.float32)
+        # The arrays a step returns, handed out again once nobody holds them (see
+        # tracking_env.buffers): the beliefs, marginals and, with copy=True, observation maps.
+        self._recycler = Recycler()
         self._vectors = np.empty((num_envs, n, len(VECTOR_FIELDS)), dtype=np.float32)
         single.close()
 
@@ -282,13 +286,17 @@ class VectorTrackingEnv:
             actions = np.asarray(actions)
         checked = self.world.check_actions(actions, self.num_envs)
         ended = self._ended
-        if not ended.any():
-            assert self._events is not None
-            batch, events = self.world.step_batch(
-                self._batch, checked, self._streams, self._events.action_masks, checked=True
-            )
-        else:
-            batch, events = self._step_and_reset(checked, ended)
+        assert self._events is not None
+        batch, events = self.world.step_batch(
+            self._batch,
+            checked,
+            self._streams,
+            self._events.action_masks,
+            checked=True,
+            empty=self._recycler.empty,
+        )
+        if ended.any():
+            batch, events = self._reset_ended(batch, events, ended)
         self._batch, self._events = batch, events
         if self.config.reward == "joint_pd":
             reward = events.joint_pd
@@ -306,38 +314,31 @@ class VectorTrackingEnv:
         truncations = np.repeat(truncated[:, None], n, axis=1)
         return self._observations(), rewards, terminations, truncations, self._infos()
 
-    def _step_and_reset(self, actions: np.ndarray, ended: np.ndarray) -> tuple[Batch, BatchEvents]:
-        """Step the live worlds and reset the ended ones from their own seed streams."""
-        assert self._batch is not None
-        live = np.flatnonzero(~ended)
+    def _reset_ended(self, batch: Batch, events: BatchEvents, ended: np.ndarray) -> tuple[Batch, BatchEvents]:
+        """The step's ``batch`` and ``events`` with the worlds whose episode had ended replaced by
+        new episodes, from the worlds' own seed streams. (Those worlds were stepped on with the
+        others, their step thrown away: cheaper than splitting the batch, and their streams are
+        replaced.)"""
+        assert self._batch is not None and self._events is not None
         done = np.flatnonzero(ended)
         for b in done.tolist():
             self._streams[b] = Streams.from_seed(self._roots[b].spawn(1)[0])
         fresh = self.world.reset_batch([self._streams[b] for b in done.tolist()])
-        parts = [(done, *fresh)]
-        if live.size:
-            assert self._events is not None
-            stepped = self.world.step_batch(
-                self._batch.take(live),
-                actions[live],
-                [self._streams[b] for b in live.tolist()],
-                self._events.action_masks[live],
-                checked=True,
-            )
-            parts.append((live, *stepped))
-        return merge(self.num_envs, parts)
+        return overwrite(batch, events, done, fresh, (self._batch, self._events))
 
     # ------------------------------------------------------------------ views
     def _observations(self) -> dict[str, np.ndarray]:
         batch, events = self._batch, self._events
         assert batch is not None and events is not None
         positions = np.ascontiguousarray(batch.vehicles[:, :, :2])
+        shape = (self.num_envs, len(self.possible_agents), len(MAP_CHANNELS), *self.world.city.grid.shape)
         maps = self._observe.maps(
             events.marginal,
             events.pd_corners,
             events.pd_windows,
             positions,
-            None if self.copy else self._maps,
+            self._recycler.empty(shape, np.float32) if self.copy else self._maps,
+            in_place=not self.copy,
         )
         vectors = self._observe.vectors(
             batch.vehicles, batch.step, events.detected, None if self.copy else self._vectors

@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
@@ -272,6 +272,43 @@ def merge(size: int, parts: Sequence[tuple[np.ndarray, Batch, BatchEvents]]) -> 
     return _merge(size, [(i, b) for i, b, _ in parts]), _merge(size, [(i, e) for i, _, e in parts])
 
 
+def overwrite(
+    batch: Batch,
+    events: BatchEvents,
+    indices: np.ndarray,
+    fresh: tuple[Batch, BatchEvents],
+    previous: tuple[Batch, BatchEvents],
+) -> tuple[Batch, BatchEvents]:
+    """``batch`` and ``events`` with the worlds ``indices`` (K,) replaced by the K worlds of
+    ``fresh``, written into their own arrays (a step's new arrays, which nobody else holds yet),
+    except an array that shares memory with ``previous`` (the batch the step came from), which is
+    copied first."""
+    return (
+        _overwrite(batch, indices, fresh[0], previous[0]),
+        _overwrite(events, indices, fresh[1], previous[1]),
+    )
+
+
+def _overwrite(item: Any, indices: np.ndarray, fresh: Any, previous: Any) -> Any:
+    """:func:`overwrite` of one :class:`Batch`, :class:`BatchEvents` or
+    :class:`~tracking_env.target.TargetArrays`."""
+    values = {}
+    for name in item.__dataclass_fields__:
+        value, new, old = getattr(item, name), getattr(fresh, name), getattr(previous, name)
+        if isinstance(value, TargetArrays):
+            values[name] = _overwrite(value, indices, new, old)
+        elif isinstance(value, np.ndarray):
+            target = value.copy() if np.shares_memory(value, old) else value
+            target[indices] = new
+            values[name] = target
+        else:
+            entries = list(value)
+            for k, entry in zip(indices.tolist(), new, strict=True):
+                entries[k] = entry
+            values[name] = tuple(entries)
+    return _build(type(item), values)
+
+
 def _take(item: Any, indices: np.ndarray) -> Any:
     """A :class:`Batch`, :class:`BatchEvents` or :class:`~tracking_env.target.TargetArrays` of the
     worlds ``indices``."""
@@ -489,6 +526,7 @@ class World:
         streams: Sequence[Streams],
         legal: np.ndarray | None = None,
         checked: bool = False,
+        empty: Callable[[tuple[int, ...], Any], np.ndarray] = np.empty,
     ) -> tuple[Batch, BatchEvents]:
         """Advance every world of ``batch`` one planning interval; ``batch`` is not modified.
 
@@ -500,6 +538,9 @@ class World:
             legal: optional (B, N, A) bool legal actions of ``batch`` (the ``action_masks`` of
                 the events that came with it), saving their computation.
             checked: the caller checked ``actions`` with :meth:`check_actions` already.
+            empty: how the step makes its largest arrays, those of every world's belief and
+                marginals (``np.empty``, or a :meth:`Recycler.empty
+                <tracking_env.buffers.Recycler.empty>`, which hands out again arrays nobody holds).
 
         Raises:
             ValueError: actions of the wrong shape or type, or outside an agent's action range
@@ -527,7 +568,9 @@ class World:
                 "first_detection_step": batch.first_detection_step,
             },
         )
-        return self._sense(moved_batch, streams, blocked, predict=True, positions=positions, masks=masks)
+        return self._sense(
+            moved_batch, streams, blocked, predict=True, positions=positions, masks=masks, empty=empty
+        )
 
     def _advance_by_kind(
         self, vehicles: np.ndarray, actions: np.ndarray, legal: np.ndarray | None
@@ -674,11 +717,13 @@ class World:
         predict: bool,
         positions: np.ndarray | None = None,
         masks: np.ndarray | None = None,
+        empty: Callable[[tuple[int, ...], Any], np.ndarray] = np.empty,
     ) -> tuple[Batch, BatchEvents]:
         """Sense the target from every vehicle of every world of ``batch`` and update its belief,
         predicted first when ``predict`` (a step; not at reset). ``positions`` (B, N, 2)
         C-contiguous and ``masks`` (B, N, A) are the vehicles' positions and legal actions when
-        the caller has them already.
+        the caller has them already; ``empty`` makes the belief-sized arrays (see
+        :meth:`step_batch`).
 
         In order: the cameras' P_D windows and each one's P_D at the target's cell
         (:func:`_detect_at_target`); the detections, drawn in vehicle order from each world's
@@ -715,14 +760,14 @@ class World:
         first = batch.first_detection_step
         if np.count_nonzero(detected):
             first = np.where((first < 0) & detected.any(axis=1), batch.step, first)
-        likelihood = np.empty((size, *self.city.grid.shape), dtype=self.belief.dtype)
+        likelihood = empty((size, *self.city.grid.shape), self.belief.dtype)
         over_worlds(_miss_likelihood, size, corners, self.window_sizes, windows, likelihood)
         if np.count_nonzero(detected):
             for b in np.flatnonzero(detected.any(axis=1)).tolist():
                 likelihood[b] = self._hit_likelihood(corners[b], windows[b], reports[b])
         if predict:
             posterior, predicted, marginal, recovered = predict_update_batch(
-                self.belief, batch.belief, likelihood
+                self.belief, batch.belief, likelihood, empty
             )
         else:
             predicted = self.belief.marginal(batch.belief)
