@@ -79,8 +79,9 @@ class VectorTrackingEnv:
     truncations False. The new episode draws from the world's own seed stream: after
     ``reset(seed=s)``, world b's second episode is that of ``parallel_env()`` after
     ``reset(seed=s + b)`` and a second ``reset()`` without a seed. A long run never stops.
-    ``reset_worlds(indices)`` resets worlds at once instead (for callers that reset in the same
-    step, as stable-baselines3 does).
+    ``reset_worlds(worlds)`` resets worlds at once instead (for callers that reset in the same
+    step, as stable-baselines3 does): ``worlds`` integer indices in [0, B), or a boolean mask
+    of length B (Gymnasium's convention), nothing else.
 
     ## Errors
 
@@ -217,17 +218,26 @@ class VectorTrackingEnv:
                 raise ValueError(f"seed of world {b} is {s!r}: expected None or an integer >= 0")
         return [None if s is None else int(s) for s in seeds]
 
-    def reset_worlds(self, indices: Sequence[int]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """Reset the worlds ``indices`` now, from their own seed streams (what the autoreset does
-        at the next step), and return the observations and infos of every world.
+    def reset_worlds(
+        self, worlds: Sequence[int] | Sequence[bool] | np.ndarray
+    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Reset the named worlds now, from their own seed streams (what the autoreset does at the
+        next step), and return the observations and infos of every world.
 
         For callers that reset at once, as stable-baselines3's vector envs do.
+
+        Args:
+            worlds: integer indices in [0, B) (repeats allowed), or a boolean mask of length B
+                (Gymnasium's convention), as a sequence or a one-dimensional array.
+
+        Raises:
+            ValueError: anything else (floats, strings, a mask of another length, a mix of
+                booleans and integers, a scalar), naming the value; nothing is reset.
+            IndexError: an index outside [0, B), naming it.
         """
         if self._batch is None:
             raise RuntimeError("call reset() before reset_worlds()")
-        done = np.unique(np.asarray(indices, dtype=np.int64))
-        if done.size and (done[0] < 0 or done[-1] >= self.num_envs):
-            raise IndexError(f"world indices {done.tolist()} out of range: there are {self.num_envs} worlds")
+        done = _world_indices(worlds, self.num_envs)
         for b in done.tolist():
             self._streams[b] = Streams.from_seed(self._roots[b].spawn(1)[0])
         fresh = self.world.reset_batch([self._streams[b] for b in done.tolist()])
@@ -388,6 +398,30 @@ class VectorTrackingEnv:
 
     def close(self) -> None:
         """Nothing to release (kept for the vector env API)."""
+
+
+def _world_indices(worlds: Any, num_envs: int) -> np.ndarray:
+    """The sorted distinct world indices (K,) int64 named by ``worlds``: integer indices in
+    [0, ``num_envs``) or a boolean mask of length ``num_envs`` (see
+    :meth:`VectorTrackingEnv.reset_worlds`, which documents the errors)."""
+    expected = f"expected integer indices in [0, {num_envs - 1}] or a boolean mask of length {num_envs}"
+    if isinstance(worlds, np.ndarray) and worlds.ndim != 1:
+        raise ValueError(f"worlds={worlds!r:.200} is not one-dimensional: {expected}")
+    if not isinstance(worlds, np.ndarray | Sequence) or isinstance(worlds, str | bytes):
+        raise ValueError(f"worlds={worlds!r:.200} is not allowed: {expected}")
+    items = worlds.tolist() if isinstance(worlds, np.ndarray) else list(worlds)
+    if items and all(isinstance(x, bool | np.bool_) for x in items):
+        if len(items) != num_envs:
+            raise ValueError(f"worlds={worlds!r:.200} is a boolean mask of length {len(items)}: {expected}")
+        return np.flatnonzero(np.array(items, dtype=bool)).astype(np.int64)
+    if not all(isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_) for x in items):
+        raise ValueError(f"worlds={worlds!r:.200} is not allowed: {expected}")
+    for x in items:
+        if not 0 <= x < num_envs:
+            raise IndexError(
+                f"world index {x} is out of range: there are {num_envs} worlds [0, {num_envs - 1}]"
+            )
+    return np.unique(np.array(items, dtype=np.int64))
 
 
 def _batched_space(single: spaces.Space, num_envs: int, n_agents: int) -> spaces.Space:

@@ -231,3 +231,117 @@ def test_bad_seed_is_refused() -> None:
         venv.reset(seed=-1)
     with pytest.raises(RuntimeError, match="reset"):
         venv.step(np.zeros((2, 2), dtype=np.int64))
+
+
+def _step_both(venv: VectorTrackingEnv, singles: list, rng: np.random.Generator, masks: np.ndarray) -> dict:
+    """Step the vector env and every single env (an ended one resets) with the same random
+    actions, compare each world, and return the vector env's observations."""
+    agents = venv.possible_agents
+    actions = _actions(rng, masks, venv._n_actions)
+    vector = venv.step(actions)
+    for b, env in enumerate(singles):
+        if env.agents:
+            single = env.step({agent: int(actions[b, i]) for i, agent in enumerate(agents)})
+        else:
+            single = _reset_view(*env.reset())
+        _assert_world(vector, single, b, agents)
+    return vector[0]
+
+
+@pytest.mark.parametrize(
+    "worlds",
+    [
+        pytest.param([1, 2], id="indices"),
+        pytest.param(np.array([2, 1], dtype=np.int32), id="int32-array"),
+        pytest.param([np.int64(1), 2, 2], id="numpy-ints-repeated"),
+        pytest.param(np.array([False, True, True, False]), id="mask-array"),
+        pytest.param([False, True, True, False], id="mask-list"),
+    ],
+)
+def test_reset_worlds_starts_each_named_world_on_its_next_seeded_episode(worlds: Any) -> None:
+    """Worlds 1 and 2 (named by indices or a mask) start their second episode at once, bit for
+    bit the parallel env's reset() after reset(seed=s + b); worlds 0 and 3 go on untouched, and
+    a second reset_worlds gives the third episode, not the second again."""
+    # fig12: random starts of the vehicles and the target, so every episode's start differs.
+    cycles, seed = 5, 30
+    venv = tracking_env.vector_env(num_envs=4, scenario="fig12", max_cycles=cycles)
+    singles = [tracking_env.parallel_env(scenario="fig12", max_cycles=cycles) for _ in range(4)]
+    agents = venv.possible_agents
+    obs, _ = venv.reset(seed=seed)
+    for b, env in enumerate(singles):
+        env.reset(seed=seed + b)
+    rng = np.random.default_rng(4)
+    for _ in range(2):
+        obs = _step_both(venv, singles, rng, obs["action_mask"])
+    for kept_s in (4.0, 8.0):
+        obs, infos = venv.reset_worlds(worlds)
+        reset = {1: singles[1].reset(), 2: singles[2].reset()}
+        assert infos["time_s"].tolist() == [kept_s, 0.0, 0.0, kept_s]
+        for b, single in reset.items():
+            _assert_world((obs, *[np.zeros((4, 2))] * 3, infos), _reset_view(*single), b, agents)
+        for _ in range(2):
+            obs = _step_both(venv, singles, rng, obs["action_mask"])
+
+
+def test_reset_worlds_clears_the_ended_mark_so_the_next_step_is_no_autoreset() -> None:
+    venv = tracking_env.vector_env(num_envs=2, max_cycles=2)
+    venv.reset(seed=0)
+    actions = np.zeros((2, 2), dtype=np.int64)
+    venv.step(actions)
+    _, _, _, trunc, _ = venv.step(actions)
+    assert trunc.all()  # both worlds ended: the next step would reset them
+    _, infos = venv.reset_worlds([0])
+    assert infos["time_s"].tolist() == [0.0, 4.0]
+    # World 0 was reset by reset_worlds: this step plays it (2 s); world 1 autoresets (0 s).
+    _, _, _, trunc, infos = venv.step(actions)
+    assert infos["time_s"].tolist() == [2.0, 0.0] and not trunc.any()
+
+
+@pytest.mark.parametrize(
+    ("worlds", "message"),
+    [
+        ([1.5], r"\[1\.5\].*integer indices"),
+        ([1.9], r"\[1\.9\]"),
+        (np.array([2.7]), r"array\(\[2\.7\]\)"),
+        (["0"], r"\['0'\]"),
+        ([True], r"\[True\] is a boolean mask of length 1.*mask of length 4"),
+        (np.array([True, False]), r"mask of length 2: .*mask of length 4"),
+        ([True, 1], r"\[True, 1\]"),
+        (np.array([[1, 2]]), r"one-dimensional"),
+        (1, r"worlds=1 is not allowed: expected integer indices"),
+        ("01", r"'01'"),
+        (None, r"None"),
+        ({1: True}, r"\{1: True\}"),
+    ],
+)
+def test_reset_worlds_refuses_anything_but_indices_or_a_mask_and_changes_nothing(
+    worlds: Any, message: str
+) -> None:
+    venv = tracking_env.vector_env(num_envs=4)
+    venv.reset(seed=3)
+    before, streams = venv.batch, list(venv._streams)
+    with pytest.raises(ValueError, match=message):
+        venv.reset_worlds(worlds)
+    assert venv.batch is before and venv._streams == streams
+
+
+@pytest.mark.parametrize(("worlds", "bad"), [([2**70], 2**70), ([0, 4], 4), (np.array([-1]), -1)])
+def test_reset_worlds_refuses_an_index_out_of_range_naming_it(worlds: Any, bad: int) -> None:
+    venv = tracking_env.vector_env(num_envs=4)
+    venv.reset(seed=3)
+    before = venv.batch
+    with pytest.raises(IndexError, match=rf"world index {bad} is out of range: there are 4 worlds \[0, 3\]"):
+        venv.reset_worlds(worlds)
+    assert venv.batch is before
+
+
+@pytest.mark.parametrize(
+    "nothing", [[], np.array([], dtype=np.int64), np.zeros(2, dtype=bool)], ids=["list", "array", "mask"]
+)
+def test_reset_worlds_of_nothing_resets_nothing(nothing: Any) -> None:
+    venv = tracking_env.vector_env(num_envs=2)
+    venv.reset(seed=3)
+    venv.step(np.zeros((2, 2), dtype=np.int64))
+    _, infos = venv.reset_worlds(nothing)
+    assert infos["time_s"].tolist() == [2.0, 2.0]
+    assert venv.step(np.zeros((2, 2), dtype=np.int64))[4]["time_s"].tolist() == [4.0, 4.0]
