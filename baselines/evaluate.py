@@ -43,10 +43,17 @@ from tqdm import tqdm
 
 from baselines.batched import can_batch, run_episodes
 from baselines.metrics import DEFAULT_WINDOW_S, EpisodeRecord, episode_metrics, summarize
-from baselines.outputs import ResultsDir, ResultsDirError
+from baselines.outputs import (
+    ResultsDir,
+    RunStoppedError,
+    commit_or_keep,
+    prepare_out,
+    writing,
+)
 from baselines.planning import TIE_BREAKS
 from baselines.policies import POLICIES, PlannerOptions, Policy, is_learned_spec, make_policy
-from baselines.runners import BACKENDS, Terminated, require_ray, run_jobs, run_jobs_ray, sigterm_as_interrupt
+from baselines.runners import BACKENDS, require_ray, run_jobs, run_jobs_ray
+from baselines.signals import exit_quietly_on_signals, sigterm_as_interrupt
 from tracking_env.config import SCENARIOS, Config, make_config, sweep_point
 from tracking_env.distributions import HELDOUT, heldout_configs
 from tracking_env.env import UrbanTrackingEnv
@@ -345,15 +352,12 @@ def write_outputs(
     renames (see :mod:`baselines.outputs`); return the summary.
 
     Raises:
-        ResultsDirError: ``out`` holds something not ours (without ``overwrite``) or cannot be written.
+        baselines.outputs.ResultsDirError: ``out`` holds something not ours (without ``overwrite``),
+            another run is writing it, or it cannot be written.
     """
-    results_dir = ResultsDir.prepare(out, overwrite)
-    try:
+    with ResultsDir.prepare(out, overwrite) as results_dir:
         summary = write_results(results, results_dir.staging, gif, planner, window_s)
         results_dir.commit()
-    except BaseException:
-        results_dir.discard()
-        raise
     return summary
 
 
@@ -636,69 +640,49 @@ def _prepare(
 
 
 def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print) -> int:
-    """The CLI; returns the exit code (0, 1 when the results could not be swapped in, 130 on
-    Ctrl-C, 143 on SIGTERM; bad options exit 2 through ``parser.error``)."""
+    """The CLI; returns the exit code (0; 1 when the disk filled or the results could not be
+    swapped in; 130 on Ctrl-C, 143 on SIGTERM; bad options, a refused ``--out`` or one that
+    another run is writing exit 2 through ``parser.error``). Every early end says one line."""
     parser = _parser()
     args = parser.parse_args(argv)
     groups = _groups_from_args(parser, args)
     command = ["python", "-m", "baselines.evaluate", *(sys.argv[1:] if argv is None else argv)]
-    with sigterm_as_interrupt():
-        try:
-            results_dir = ResultsDir.prepare(args.out, args.overwrite, command)
-        except ResultsDirError as err:
-            parser.error(str(err))
-        except KeyboardInterrupt as interrupt:
-            print(f"stopped before the first episode: {args.out} is as it was", file=sys.stderr)
-            return 143 if isinstance(interrupt, Terminated) else 130
-        for note in results_dir.notes:
-            print(note, file=sys.stderr)
-        try:
-            start = time.perf_counter()
-            _prepare(parser, groups, args, results_dir)
-            prepared = time.perf_counter()
-            planner = _planner_options(args)
-            results = evaluate(
-                groups,
-                args.episodes,
-                args.seed,
-                args.workers,
-                planner,
-                not args.quiet,
-                args.backend,
-                args.batch_worlds,
-            )
-            summary = write_results(results, results_dir.staging, args.gif, planner, args.window_s)
-            try:
-                notes = results_dir.commit()
-            except (ResultsDirError, OSError) as err:
-                if not results_dir.staging.exists():
-                    raise
-                kept = results_dir.keep_aside()
-                print(f"could not replace {args.out} ({err}); the results are in {kept}", file=sys.stderr)
-                return 1
-        except KeyboardInterrupt as interrupt:
-            swapped = not results_dir.staging.exists()
-            results_dir.discard()
-            cause = "SIGTERM" if isinstance(interrupt, Terminated) else "an interrupt"
-            where = (
-                f"the new results are in {args.out}"
-                if swapped
-                else f"no results written, {args.out} is as it was"
-            )
-            print(f"stopped by {cause}: {where}", file=sys.stderr)
-            return 143 if isinstance(interrupt, Terminated) else 130
-        except BaseException:
-            results_dir.discard()
-            raise
-    for note in notes:
-        print(note, file=sys.stderr)
-    echo(results_table(summary))
-    echo(
-        f"{len(results)} episodes in {time.perf_counter() - prepared:.1f} s "
-        f"(after {prepared - start:.1f} s preparing); results in {args.out}/"
-    )
+    try:
+        with sigterm_as_interrupt():
+            results_dir = prepare_out(parser, args.out, args.overwrite, command)
+            with writing(results_dir):
+                for note in results_dir.notes:
+                    print(note, file=sys.stderr)
+                start = time.perf_counter()
+                _prepare(parser, groups, args, results_dir)
+                prepared = time.perf_counter()
+                planner = _planner_options(args)
+                results = evaluate(
+                    groups,
+                    args.episodes,
+                    args.seed,
+                    args.workers,
+                    planner,
+                    not args.quiet,
+                    args.backend,
+                    args.batch_worlds,
+                )
+                summary = write_results(results, results_dir.staging, args.gif, planner, args.window_s)
+                notes = commit_or_keep(results_dir)
+                for note in notes:
+                    print(note, file=sys.stderr)
+                echo(results_table(summary))
+                echo(
+                    f"{len(results)} episodes in {time.perf_counter() - prepared:.1f} s "
+                    f"(after {prepared - start:.1f} s preparing); results in {args.out}/"
+                )
+    except RunStoppedError as stop:
+        print(stop, file=sys.stderr)
+        return stop.code
     return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    code = main()
+    exit_quietly_on_signals("the evaluation had ended")
+    raise SystemExit(code)

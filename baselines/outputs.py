@@ -1,77 +1,253 @@
-"""Results directories: checked before the first episode, staged beside their target, swapped in
-by renames, and never deleting a file the evaluation did not write.
+"""Output directories (evaluation results, training runs, datasets): checked before anything runs,
+locked against a second writer, staged beside their target, swapped in by renames, and never
+deleting or overwriting a file we did not write.
 
-A results directory is recognised by its manifest, :data:`MANIFEST` (format name and version, the
-command line, the time, and the list of files written). ``--out`` may name:
+An output directory is recognised by its manifest, :data:`MANIFEST`: format name and version,
+the command line, the time, and the inventory of what was written, every file (with its size and
+modification time) and every folder, at any depth. ``--out`` may name:
 
 - nothing yet: it is created, with any missing parents;
-- an empty directory, or a results directory of ours (a complete manifest and no file that it
-  does not list): it is replaced;
-- anything else (a file, a symbolic link, a directory holding other files): refused, unless
-  ``overwrite``, which moves it aside whole to the sibling ``NAME.old-<UTC time>`` at the end of
-  the run. Nothing of it is deleted.
+- an empty directory, or an output directory of ours (a complete manifest, nothing it does not
+  list, and every listed file as it was written): it is replaced;
+- anything else (a file, a symbolic link, a directory holding other files, a file of ours that
+  was changed since): refused, naming what is in the way, unless ``overwrite``, which moves it
+  aside whole to the sibling ``NAME.old-<UTC time>`` at the end of the run. Nothing of it is
+  deleted.
+
+One writer at a time: :meth:`ResultsDir.prepare` takes an exclusive lock on the sibling file
+``.NAME.tracking-env-lock`` (``flock``, released by the kernel if the process dies) and holds it
+until the commit or the discard; a second run towards ``NAME`` meanwhile is refused with the
+first one's pid, host, command and start time.
 
 New results are written into a hidden sibling ``.NAME.tracking-env-staging-<pid>-<random>``. The
-commit is renames only: the old results to ``.NAME.tracking-env-previous-<pid>-<random>`` (or to
-``NAME.old-<UTC time>``), the staging to ``NAME``, then the files the old manifest lists are
-removed. An interruption at any point leaves one complete set at ``NAME`` or at one of those
-siblings; the next run towards ``NAME`` removes stale staging, finishes an interrupted swap (a
-complete set is moved back to ``NAME`` when ``NAME`` is missing) and says so.
+commit is renames only, with Ctrl-C and SIGTERM held back until it is done: the old results to
+``.NAME.tracking-env-previous-<pid>-<random>`` (or to ``NAME.old-<UTC time>``), the staging to
+``NAME``, then the files the old manifest lists are removed. A kill at any point leaves one
+complete set at ``NAME`` or at one of those siblings; the next run towards ``NAME`` removes stale
+staging, finishes an interrupted swap (a complete set is moved back to ``NAME`` when ``NAME`` is
+missing) and says so.
+
+A disk that fills up ends the run with one line naming the path, the space free and the space the
+results had taken when it filled (:meth:`ResultsDir.no_space_message`); the staging is removed
+and the previous results stay as they were.
 """
 
 from __future__ import annotations
 
+import argparse
+import contextlib
+import errno
+import fcntl
 import json
 import os
 import secrets
 import shutil
 import socket
+import stat
 import sys
 import tempfile
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
-from pathlib import Path
+from pathlib import Path, PurePosixPath
+from types import TracebackType
 from typing import Any
 
-#: The manifest's file name inside every results directory we write.
+from baselines.signals import deferred_signals, exit_code, signal_name
+
+#: The manifest's file name inside every output directory we write.
 MANIFEST = ".tracking_env_results.json"
-#: The manifest's ``format`` value and version.
+#: The manifest's ``format`` value and the version written (version 1 listed top-level files only).
 FORMAT = "tracking-env-results"
-FORMAT_VERSION = 1
-#: The names results written before the manifest existed can hold (they get a hint, not a pass).
+FORMAT_VERSION = 2
+#: The names outputs written before the manifest existed can hold (they get a hint, not a pass):
+#: evaluation results, training runs, imitation datasets and models.
 _LEGACY_FILES = frozenset(
     {"episodes.csv", "summary.json", "returns.png", "observed.png", "sweep.png", "episode.gif"}
+    | {"run.json", "policy.json", "policy.safetensors", "sb3_resume.zip", "model.zip", "eval.csv"}
+    | {"returns.csv", "learning_curve.png", "tb", "checkpoints", "history.csv", "dataset.json"}
+    | {
+        f"{name}.npy"
+        for name in ("map", "vector", "action_mask", "action", "action_values", "returns", "episode")
+    }
 )
 _STAGING = "tracking-env-staging"
 _PREVIOUS = "tracking-env-previous"
+_LOCK = "tracking-env-lock"
+#: Most bytes read from a manifest or a lock file (ours are a few kB even for big runs).
+_MAX_RECORD_BYTES = 16 << 20
+#: ``errno`` values of a write that failed for want of space.
+NO_SPACE = frozenset({errno.ENOSPC, errno.EDQUOT})
 
 
 class ResultsDirError(ValueError):
-    """``--out`` cannot be used: it holds something that is not ours, or it cannot be written."""
+    """``--out`` cannot be used: it holds something that is not ours, another run is writing it,
+    or it cannot be written."""
+
+
+class NoSpaceError(ResultsDirError):
+    """``--out`` cannot be written for want of space on its device."""
+
+
+class RunStoppedError(Exception):
+    """A command-line run ends early: its one-line message (``str``) and its exit code."""
+
+    def __init__(self, message: str, code: int) -> None:
+        super().__init__(message)
+        self.code = code
+
+
+# --------------------------------------------------------------------------- reading what is there
+
+
+def _read_small(path: Path) -> bytes | None:
+    """The bytes of the regular file ``path`` (not following a final symbolic link, never blocking
+    on a FIFO, at most :data:`_MAX_RECORD_BYTES`), or None when it is anything else."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW | os.O_CLOEXEC)
+    except OSError:
+        return None
+    with os.fdopen(fd, "rb") as handle:
+        if not stat.S_ISREG(os.fstat(handle.fileno()).st_mode):
+            return None
+        data = handle.read(_MAX_RECORD_BYTES + 1)
+    return data if len(data) <= _MAX_RECORD_BYTES else None
 
 
 def read_manifest(directory: Path) -> dict[str, Any] | None:
     """The manifest of ``directory`` when it is one of ours (JSON, our format name), else None."""
+    raw = _read_small(directory / MANIFEST)
     try:
-        data = json.loads((directory / MANIFEST).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        data = json.loads(raw) if raw is not None else None
+    except (ValueError, RecursionError):
         return None
     if not isinstance(data, dict) or data.get("format") != FORMAT or not isinstance(data.get("files"), list):
         return None
     return data
 
 
+def _safe_relative(name: Any) -> PurePosixPath | None:
+    """``name`` as a path strictly inside a directory (no absolute path, no ``..``), else None."""
+    if not isinstance(name, str) or not name or "\\" in name or "\0" in name:
+        return None
+    path = PurePosixPath(name)
+    if path.is_absolute() or any(part in ("", ".", "..") for part in path.parts):
+        return None
+    return path
+
+
+def _listed(manifest: dict[str, Any]) -> tuple[dict[str, tuple[int, int] | None], set[str]]:
+    """The files a manifest lists (path -> (bytes, modification time in ns), None when version 1
+    did not record them) and the directories; entries that are not safe relative paths dropped."""
+    files: dict[str, tuple[int, int] | None] = {}
+    for entry in manifest.get("files", []):
+        if isinstance(entry, dict):
+            size, mtime = entry.get("bytes"), entry.get("mtime_ns")
+            path = _safe_relative(entry.get("path"))
+            if path is not None and isinstance(size, int) and isinstance(mtime, int):
+                files[str(path)] = (size, mtime)
+        elif (path := _safe_relative(entry)) is not None and len(path.parts) == 1:
+            files[str(path)] = None
+    directories = manifest.get("directories", [])
+    listed_dirs = {
+        str(path)
+        for path in (_safe_relative(d) for d in (directories if isinstance(directories, list) else []))
+        if path is not None
+    }
+    return files, listed_dirs
+
+
+def _inventory(directory: Path) -> tuple[dict[str, tuple[int, int]], set[str]]:
+    """Every entry under ``directory`` (symbolic links not followed; the manifest left out): the
+    non-directories (relative path -> (bytes, modification time in ns)) and the directories.
+
+    Raises:
+        OSError: a folder cannot be listed.
+    """
+    files: dict[str, tuple[int, int]] = {}
+    directories: set[str] = set()
+    pending = [(directory, PurePosixPath())]
+    while pending:
+        folder, relative = pending.pop()
+        with os.scandir(folder) as scan:
+            for entry in scan:
+                path = relative / entry.name
+                if str(path) == MANIFEST:
+                    continue
+                info = entry.stat(follow_symlinks=False)
+                if stat.S_ISDIR(info.st_mode):
+                    directories.add(str(path))
+                    pending.append((Path(entry.path), path))
+                else:
+                    files[str(path)] = (info.st_size, info.st_mtime_ns)
+    return files, directories
+
+
+def _differences(
+    manifest: dict[str, Any], inventory: tuple[dict[str, tuple[int, int]], set[str]]
+) -> list[str]:
+    """What an ``inventory`` (:func:`_inventory`) holds that its ``manifest`` does not account for:
+    files and folders it does not list, and listed files whose size or modification time changed."""
+    listed_files, listed_dirs = _listed(manifest)
+    files, directories = inventory
+    extra = sorted(set(files) - set(listed_files)) + sorted(f"{d}/" for d in directories - listed_dirs)
+    changed = sorted(
+        f"{name} (changed since it was written)"
+        for name, recorded in listed_files.items()
+        if recorded is not None and name in files and files[name] != recorded
+    )
+    return extra + changed
+
+
 def _complete(directory: Path) -> bool:
-    """True when ``directory`` is a complete results set of ours: a complete manifest, every file
-    it lists present, and nothing else."""
+    """True when ``directory`` is a complete output set of ours: a complete manifest, every file it
+    lists present and as written, and nothing else."""
     manifest = read_manifest(directory)
     if manifest is None or manifest.get("state") != "complete":
         return False
     try:
-        entries = {p.name for p in directory.iterdir()} - {MANIFEST}
+        inventory = _inventory(directory)
     except OSError:
         return False
-    return entries == set(manifest["files"])
+    return not _differences(manifest, inventory) and set(inventory[0]) == set(_listed(manifest)[0])
+
+
+def _describe_foreign(target: Path) -> str | None:
+    """Why ``target`` may not be replaced as it stands (None: it is missing, empty, or ours)."""
+    if target.is_symlink():
+        return "is a symbolic link"
+    if not target.exists():
+        return None
+    if not target.is_dir():
+        return "is a file"
+    try:
+        entries = sorted(p.name for p in target.iterdir())
+    except OSError as err:
+        return f"cannot be listed ({err.strerror})"
+    if not entries:
+        return None
+    manifest = read_manifest(target)
+    if manifest is None:
+        shown = ", ".join(entries[:3]) + (", …" if len(entries) > 3 else "")
+        legacy = (
+            " (it looks like results of a version before manifests, which we cannot tell from a user's files)"
+            if set(entries) <= _LEGACY_FILES
+            else ""
+        )
+        return f"is a non-empty directory ({shown}) without our manifest {MANIFEST}{legacy}"
+    if manifest.get("state") != "complete":
+        return f"is an unfinished results directory (manifest state {manifest.get('state')!r})"
+    try:
+        foreign = _differences(manifest, _inventory(target))
+    except OSError as err:
+        return f"cannot be listed ({err.strerror})"
+    if foreign:
+        shown = ", ".join(foreign[:3]) + (", …" if len(foreign) > 3 else "")
+        return f"is a results directory holding files we did not write ({shown})"
+    return None
+
+
+# --------------------------------------------------------------------------- writing and removing
 
 
 def _writable(directory: Path) -> bool:
@@ -94,7 +270,9 @@ def _utc_stamp() -> str:
     return datetime.now(timezone.utc).strftime("%Y%m%dT%H%M%SZ")
 
 
-def _write_manifest(directory: Path, state: str, command: list[str], files: list[str]) -> None:
+def _write_manifest(
+    directory: Path, state: str, command: list[str], files: list[Any], dirs: list[str]
+) -> None:
     """Write ``directory``'s manifest atomically (a temporary file renamed over it)."""
     data = {
         "format": FORMAT,
@@ -105,23 +283,62 @@ def _write_manifest(directory: Path, state: str, command: list[str], files: list
         "host": socket.gethostname(),
         "pid": os.getpid(),
         "files": files,
+        "directories": dirs,
     }
     temporary = directory / f"{MANIFEST}.tmp"
     temporary.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
     os.replace(temporary, directory / MANIFEST)
 
 
+def _inside(directory: Path, relative: str) -> Path | None:
+    """``directory / relative`` when every folder on the way is a real folder (no symbolic link
+    leads out of ``directory``), else None."""
+    path = directory
+    parts = PurePosixPath(relative).parts
+    for part in parts[:-1]:
+        path = path / part
+        try:
+            if not stat.S_ISDIR(os.lstat(path).st_mode):
+                return None
+        except OSError:
+            return None
+    return path / parts[-1]
+
+
 def _remove_ours(directory: Path) -> bool:
-    """Delete the files ``directory``'s manifest lists, then the manifest and the directory; a file
-    it does not list is kept (and so is the directory). Returns whether the directory is gone."""
+    """Delete the files ``directory``'s manifest lists (those still as written), then the folders
+    it lists, the manifest and the directory; anything it does not list is kept (and so is every
+    folder on its way). Returns whether the directory is gone."""
     manifest = read_manifest(directory)
     if manifest is None:
         return False
     if manifest.get("state") != "removing":
-        _write_manifest(directory, "removing", list(manifest.get("command", [])), list(manifest["files"]))
-    for name in manifest["files"]:
-        if isinstance(name, str) and "/" not in name and name not in ("", ".", ".."):
-            (directory / name).unlink(missing_ok=True)
+        _write_manifest(
+            directory,
+            "removing",
+            list(manifest.get("command", [])),
+            list(manifest["files"]),
+            list(manifest.get("directories", [])),
+        )
+    files, directories = _listed(manifest)
+    for name, recorded in files.items():
+        path = _inside(directory, name)
+        if path is None:
+            continue
+        try:
+            info = os.lstat(path)
+        except OSError:
+            continue
+        if stat.S_ISDIR(info.st_mode) or (
+            recorded is not None and recorded != (info.st_size, info.st_mtime_ns)
+        ):
+            continue
+        path.unlink(missing_ok=True)
+    for name in sorted(directories, key=lambda d: -len(PurePosixPath(d).parts)):
+        path = _inside(directory, name)
+        if path is not None:
+            with contextlib.suppress(OSError):
+                path.rmdir()
     (directory / MANIFEST).unlink(missing_ok=True)
     try:
         directory.rmdir()
@@ -167,52 +384,123 @@ def recover(target: Path) -> list[str]:
             stale.remove((path, kind))
             notes.append(f"restored {target} from {path.name}, left by an interrupted run")
     for path, kind in stale:
-        if kind == _STAGING and read_manifest(path) is not None:
+        if not any(path.iterdir()):
+            path.rmdir()  # an empty folder of ours: a staging not yet written, or a removal's last step
+        elif kind == _STAGING and read_manifest(path) is not None:
             shutil.rmtree(path)
-            notes.append(f"removed {path.name}, the staging of an interrupted run")
-        elif kind == _STAGING and not any(path.iterdir()):
-            path.rmdir()
-            notes.append(f"removed {path.name}, the staging of an interrupted run")
-        elif kind == _PREVIOUS and _remove_ours(path):
-            notes.append(f"removed {path.name}, results an interrupted run had replaced")
+        elif kind == _STAGING or not _remove_ours(path):
+            continue
+        what = (
+            "the staging of an interrupted run"
+            if kind == _STAGING
+            else "results an interrupted run had replaced"
+        )
+        notes.append(f"removed {path.name}, {what}")
     return notes
 
 
-def _describe_foreign(target: Path) -> str | None:
-    """Why ``target`` may not be replaced as it stands (None: it is missing, empty, or ours)."""
-    if target.is_symlink():
-        return "is a symbolic link"
-    if not target.exists():
-        return None
-    if not target.is_dir():
-        return "is a file"
+# --------------------------------------------------------------------------- the lock
+
+
+def _lock_path(target: Path) -> Path:
+    return target.with_name(f".{target.name}.{_LOCK}")
+
+
+def _describe_holder(raw: bytes | None) -> str:
+    """Who holds a lock, from its file: pid, host, command and start time (what is known)."""
     try:
-        entries = sorted(p.name for p in target.iterdir())
-    except OSError as err:
-        return f"cannot be listed ({err.strerror})"
-    if not entries:
-        return None
-    manifest = read_manifest(target)
-    if manifest is None:
-        shown = ", ".join(entries[:3]) + (", …" if len(entries) > 3 else "")
-        legacy = (
-            " (it looks like results of a version before manifests, which we cannot tell from a user's files)"
-            if set(entries) <= _LEGACY_FILES
-            else ""
-        )
-        return f"is a non-empty directory ({shown}) without our manifest {MANIFEST}{legacy}"
-    if manifest.get("state") != "complete":
-        return f"is an unfinished results directory (manifest state {manifest.get('state')!r})"
-    extra = sorted(set(entries) - set(manifest["files"]) - {MANIFEST})
-    if extra:
-        return f"is a results directory holding files we did not write ({', '.join(extra[:3])})"
-    return None
+        holder = json.loads(raw) if raw else {}
+    except (ValueError, RecursionError):
+        holder = {}
+    if not isinstance(holder, dict) or "pid" not in holder:
+        return "another process"
+    command = holder.get("command")
+    shown = " ".join(str(a) for a in command) if isinstance(command, list) else "?"
+    return (
+        f"process {holder.get('pid')} on {holder.get('host', '?')} (`{shown[:300]}`, "
+        f"started {holder.get('started_utc', '?')})"
+    )
+
+
+def _acquire_lock(target: Path, command: list[str]) -> int:
+    """An open descriptor holding the exclusive lock of ``target`` (see the module).
+
+    Raises:
+        ResultsDirError: another process holds it (named), or the lock file cannot be made.
+    """
+    path = _lock_path(target)
+    while True:
+        try:
+            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK, 0o644)
+        except OSError as err:
+            raise ResultsDirError(
+                f"--out {target}: cannot make its lock file {path}: {err.strerror}"
+            ) from err
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as err:
+            os.close(fd)
+            if err.errno not in (errno.EAGAIN, errno.EACCES):
+                raise ResultsDirError(f"--out {target}: cannot lock {path}: {err.strerror}") from err
+            raise ResultsDirError(
+                f"--out {target} is being written by {_describe_holder(_read_small(path))}: wait for it "
+                "to finish, or name another directory"
+            ) from None
+        try:
+            same = os.path.samestat(os.fstat(fd), os.stat(path, follow_symlinks=False))
+        except FileNotFoundError:
+            same = False
+        if not same:  # the previous holder removed the file as we opened it: lock the new one
+            os.close(fd)
+            continue
+        if not stat.S_ISREG(os.fstat(fd).st_mode):
+            os.close(fd)
+            raise ResultsDirError(f"--out {target}: its lock file {path} is not a regular file")
+        holder = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "command": command,
+            "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        }
+        try:
+            os.ftruncate(fd, 0)
+            os.write(fd, json.dumps(holder).encode())
+        except OSError:
+            pass  # a full disk: the lock holds without its description
+        return fd
+
+
+def _release_lock(target: Path, fd: int) -> None:
+    """Remove the lock file (when it is still ours) and release the lock."""
+    path = _lock_path(target)
+    with contextlib.suppress(OSError):
+        if os.path.samestat(os.fstat(fd), os.stat(path, follow_symlinks=False)):
+            path.unlink()
+    os.close(fd)
+
+
+# --------------------------------------------------------------------------- the output directory
+
+
+def _tree_bytes(directory: Path) -> int:
+    """Bytes of the files under ``directory`` (0 when it cannot be listed)."""
+    try:
+        return sum(size for size, _ in _inventory(directory)[0].values())
+    except OSError:
+        return 0
+
+
+def _mib(n_bytes: int) -> str:
+    return f"{n_bytes / 2**20:.1f} MiB"
 
 
 @dataclass
 class ResultsDir:
-    """A results directory being written: checked by :meth:`prepare`, filled in :attr:`staging`,
-    swapped in by :meth:`commit` or dropped by :meth:`discard`."""
+    """An output directory being written: checked and locked by :meth:`prepare`, filled in
+    :attr:`staging`, swapped in by :meth:`commit` or dropped by :meth:`discard`.
+
+    Also a context manager: leaving the block without a commit discards the staging.
+    """
 
     target: Path
     staging: Path
@@ -220,22 +508,26 @@ class ResultsDir:
     move_aside: bool
     created: list[Path] = field(default_factory=list)
     notes: list[str] = field(default_factory=list)
+    lock_fd: int | None = None
+    committed: bool = False
 
     @classmethod
     def prepare(
         cls, target: Path | str, overwrite: bool = False, command: list[str] | None = None
     ) -> ResultsDir:
-        """Check ``target`` and make its staging directory, before any episode runs.
+        """Check and lock ``target`` and make its staging directory, before any work runs.
 
         Raises:
-            ResultsDirError: ``target`` holds something not ours (without ``overwrite``), lies
-                under a file, or its directory cannot be written or created.
+            ResultsDirError: ``target`` is (or holds) the current directory, holds something not
+                ours (without ``overwrite``), is being written by another run, lies under a file,
+                or its directory cannot be written or created (a full disk included).
         """
         target = Path(os.path.abspath(target))
+        command = list(command if command is not None else sys.argv)
         here = Path.cwd().resolve()
         if target.resolve() == here or target.resolve() in here.parents:
             raise ResultsDirError(
-                f"--out {target} is the current directory or holds it: name a results directory"
+                f"--out {target} is the current directory or holds it: name a new directory for the output"
             )
         existing = target.parent
         while not existing.exists():
@@ -245,52 +537,104 @@ class ResultsDir:
         if not _writable(existing):
             what = "cannot be created" if existing != target.parent else "cannot be written"
             raise ResultsDirError(f"--out {target} {what}: {existing} is not writable")
+        if existing != target.parent:
+            return cls._create(target, command, overwrite=False, notes=[])
+        lock_fd = _acquire_lock(target, command)
         try:
-            notes = recover(target) if existing == target.parent else []
-        except OSError as err:
-            raise ResultsDirError(
-                f"--out {target}: cleaning what an interrupted run left failed: {err}"
-            ) from err
-        problem = _describe_foreign(target)
-        if problem and not overwrite:
-            raise ResultsDirError(
-                f"--out {target} {problem}: refusing to replace it. Name a new or empty directory, "
-                f"or pass --overwrite to move it aside whole to {target.name}.old-<UTC time> "
-                "(nothing is deleted)"
-            )
-        if not problem and target.is_dir() and any(target.iterdir()) and not _writable(target):
-            raise ResultsDirError(
-                f"--out {target}: the previous results in it cannot be removed (not writable)"
-            )
-        created = []
-        for directory in reversed([target.parent, *target.parent.parents]):
-            if not directory.exists():
-                try:
-                    directory.mkdir()
-                except OSError as err:
-                    cls._remove_created(created)
-                    raise ResultsDirError(f"--out {target} cannot be created: {err}") from err
-                created.append(directory)
+            try:
+                notes = recover(target)
+            except OSError as err:
+                raise ResultsDirError(
+                    f"--out {target}: cleaning what an interrupted run left failed: {err}"
+                ) from err
+            problem = _describe_foreign(target)
+            if problem and not overwrite:
+                raise ResultsDirError(
+                    f"--out {target} {problem}: refusing to replace it. Name a new or empty directory, "
+                    f"or pass --overwrite to move it aside whole to {target.name}.old-<UTC time> "
+                    "(nothing is deleted)"
+                )
+            if not problem and target.is_dir() and any(target.iterdir()) and not _writable(target):
+                raise ResultsDirError(
+                    f"--out {target}: the previous results in it cannot be removed (not writable)"
+                )
+        except BaseException:
+            _release_lock(target, lock_fd)
+            raise
+        return cls._create(target, command, bool(problem), notes, lock_fd)
+
+    @classmethod
+    def _create(
+        cls, target: Path, command: list[str], overwrite: bool, notes: list[str], lock_fd: int | None = None
+    ) -> ResultsDir:
+        """Make the missing parents, take the lock (unless held) and make the staging directory."""
+        created: list[Path] = []
+        staging = None
         try:
-            staging = Path(
-                tempfile.mkdtemp(prefix=f".{target.name}.{_STAGING}-{os.getpid()}-", dir=target.parent)
-            )
-        except OSError as err:
+            for directory in reversed([target.parent, *target.parent.parents]):
+                if not directory.exists():
+                    try:
+                        directory.mkdir()
+                    except OSError as err:
+                        raise ResultsDirError(f"--out {target} cannot be created: {err}") from err
+                    created.append(directory)
+            if lock_fd is None:
+                lock_fd = _acquire_lock(target, command)
+            try:
+                staging = Path(
+                    tempfile.mkdtemp(prefix=f".{target.name}.{_STAGING}-{os.getpid()}-", dir=target.parent)
+                )
+                _write_manifest(staging, "staging", command, [], [])
+            except OSError as err:
+                if err.errno in NO_SPACE:
+                    free = shutil.disk_usage(target.parent).free
+                    raise NoSpaceError(
+                        f"--out {target} cannot be written: no space left on the device of {target.parent} "
+                        f"({_mib(free)} free)"
+                    ) from err
+                raise ResultsDirError(f"--out {target} cannot be written: {err}") from err
+        except BaseException:
+            if staging is not None:
+                shutil.rmtree(staging, ignore_errors=True)
+            if lock_fd is not None:
+                _release_lock(target, lock_fd)
             cls._remove_created(created)
-            raise ResultsDirError(f"--out {target} cannot be written: {err}") from err
-        command = list(command if command is not None else sys.argv)
-        _write_manifest(staging, "staging", command, [])
-        return cls(target, staging, command, bool(problem), created, notes)
+            raise
+        return cls(target, staging, command, overwrite, created, notes, lock_fd)
+
+    def __enter__(self) -> ResultsDir:
+        return self
+
+    def __exit__(
+        self, kind: type[BaseException] | None, error: BaseException | None, trace: TracebackType | None
+    ) -> None:
+        if not self.committed:
+            self.discard()
 
     def commit(self) -> list[str]:
-        """Swap the staged results in at :attr:`target` (renames only); returns notes for the user.
+        """Swap the staged results in at :attr:`target` (renames only, Ctrl-C and SIGTERM held
+        back until done) and release the lock; returns notes for the user.
 
         Whatever was at the target is replaced: an empty directory or our previous results are
         removed after the swap, anything else (with ``overwrite``) is kept at ``NAME.old-<UTC time>``.
+
+        Raises:
+            ResultsDirError: something not ours appeared at the target during the run.
+            OSError: the manifest or a rename failed (the staging is then left as it is).
         """
-        files = sorted(p.name for p in self.staging.iterdir() if p.name != MANIFEST)
-        _write_manifest(self.staging, "complete", self.command, files)
+        files, directories = _inventory(self.staging)
+        listed = [
+            {"path": name, "bytes": size, "mtime_ns": mtime} for name, (size, mtime) in sorted(files.items())
+        ]
+        _write_manifest(self.staging, "complete", self.command, listed, sorted(directories))
         self.staging.chmod(0o755)
+        with deferred_signals():
+            notes = self._swap()
+            self.committed = True
+            self._unlock()
+        return notes
+
+    def _swap(self) -> list[str]:
         target, notes = self.target, []
         if not os.path.lexists(target) or (
             target.is_dir() and not target.is_symlink() and not any(target.iterdir())
@@ -322,20 +666,44 @@ class ResultsDir:
             notes.append(f"kept the previous results at {aside}: removing them failed ({err})")
             return notes
         if not removed:
-            notes.append(f"kept {aside}: it holds files the previous results did not list")
+            notes.append(f"kept {aside}: it holds files the previous results did not list, or changed ones")
         return notes
 
     def keep_aside(self) -> Path:
         """Move the staged results to the visible sibling ``NAME.new-<UTC time>`` (when the swap
-        cannot be made) and return where they are."""
+        cannot be made), release the lock and return where they are."""
         kept = self.target.with_name(f"{self.target.name}.new-{_utc_stamp()}")
         os.replace(self.staging, kept)
+        self.committed = True
+        self._unlock()
         return kept
 
     def discard(self) -> None:
-        """Remove the staging directory and any parent :meth:`prepare` created (when empty)."""
+        """Remove the staging directory and any parent :meth:`prepare` created (when empty), and
+        release the lock; nothing after a commit."""
+        if self.committed:
+            return
         shutil.rmtree(self.staging, ignore_errors=True)
+        self._unlock()
         self._remove_created(self.created)
+
+    def no_space_message(self, err: OSError) -> str:
+        """One line for a write into the staging that failed for want of space (``err``): the
+        path, the space free there and what the results had taken when it filled. Call it
+        before :meth:`discard`."""
+        where = err.filename or self.staging
+        free = shutil.disk_usage(self.target.parent).free
+        written = _tree_bytes(self.staging)
+        return (
+            f"no space left on the device writing {where}: {_mib(free)} free, and the output had "
+            f"reached {_mib(written)} when the disk filled (it needs more than that); {self.target} "
+            "is as it was"
+        )
+
+    def _unlock(self) -> None:
+        if self.lock_fd is not None:
+            _release_lock(self.target, self.lock_fd)
+            self.lock_fd = None
 
     @staticmethod
     def _remove_created(created: list[Path]) -> None:
@@ -344,3 +712,70 @@ class ResultsDir:
                 directory.rmdir()
             except OSError:
                 return
+
+
+# --------------------------------------------------------------------------- in a command-line tool
+
+
+@contextlib.contextmanager
+def writing(results: ResultsDir, what: str = "results") -> Iterator[ResultsDir]:
+    """The body of a command-line run writing into ``results`` (which it commits).
+
+    On leaving without a commit the staging is discarded; an interrupt (Ctrl-C, or SIGTERM under
+    :func:`baselines.signals.sigterm_as_interrupt`) then raises :class:`RunStoppedError` with one line
+    saying where the ``what`` are and the signal's exit code, and a full disk :class:`RunStoppedError` with
+    :meth:`ResultsDir.no_space_message` and exit code 1. Other errors propagate.
+    """
+    try:
+        yield results
+    except KeyboardInterrupt as interrupt:
+        where = (
+            f"the new {what} are in {results.target}"
+            if results.committed
+            else f"no {what} written, {results.target} is as it was"
+        )
+        results.discard()
+        raise RunStoppedError(f"stopped by {signal_name(interrupt)}: {where}", exit_code(interrupt)) from None
+    except OSError as err:
+        if err.errno not in NO_SPACE or results.committed:
+            results.discard()
+            raise
+        message = results.no_space_message(err)
+        results.discard()
+        raise RunStoppedError(message, 1) from None
+    finally:
+        results.discard()
+
+
+def prepare_out(
+    parser: argparse.ArgumentParser, out: Path, overwrite: bool, command: list[str]
+) -> ResultsDir:
+    """:meth:`ResultsDir.prepare` for a command-line tool: a refused ``--out`` (or one another run
+    is writing) exits 2 through ``parser.error``; a full disk, or an interrupt while preparing,
+    raises :class:`RunStoppedError` with one line."""
+    try:
+        return ResultsDir.prepare(out, overwrite, command)
+    except NoSpaceError as err:
+        raise RunStoppedError(str(err), 1) from None
+    except ResultsDirError as err:
+        parser.error(str(err))
+    except KeyboardInterrupt as interrupt:
+        raise RunStoppedError(
+            f"stopped by {signal_name(interrupt)} before anything was written: {out} is as it was",
+            exit_code(interrupt),
+        ) from None
+
+
+def commit_or_keep(results: ResultsDir, what: str = "results") -> list[str]:
+    """:meth:`ResultsDir.commit`; when the swap cannot be made (the target changed meanwhile, a
+    rename failed), the staged ``what`` are kept aside (:meth:`ResultsDir.keep_aside`) and
+    :class:`RunStoppedError` (exit code 1) says where."""
+    try:
+        return results.commit()
+    except (ResultsDirError, OSError) as err:
+        if not results.staging.exists():
+            raise
+        kept = results.keep_aside()
+        raise RunStoppedError(
+            f"could not replace {results.target} ({err}); the {what} are in {kept}", 1
+        ) from None

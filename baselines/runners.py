@@ -1,8 +1,7 @@
 """Where episodes run: in this process, in forked worker processes that die with it, or on a Ray cluster.
 
-SIGTERM is turned into an interrupt (:class:`Terminated`, a ``KeyboardInterrupt``) while
-:func:`sigterm_as_interrupt` is active, so ``kill PID`` stops an evaluation as Ctrl-C does. On an
-interrupt or an error the pool's queued jobs are cancelled and its workers terminated. Workers
+SIGTERM is turned into an interrupt by :func:`baselines.signals.sigterm_as_interrupt`, so ``kill
+PID`` stops an evaluation as Ctrl-C does. On an interrupt or an error the pool's queued jobs are cancelled and its workers terminated. Workers
 ignore SIGINT (the parent stops them) and die with the parent even when it is killed outright:
 ``prctl(PR_SET_PDEATHSIG, SIGKILL)`` on Linux, elsewhere a thread that watches the parent's pid.
 
@@ -12,7 +11,6 @@ ignore SIGINT (the parent stops them) and die with the parent even when it is ki
 
 from __future__ import annotations
 
-import contextlib
 import ctypes
 import multiprocessing
 import os
@@ -20,7 +18,7 @@ import signal
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any, TypeVar
 
@@ -35,28 +33,6 @@ _TERMINATE_GRACE_S = 2.0
 BACKENDS = ("processes", "ray")
 #: How to install Ray for :func:`run_jobs_ray` (in a venv of its own: ray[rllib] pins gymnasium).
 RAY_INSTALL_HINT = 'pip install torch==2.13.0 && pip install -e ".[rllib]" (in a venv of its own)'
-
-
-class Terminated(KeyboardInterrupt):
-    """SIGTERM arrived (raised by the handler :func:`sigterm_as_interrupt` installs)."""
-
-
-def _raise_terminated(signum: int, frame: Any) -> None:
-    raise Terminated(f"signal {signum}")
-
-
-@contextlib.contextmanager
-def sigterm_as_interrupt() -> Iterator[None]:
-    """Inside, SIGTERM raises :class:`Terminated` in the main thread; the previous handler is
-    restored on leaving. Outside the main thread (where handlers cannot be set) it does nothing."""
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = signal.signal(signal.SIGTERM, _raise_terminated)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous if previous is not None else signal.SIG_DFL)
 
 
 def _watch_parent(parent_pid: int, period_s: float = 1.0) -> None:

@@ -83,9 +83,11 @@ def test_fig6_two_policies_write_every_output(tmp_path: Path) -> None:
         "summary.json",
     ]
     manifest = json.loads((out / ".tracking_env_results.json").read_text())
-    assert manifest["format"] == "tracking-env-results" and manifest["version"] == 1
+    assert manifest["format"] == "tracking-env-results" and manifest["version"] == 2
     assert manifest["state"] == "complete"
-    assert manifest["files"] == ["episode.gif", "episodes.csv", "observed.png", "returns.png", "summary.json"]
+    listed = ["episode.gif", "episodes.csv", "observed.png", "returns.png", "summary.json"]
+    assert [entry["path"] for entry in manifest["files"]] == listed
+    assert [entry["bytes"] for entry in manifest["files"]] == [(out / name).stat().st_size for name in listed]
     assert manifest["command"][:3] == ["python", "-m", "baselines.evaluate"]
     assert manifest["command"][3:] == [*argv, "--set", "duration_s=20", "--out", str(out), "--quiet"]
     rows = read_csv(out / "episodes.csv")
@@ -723,3 +725,120 @@ def test_the_returns_plot_shows_a_search() -> None:
     assert showcase(results)[1] == 2
     # A later group's search does not count; with none in the window the first episode is shown.
     assert showcase([results[0], results[1], results[3]])[1] == 0
+
+
+# --------------------------------------------------------------------------- two writers, a full disk
+
+
+def wait_for_file(path: Path, process: subprocess.Popen, timeout_s: float = 120.0) -> None:
+    """Wait until ``path`` exists (while ``process`` runs)."""
+    import time
+
+    deadline = time.monotonic() + timeout_s
+    while not path.exists():
+        assert process.poll() is None, process.communicate()
+        assert time.monotonic() < deadline, f"{path} did not appear"
+        time.sleep(0.05)
+
+
+def test_a_second_evaluation_into_the_same_out_is_refused_and_the_first_completes(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    argv = ["--scenario", "fig6", "--policy", "random", "--workers", "1", "--no-gif", "--quiet"]
+    first = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "baselines.evaluate",
+            *argv,
+            "--episodes",
+            "40",
+            "--seed",
+            "100",
+            "--out",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        cwd=Path(__file__).resolve().parents[2],
+    )
+    try:
+        wait_for_file(tmp_path / ".out.tracking-env-lock", first)
+        with pytest.raises(SystemExit) as exit_info:
+            main([*argv, "--episodes", "1", "--seed", "200", "--set", "duration_s=20", "--out", str(out)])
+        assert exit_info.value.code == 2
+        err = capsys.readouterr().err
+        assert f"--out {out} is being written by process {first.pid} on " in err
+        assert "--seed 100" in err and "wait for it to finish, or name another directory" in err
+    finally:
+        _, first_err = first.communicate(timeout=600)
+    assert first.returncode == 0, first_err
+    assert {row["seed"] for row in read_csv(out / "episodes.csv")} == {str(s) for s in range(100, 140)}
+    assert leftovers(tmp_path, "out") == ["out"]
+
+
+def no_space(path: Path) -> OSError:
+    return OSError(28, "No space left on device", str(path))
+
+
+def test_a_disk_that_fills_during_the_write_says_one_line_and_keeps_the_old_results(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "results"
+    argv = ["--scenario", "fig6", "--policy", "random", "--episodes", "1", "--workers", "1", "--no-gif"]
+    run([*argv, "--set", "duration_s=20", "--out", str(out)])
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    capsys.readouterr()
+
+    def full(*args: Any, **kwargs: Any) -> None:
+        raise no_space(tmp_path / ".results.tracking-env-staging-1-x" / "observed.png")
+
+    monkeypatch.setattr(plots, "observed_plot", full)
+    assert main([*argv, "--set", "duration_s=40", "--out", str(out), "--quiet"]) == 1
+    (line,) = capsys.readouterr().err.splitlines()
+    assert re.fullmatch(
+        rf"no space left on the device writing .*observed\.png: \d+\.\d MiB free, and the output had reached "
+        rf"\d+\.\d MiB when the disk filled \(it needs more than that\); {out} is as it was",
+        line,
+    )
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert leftovers(tmp_path, "results") == ["results"]
+
+
+def test_a_disk_already_full_says_one_line_and_leaves_no_staging(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from baselines import outputs
+
+    def full(directory: Path, *args: Any) -> None:
+        raise no_space(directory / ".tracking_env_results.json.tmp")
+
+    monkeypatch.setattr(outputs, "_write_manifest", full)
+    out = tmp_path / "results"
+    argv = ["--scenario", "fig6", "--policy", "random", "--episodes", "1", "--workers", "1", "--no-gif"]
+    assert main([*argv, "--out", str(out), "--quiet"]) == 1
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"--out {out} cannot be written: no space left on the device of {tmp_path} (")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_signal_once_the_run_is_done_exits_with_its_code_and_one_line(tmp_path: Path) -> None:
+    """Python's shutdown (joining pools, flushing) after a finished run: Ctrl-C there gives exit
+    code 130 and one line, not exit code 0 after a KeyboardInterrupt traceback."""
+    script = (
+        "import atexit, os, signal, time\n"
+        "from baselines.signals import exit_quietly_on_signals\n"
+        "atexit.register(lambda: (os.kill(os.getpid(), signal.SIGINT), time.sleep(30)))\n"
+        "exit_quietly_on_signals('the results in OUT are complete')\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        cwd=Path(__file__).resolve().parents[2],
+    )
+    assert done.returncode == 130
+    assert done.stderr == "stopped by SIGINT while exiting: the results in OUT are complete\n"

@@ -2,8 +2,11 @@
 
 from __future__ import annotations
 
+import errno
 import json
 import os
+import re
+import signal
 from pathlib import Path
 from typing import Any
 
@@ -38,21 +41,33 @@ def siblings(target: Path) -> list[str]:
     return sorted(p.name for p in target.parent.iterdir() if p.name != target.name)
 
 
+def lock_name(target: Path) -> str:
+    return f".{target.name}.tracking-env-lock"
+
+
+def die(results: ResultsDir) -> None:
+    """What the kernel does when the writer dies: its lock is released (the lock file stays)."""
+    assert results.lock_fd is not None
+    os.close(results.lock_fd)
+    results.lock_fd = None
+
+
 # --------------------------------------------------------------------------- what --out may be
 
 
 def test_a_missing_target_and_its_parents_are_created(tmp_path: Path) -> None:
     target = tmp_path / "a" / "b" / "results"
     results = write_set(target, "one")
-    # Only the hidden staging exists until the commit.
-    assert not target.exists() and siblings(target) == [results.staging.name]
+    # Only the lock and the hidden staging exist until the commit.
+    assert not target.exists() and siblings(target) == [lock_name(target), results.staging.name]
     assert results.staging.name.startswith(f".results.tracking-env-staging-{os.getpid()}-")
     assert results.commit() == []
     assert content_of(target) == "one" and siblings(target) == []
     manifest = json.loads((target / MANIFEST).read_text())
-    assert manifest["files"] == ["episodes.csv", "summary.json"]
-    assert manifest["command"] == ["test", "one"]
-    assert manifest["format"] == "tracking-env-results" and manifest["version"] == 1
+    assert [f["path"] for f in manifest["files"]] == ["episodes.csv", "summary.json"]
+    assert [f["bytes"] for f in manifest["files"]] == [3, len(json.dumps({"content": "one"}))]
+    assert manifest["command"] == ["test", "one"] and manifest["directories"] == []
+    assert manifest["format"] == "tracking-env-results" and manifest["version"] == 2
 
 
 def test_an_empty_directory_and_our_previous_results_are_replaced(tmp_path: Path) -> None:
@@ -80,7 +95,7 @@ def test_what_is_not_ours_is_refused_and_left_as_it_was(tmp_path: Path, kind: st
         message = r"holding files we did not write \(notes.txt\)"
     elif kind == "unfinished":
         target.mkdir()
-        outputs._write_manifest(target, "staging", ["test"], [])
+        outputs._write_manifest(target, "staging", ["test"], [], [])
         message = r"is an unfinished results directory \(manifest state 'staging'\)"
     else:
         (tmp_path / "elsewhere").mkdir()
@@ -247,8 +262,11 @@ def test_an_interrupt_at_each_rename_keeps_one_complete_set(
     assert content_of(target) == ("new" if call == 4 else "old") and siblings(target) == []
 
 
+# Removing the old set unlinks its two files (1, 2) and its manifest (3), then removes its
+# folder (rmdir 1): a kill between the last two leaves an empty folder of ours.
 @pytest.mark.parametrize(
-    ("name", "call"), [*(("replace", k) for k in REPLACES), ("unlink", 1), ("unlink", 2)]
+    ("name", "call"),
+    [*(("replace", k) for k in REPLACES), ("unlink", 1), ("unlink", 2), ("unlink", 3), ("rmdir", 1)],
 )
 def test_a_kill_at_each_step_leaves_a_complete_set_that_the_next_run_recovers(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, name: str, call: int
@@ -260,17 +278,19 @@ def test_a_kill_at_each_step_leaves_a_complete_set_that_the_next_run_recovers(
     with pytest.raises(Killed):
         results.commit()
     monkeypatch.undo()
+    die(results)
     # Right after the kill: the target is a complete set or missing, never a mix, and a complete
-    # set is at the target or at a sibling.
+    # set is at the target or at a sibling; the dead writer's lock file stays.
     at_target = content_of(target)
     assert at_target is not None or not target.exists()
-    hidden = [tmp_path / s for s in siblings(target)]
+    hidden = [tmp_path / s for s in siblings(target) if s != lock_name(target)]
     assert all(s.startswith(".results.tracking-env-") for s in siblings(target))
     assert at_target is not None or any(content_of(p) is not None for p in hidden)
     # The next run (the killed writer's pid no longer running) restores and cleans.
     monkeypatch.setattr(outputs, "_alive", lambda pid: False)
-    notes = recover(target)
-    assert siblings(target) == [] and len(notes) == len(hidden)
+    notes = ResultsDir.prepare(target).notes
+    assert len(notes) == len(hidden) and siblings(target) == [lock_name(target), *siblings(target)[1:]]
+    assert [s for s in siblings(target) if "staging" not in s] == [lock_name(target)]
     expected = "old" if (name, call) in (("replace", 1), ("replace", 2)) else "new"
     assert content_of(target) == expected
 
@@ -290,10 +310,266 @@ def test_recovery_leaves_a_running_writer_and_what_is_not_ours_alone(tmp_path: P
 def test_the_next_prepare_removes_stale_staging(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     target = tmp_path / "results"
     stale = write_set(target, "killed before its commit")
+    die(stale)
     empty = tmp_path / ".results.tracking-env-staging-1-abc"
     empty.mkdir()
     monkeypatch.setattr(outputs, "_alive", lambda pid: False)
     results = ResultsDir.prepare(target)
     assert not stale.staging.exists() and not empty.exists()
     assert len(results.notes) == 2 and all("staging of an interrupted run" in n for n in results.notes)
-    assert siblings(target) == [results.staging.name]
+    assert siblings(target) == [lock_name(target), results.staging.name]
+
+
+# --------------------------------------------------------------------------- folders inside
+
+
+def write_run(target: Path, content: str) -> ResultsDir:
+    """Stage a run-like set with folders (``tb/PPO_1/events``, ``checkpoints/model_1.zip``, an
+    empty ``logs/``) for ``target`` (not yet committed)."""
+    results = ResultsDir.prepare(target, command=["test", content])
+    (results.staging / "run.json").write_text(content)
+    (results.staging / "tb" / "PPO_1").mkdir(parents=True)
+    (results.staging / "tb" / "PPO_1" / "events").write_text(content)
+    (results.staging / "checkpoints").mkdir()
+    (results.staging / "checkpoints" / "model_1.zip").write_text(content)
+    (results.staging / "logs").mkdir()
+    return results
+
+
+def test_a_set_with_folders_is_listed_whole_and_replaced_whole(tmp_path: Path) -> None:
+    target = tmp_path / "run"
+    write_run(target, "one").commit()
+    manifest = json.loads((target / MANIFEST).read_text())
+    assert [f["path"] for f in manifest["files"]] == [
+        "checkpoints/model_1.zip",
+        "run.json",
+        "tb/PPO_1/events",
+    ]
+    assert manifest["directories"] == ["checkpoints", "logs", "tb", "tb/PPO_1"]
+    assert outputs._complete(target)
+    write_run(target, "two").commit()
+    assert (target / "tb" / "PPO_1" / "events").read_text() == "two" and siblings(target) == []
+
+
+@pytest.mark.parametrize(
+    ("added", "shown"),
+    [
+        ("checkpoints/my_best_model.zip", "checkpoints/my_best_model.zip"),
+        ("tb/mynotes/important.txt", "tb/mynotes/important.txt"),
+        ("logs/notes.txt", "logs/notes.txt"),
+        ("figures/", "figures/"),
+    ],
+)
+def test_a_users_file_deep_inside_a_previous_set_is_refused_and_kept(
+    tmp_path: Path, added: str, shown: str
+) -> None:
+    target = tmp_path / "run"
+    write_run(target, "one").commit()
+    path = target / added
+    path.parent.mkdir(parents=True, exist_ok=True)
+    if added.endswith("/"):
+        path.mkdir()  # an empty folder of the user's
+    else:
+        path.write_text("precious")
+    with pytest.raises(ResultsDirError, match=rf"holding files we did not write \({shown}"):
+        ResultsDir.prepare(target)
+    assert path.exists() and (target / "run.json").read_text() == "one"
+    # --overwrite moves the whole set aside, the user's file with it.
+    results = ResultsDir.prepare(target, overwrite=True)
+    (results.staging / "run.json").write_text("two")
+    results.commit()
+    (old,) = siblings(target)
+    assert (tmp_path / old / added).exists() and (tmp_path / old / "run.json").read_text() == "one"
+    assert not (target / added).exists() and (target / "run.json").read_text() == "two"
+
+
+def test_a_file_of_ours_that_was_changed_is_not_replaced(tmp_path: Path) -> None:
+    target = tmp_path / "run"
+    write_run(target, "one").commit()
+    events = target / "tb" / "PPO_1" / "events"
+    events.write_text("two")  # same size, edited later: no longer what we wrote
+    os.utime(events, ns=(0, 10**9))
+    with pytest.raises(ResultsDirError, match=r"tb/PPO_1/events \(changed since it was written\)"):
+        ResultsDir.prepare(target)
+    assert events.read_text() == "two"
+
+
+def test_removing_a_previous_set_keeps_what_it_does_not_list(tmp_path: Path) -> None:
+    """The last line of defence, for a file added between the check and the swap."""
+    old = tmp_path / "old"
+    write_run(old, "one").commit()
+    (old / "tb" / "mine.txt").write_text("precious")
+    (old / "checkpoints" / "model_1.zip").write_text("edited")
+    assert not outputs._remove_ours(old)
+    assert (old / "tb" / "mine.txt").read_text() == "precious"
+    assert (old / "checkpoints" / "model_1.zip").read_text() == "edited"
+    assert not (old / "run.json").exists() and not (old / "tb" / "PPO_1").exists()
+
+
+def test_a_listed_path_through_a_symbolic_link_is_not_followed(tmp_path: Path) -> None:
+    old = tmp_path / "old"
+    write_run(old, "one").commit()
+    recorded = os.stat(old / "tb" / "PPO_1" / "events")
+    elsewhere = tmp_path / "elsewhere"
+    (elsewhere / "PPO_1").mkdir(parents=True)
+    # Not ours, though of the same name, size and time as the file the manifest lists.
+    (elsewhere / "PPO_1" / "events").write_text("one")
+    os.utime(elsewhere / "PPO_1" / "events", ns=(recorded.st_atime_ns, recorded.st_mtime_ns))
+    (old / "tb" / "PPO_1" / "events").unlink()
+    (old / "tb" / "PPO_1").rmdir()
+    (old / "tb" / "PPO_1").symlink_to(elsewhere / "PPO_1")
+    assert not outputs._remove_ours(old)
+    assert (elsewhere / "PPO_1" / "events").read_text() == "one"
+
+
+def test_a_manifest_that_names_paths_outside_is_not_obeyed(tmp_path: Path) -> None:
+    victim = tmp_path / "victim.txt"
+    victim.write_text("precious")
+    size, mtime = victim.stat().st_size, victim.stat().st_mtime_ns
+    old = tmp_path / "old"
+    old.mkdir()
+    names = ["../victim.txt", str(victim), "a/../../victim.txt"]
+    files = [*names, *({"path": name, "bytes": size, "mtime_ns": mtime} for name in names)]
+    outputs._write_manifest(old, "complete", ["x"], files, ["..", "/", str(tmp_path)])
+    assert outputs._remove_ours(old) and not old.exists()
+    assert victim.read_text() == "precious" and tmp_path.is_dir()
+
+
+# --------------------------------------------------------------------------- one writer at a time
+
+HOLDER = """
+import sys
+from baselines.outputs import ResultsDir
+results = ResultsDir.prepare(sys.argv[1], command=["holder", "--seed", "100"])
+(results.staging / "episodes.csv").write_text("seed 100")
+print("ready", flush=True)
+sys.stdin.readline()
+results.commit()
+print("committed", flush=True)
+"""
+
+
+def test_a_second_writer_is_refused_naming_the_first_and_nothing_is_lost(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    target = tmp_path / "results"
+    holder = subprocess.Popen(
+        [sys.executable, "-c", HOLDER, str(target)],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.PIPE,
+        text=True,
+        cwd=Path(__file__).resolve().parents[2],
+    )
+    try:
+        assert holder.stdout is not None and holder.stdout.readline() == "ready\n"
+        with pytest.raises(
+            ResultsDirError,
+            match=rf"--out {target} is being written by process {holder.pid} on .*holder --seed 100.*started "
+            r"\d{4}-.*: wait for it to finish, or name another directory",
+        ):
+            ResultsDir.prepare(target, command=["second", "--seed", "200"])
+        assert sorted(p.name for p in tmp_path.iterdir())[0] == lock_name(target)
+    finally:
+        out, _ = holder.communicate("go\n", timeout=60)
+    assert out == "committed\n" and (target / "episodes.csv").read_text() == "seed 100"
+    assert siblings(target) == []  # the lock file went with the lock
+    # Once the first has finished, the second may replace its results.
+    commit_set(target, "seed 200")
+    assert content_of(target) == "seed 200"
+
+
+def test_the_lock_of_a_killed_writer_is_taken_over(tmp_path: Path) -> None:
+    target = tmp_path / "results"
+    dead = write_set(target, "killed")
+    die(dead)
+    assert lock_name(target) in siblings(target)
+    monkeypatch_alive = outputs._alive
+    try:
+        outputs._alive = lambda pid: False  # type: ignore[assignment]
+        results = write_set(target, "next")
+        results.commit()
+    finally:
+        outputs._alive = monkeypatch_alive  # type: ignore[assignment]
+    assert content_of(target) == "next" and siblings(target) == []
+
+
+def test_a_refused_prepare_releases_the_lock(tmp_path: Path) -> None:
+    target = tmp_path / "results"
+    target.mkdir()
+    (target / "thesis.tex").write_text("x")
+    with pytest.raises(ResultsDirError, match="without our manifest"):
+        ResultsDir.prepare(target)
+    assert siblings(target) == []
+    with pytest.raises(ResultsDirError, match="without our manifest"):
+        ResultsDir.prepare(target)  # not "being written by": the first one let go
+
+
+def test_a_lock_path_that_is_not_a_file_is_refused(tmp_path: Path) -> None:
+    target = tmp_path / "results"
+    (tmp_path / lock_name(target)).mkdir()
+    with pytest.raises(ResultsDirError, match="cannot make its lock file"):
+        ResultsDir.prepare(target)
+    assert siblings(target) == [lock_name(target)]
+
+
+# --------------------------------------------------------------------------- a full disk, a signal
+
+
+def test_a_full_disk_at_prepare_leaves_nothing_behind(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    target = tmp_path / "results"
+    commit_set(target, "old")
+
+    def full(*args: Any, **kwargs: Any) -> None:
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "x"))
+
+    monkeypatch.setattr(outputs, "_write_manifest", full)
+    with pytest.raises(
+        ResultsDirError, match=rf"--out {target} cannot be written: no space left on the device of"
+    ):
+        ResultsDir.prepare(target)
+    monkeypatch.undo()
+    assert content_of(target) == "old" and siblings(target) == []
+    with pytest.raises(ResultsDirError, match="no space left"):
+        monkeypatch.setattr(outputs, "_write_manifest", full)
+        ResultsDir.prepare(tmp_path / "new" / "results")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results"]
+
+
+def test_the_no_space_message_names_the_path_and_the_space(tmp_path: Path) -> None:
+    target = tmp_path / "results"
+    results = write_set(target, "x" * 3000)
+    err = OSError(errno.ENOSPC, "No space left on device", str(results.staging / "returns.png"))
+    message = results.no_space_message(err)
+    results.discard()
+    assert message.startswith(f"no space left on the device writing {results.staging / 'returns.png'}: ")
+    assert re.search(r"\d+\.\d MiB free, and the output had reached 0\.0 MiB", message)
+    assert message.endswith(f"{target} is as it was") and "\n" not in message
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM])
+def test_a_signal_during_the_commit_waits_for_its_end(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, signum: int
+) -> None:
+    """Ctrl-C (or SIGTERM) that arrives between two renames of the swap is held back: the new
+    set is in, the old one removed, and only then the interrupt is raised."""
+    from baselines.signals import Terminated, sigterm_as_interrupt
+
+    target = tmp_path / "results"
+    commit_set(target, "old")
+    results = write_set(target, "new")
+    real, calls = os.replace, [0]
+
+    def replace(*args: Any, **kwargs: Any) -> None:
+        calls[0] += 1
+        if calls[0] == 2:  # the old set is about to be moved aside
+            os.kill(os.getpid(), signum)
+        real(*args, **kwargs)
+
+    monkeypatch.setattr(outputs.os, "replace", replace)
+    with sigterm_as_interrupt(), pytest.raises(Terminated if signum == signal.SIGTERM else KeyboardInterrupt):
+        results.commit()
+    monkeypatch.undo()
+    assert results.committed and content_of(target) == "new" and siblings(target) == []

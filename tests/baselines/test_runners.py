@@ -16,7 +16,8 @@ from typing import Any
 import pytest
 
 from baselines import runners
-from baselines.runners import Terminated, run_jobs, sigterm_as_interrupt
+from baselines.runners import run_jobs
+from baselines.signals import Terminated, sigterm_as_interrupt
 
 ROOT = Path(__file__).resolve().parents[2]
 linux_only = pytest.mark.skipif(not Path("/proc/self/task").is_dir(), reason="reads /proc (Linux)")
