@@ -190,7 +190,18 @@ def _differences(
     files and folders it does not list, and listed files whose size or modification time changed."""
     listed_files, listed_dirs = _listed(manifest)
     files, directories = inventory
-    extra = sorted(set(files) - set(listed_files)) + sorted(f"{d}/" for d in directories - listed_dirs)
+    # A folder we did not make is named once, not with everything in it.
+    foreign_dirs = {
+        d for d in directories - listed_dirs if str(PurePosixPath(d).parent) not in directories - listed_dirs
+    }
+
+    def under_foreign(name: str) -> bool:
+        return any(str(parent) in foreign_dirs for parent in PurePosixPath(name).parents)
+
+    extra = sorted(
+        [name for name in set(files) - set(listed_files) if not under_foreign(name)]
+        + [f"{d}/" for d in foreign_dirs]
+    )
     changed = sorted(
         f"{name} (changed since it was written)"
         for name, recorded in listed_files.items()
@@ -715,6 +726,21 @@ class ResultsDir:
 
 
 # --------------------------------------------------------------------------- in a command-line tool
+
+
+@contextlib.contextmanager
+def staged(
+    out: Path | str, overwrite: bool, command: list[str], results: ResultsDir | None = None
+) -> Iterator[Path]:
+    """The staging directory to write the output for ``out`` into: that of ``results`` when a
+    caller prepared it (the caller commits), else of a :class:`ResultsDir` prepared here and
+    committed when the block ends without an error (discarded when it raises)."""
+    if results is not None:
+        yield results.staging
+        return
+    with ResultsDir.prepare(out, overwrite, command) as own:
+        yield own.staging
+        own.commit()
 
 
 @contextlib.contextmanager

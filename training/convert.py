@@ -8,19 +8,26 @@ SB3 loads its zips by unpickling, which runs any code a crafted file carries: ``
 that you would run this file as a program (you trained it, or its source is yours). The model
 directory receives ``policy.json`` and ``policy.safetensors`` (:mod:`training.model_format`;
 the training record comes from a ``run.json`` beside the zip, when there is one);
-from then on ``--policy learned:DIR`` loads it without running code. Existing files of those
-names are never overwritten.
+from then on ``--policy learned:DIR`` loads it without running code. The directory may hold
+other files (the zip itself, say): they are left alone. An entry of either name is never
+overwritten, also one that appears while the conversion runs: the two files are written into a
+hidden folder inside the directory and then hard-linked in under their names, which fails rather
+than replace anything.
 
 The conversion checks itself: the converted policy must give bit-identical action
 probabilities to the SB3 one on a seeded batch of observations drawn from the observation
-space (all actions legal), else nothing is kept.
+space (all actions legal), else nothing is kept (nor a directory it created).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import os
+import shutil
 import sys
+import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -58,15 +65,17 @@ def convert(zip_path: Path, directory: Path, batch: int = 64, seed: int = 0) -> 
     """Convert a trusted SB3 zip into ``directory`` and check it; returns the check's figures.
 
     Raises:
-        FileExistsError: ``directory`` already holds ``policy.json`` or ``policy.safetensors``.
-        ValueError: the converted policy's probabilities differ (the new files are removed).
+        FileExistsError: ``directory`` holds (or comes to hold while this runs) an entry named
+            ``policy.json`` or ``policy.safetensors``; nothing of it is touched.
+        ValueError: the converted policy's probabilities differ (nothing is kept).
     """
-    from training.model_format import load_policy, load_trusted_sb3_zip, save_policy
+    from training import model_format
 
-    taken = [name for name in (SETTINGS_FILE, WEIGHTS_FILE) if (directory / name).exists()]
+    names = (WEIGHTS_FILE, SETTINGS_FILE)
+    taken = [name for name in names if os.path.lexists(directory / name)]
     if taken:
         raise FileExistsError(f"{directory} already holds {taken}: choose another directory")
-    model = load_trusted_sb3_zip(zip_path)
+    model = model_format.load_trusted_sb3_zip(zip_path)
     training = {
         "converted_from": zip_path.name,
         "timesteps_trained": int(model.num_timesteps),
@@ -77,18 +86,62 @@ def convert(zip_path: Path, directory: Path, batch: int = 64, seed: int = 0) -> 
         run = json.loads(run_json.read_text(encoding="utf-8"))
         keep = ("command", "algo", "seed", "timesteps", "scenarios", "overrides")
         training.update({key: run[key] for key in keep if key in run})
-    save_policy(model.policy, directory, training=training)
-    loaded, _ = load_policy(directory)
-    observations = sample_batch(model.observation_space, batch, seed)
-    before = action_probabilities(model.policy, observations)
-    after = action_probabilities(loaded, observations)
-    if not bool((before == after).all()):
-        for name in (SETTINGS_FILE, WEIGHTS_FILE):
-            (directory / name).unlink()
-        raise ValueError(
-            f"the converted policy's action probabilities differ from {zip_path}'s: nothing kept"
-        )
+    created = [p for p in (directory, *directory.parents) if not p.exists()]
+    directory.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=".tracking-env-convert-", dir=directory))
+    placed: list[tuple[Path, os.stat_result]] = []
+    try:
+        model_format.save_policy(model.policy, staging, training=training)
+        loaded, _ = model_format.load_policy(staging)
+        observations = sample_batch(model.observation_space, batch, seed)
+        before = action_probabilities(model.policy, observations)
+        after = action_probabilities(loaded, observations)
+        if not bool((before == after).all()):
+            raise ValueError(
+                f"the converted policy's action probabilities differ from {zip_path}'s: nothing kept"
+            )
+        for name in names:
+            placed.append((directory / name, _link_new(staging / name, directory / name)))
+    except BaseException:
+        for path, made in placed:
+            with contextlib.suppress(OSError):
+                if os.path.samestat(os.stat(path, follow_symlinks=False), made):
+                    path.unlink()
+        raise
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+        if len(placed) < len(names):
+            for path in created:  # innermost first; only while empty
+                try:
+                    path.rmdir()
+                except OSError:
+                    break
     return {"observations": batch, "actions": int(before.shape[1])}
+
+
+def _link_new(source: Path, target: Path) -> os.stat_result:
+    """Give ``source`` the second name ``target``, which must not exist (never replaced); returns
+    the new file's status (to recognise it later).
+
+    Raises:
+        FileExistsError: something is at ``target``.
+    """
+    try:
+        os.link(source, target)
+        return os.stat(target, follow_symlinks=False)
+    except FileExistsError:
+        raise FileExistsError(
+            f"{target} appeared during the conversion: it is left as it is, and nothing was kept"
+        ) from None
+    except OSError:  # a file system without hard links: an exclusive create and a copy
+        try:
+            with source.open("rb") as src, target.open("xb") as dst:
+                shutil.copyfileobj(src, dst)
+                return os.fstat(dst.fileno())
+        except FileExistsError:
+            raise FileExistsError(
+                f"{target} appeared during the conversion: it is left as it is, and nothing was kept"
+            ) from None
 
 
 def main(argv: Sequence[str] | None = None) -> int:

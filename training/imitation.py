@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
 import shlex
 import sys
@@ -68,15 +69,26 @@ from typing import Any
 import numpy as np
 
 from baselines.evaluate import parse_overrides
+from baselines.outputs import ResultsDir, RunStoppedError, commit_or_keep, prepare_out, staged, writing
+from baselines.signals import exit_quietly_on_signals, sigterm_as_interrupt
 from training.extra import library_versions, require_training_extra
 from training.extractor_settings import extractor_help, settings_for_run
-from training.run_dir import StagedRun, check_out
 
 #: The arrays of a dataset directory, by file stem.
 ARRAYS = ("map", "vector", "action_mask", "action", "returns", "episode")
 #: Arrays that datasets recorded before they existed lack (``--soft-labels`` needs them).
 OPTIONAL_ARRAYS = ("action_values",)
 DATASET_FILE = "dataset.json"
+#: What ``--overwrite`` does.
+OVERWRITE_HELP = (
+    "move what is at --out aside whole (to OUT.old-<UTC time>) when it is not a previous output of "
+    "ours; nothing is deleted"
+)
+
+
+def _command(argv: Sequence[str]) -> list[str]:
+    """The command line an output records."""
+    return ["python", "-m", "training.imitation", *argv]
 
 
 def discounted_returns(rewards: np.ndarray, gamma: float) -> np.ndarray:
@@ -104,6 +116,8 @@ def record(
     act_with: str | None = None,
     expert_share: float = 0.0,
     threads: int = 1,
+    overwrite: bool = False,
+    results: ResultsDir | None = None,
 ) -> dict[str, Any]:
     """Record at least ``steps`` env-agent steps of the auction planner (whole episodes) into ``out``.
 
@@ -115,7 +129,9 @@ def record(
     and the model's (deterministic) otherwise, drawn from a stream of ``seed``; the labels are
     always the auction's. ``threads``: torch intra-op threads of the model's forward passes (one
     is the fastest for one team's batch, and recordings side by side would otherwise each start
-    a thread per core and contend for them).
+    a thread per core and contend for them). ``out`` follows the rules of
+    :mod:`baselines.outputs` (``overwrite`` moves what is not ours aside); with ``results``
+    (prepared by the caller, who commits it) the dataset is written into its staging instead.
 
     Returns:
         The dataset record (also written to ``out/dataset.json``).
@@ -139,12 +155,10 @@ def record(
         source = DistributionEnv(get_distribution(distribution), n_uav, n_ugv)
     else:
         members = heldout_configs(heldout or "", {"n_uav": n_uav, "n_ugv": n_ugv, **(overrides or {})})
-    check_out(out)
     columns: dict[str, list[np.ndarray]] = {name: [] for name in ARRAYS + OPTIONAL_ARRAYS}
     start = time.perf_counter()
     total, episode, map_seeds = 0, 0, []
-    run = StagedRun(out)
-    with run as staging:
+    with staged(out, overwrite, _command(argv), results) as staging:
         while total < steps:
             if distribution is not None:
                 observations, _ = source.reset(seed=seed if episode == 0 else None)
@@ -196,8 +210,31 @@ def record(
             "versions": library_versions(),
         }
         (staging / DATASET_FILE).write_text(json.dumps(info, indent=2))
-        run.commit()
     return info
+
+
+def _check_act_with(spec: str) -> Path:
+    """The model directory of ``--act-with learned:DIR``.
+
+    Raises:
+        ValueError: another spec, or DIR without a ``policy.json`` (naming what is there).
+    """
+    from baselines.policies import is_learned_spec
+
+    if not is_learned_spec(spec) or spec.startswith("learned+trust:"):
+        raise ValueError(f"--act-with {spec!r}: expected learned:DIR, a model directory of ours")
+    directory = Path(spec.split(":", 1)[1])
+    if not (directory / "policy.json").is_file():
+        found = (
+            "nothing"
+            if not os.path.lexists(directory)
+            else ("a file" if not directory.is_dir() else "a directory without policy.json")
+        )
+        raise ValueError(
+            f"--act-with {spec!r}: {directory} is {found}; expected a model directory of ours "
+            "(policy.json and policy.safetensors: python -m training.train's or clone's --out)"
+        )
+    return directory
 
 
 def _load_learner(spec: str, threads: int = 1) -> Any:
@@ -205,15 +242,10 @@ def _load_learner(spec: str, threads: int = 1) -> Any:
     with ``threads`` torch threads in this process."""
     import torch
 
-    from baselines.policies import is_learned_spec
     from training.model_format import load_policy
     from training.policy import LearnedPolicy
 
-    if not is_learned_spec(spec) or spec.startswith("learned+trust:"):
-        raise ValueError(f"--act-with {spec!r}: expected learned:DIR, a model directory of ours")
-    directory = Path(spec.split(":", 1)[1])
-    if not (directory / "policy.json").is_file():
-        raise FileNotFoundError(f"--act-with {spec!r}: no policy.json in {directory}")
+    directory = _check_act_with(spec)
     torch.set_num_threads(threads)
     policy, _ = load_policy(directory)
     policy.set_training_mode(False)
@@ -386,6 +418,8 @@ def clone(
     init_from: Path | None = None,
     extractor: dict[str, int | float] | None = None,
     soft_labels: float | None = None,
+    overwrite: bool = False,
+    results: ResultsDir | None = None,
 ) -> dict[str, Any]:
     """Fit a MaskablePPO policy to recorded datasets (see the module) and save it in ``out``.
 
@@ -394,6 +428,7 @@ def clone(
     extractor's settings (:data:`training.extractor_settings.EXTRACTOR_SETTINGS`);
     ``soft_labels`` a temperature (> 0): fit :func:`soft_targets` of the recorded action
     values instead of the recorded actions (every dataset must hold ``action_values.npy``).
+    ``out``, ``overwrite`` and ``results`` as for :func:`record`.
 
     Returns:
         The run record (also ``out/run.json``).
@@ -407,7 +442,6 @@ def clone(
     from training.train import Hyperparameters, make_model, make_vec_env
     from training.train import init_from as init_from_model
 
-    check_out(out)
     directories = [Path(data)] if isinstance(data, (str, Path)) else [Path(d) for d in data]
     arrays, infos = load_datasets(directories)
     if soft_labels is not None:
@@ -429,8 +463,7 @@ def clone(
     optimizer = torch.optim.Adam(policy.parameters(), lr=learning_rate)
     history = []
     start = time.perf_counter()
-    run = StagedRun(out)
-    with run as staging:
+    with staged(out, overwrite, _command(argv), results) as staging:
         for epoch in range(1, epochs + 1):
             policy.set_training_mode(True)
             order = rng.permutation(train_idx)
@@ -526,7 +559,6 @@ def clone(
         header = list(history[0])
         lines = [",".join(header)] + [",".join(f"{row[h]}" for h in header) for row in history]
         (staging / "history.csv").write_text("\n".join(lines) + "\n")
-        run.commit()
     return record
 
 
@@ -602,7 +634,10 @@ def build_parser() -> argparse.ArgumentParser:
     rec.add_argument(
         "--threads", type=int, default=1, help="with --act-with: torch threads (default: %(default)s)"
     )
-    rec.add_argument("--out", type=Path, required=True, help="a new or empty directory")
+    rec.add_argument(
+        "--out", type=Path, required=True, help="a new or empty directory, or a previous dataset (replaced)"
+    )
+    rec.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     fit = commands.add_parser("clone", help="fit the policy to a recorded dataset")
     fit.add_argument(
         "--data", type=Path, nargs="+", required=True, help="dataset directories of record (joined)"
@@ -638,7 +673,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     fit.add_argument("--seed", type=int, default=0, help="seed (default: %(default)s)")
     fit.add_argument("--threads", type=int, default=1, help="torch threads (default: %(default)s)")
-    fit.add_argument("--out", type=Path, required=True, help="a new or empty directory: the model")
+    fit.add_argument(
+        "--out", type=Path, required=True, help="a new or empty directory, or a previous model (replaced)"
+    )
+    fit.add_argument("--overwrite", action="store_true", help=OVERWRITE_HELP)
     fit.add_argument("--quiet", action="store_true", help="no per-epoch lines")
     return parser
 
@@ -656,8 +694,8 @@ def _check(args: argparse.Namespace) -> None:
             raise ValueError(f"--gamma={args.gamma} must be in [0, 1]")
         if not 0.0 <= args.expert_share <= 1.0:
             raise ValueError(f"--expert-share={args.expert_share} must be in [0, 1]")
-        if args.act_with is not None and not args.act_with.startswith("learned:"):
-            raise ValueError(f"--act-with {args.act_with!r}: expected learned:DIR, a model directory of ours")
+        if args.act_with is not None:
+            _check_act_with(args.act_with)
         if args.act_with is None and args.expert_share != 0.0:
             raise ValueError("--expert-share needs --act-with")
         team = parse_overrides(args.overrides)
@@ -686,11 +724,11 @@ def _check(args: argparse.Namespace) -> None:
         settings_for_run(args.extractor, args.init_from)
         if args.soft_labels is not None and not 0.0 < args.soft_labels < float("inf"):
             raise ValueError(f"--soft-labels={args.soft_labels} must be a finite number > 0")
-    check_out(args.out)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The CLI; 2 on a bad option."""
+    """The CLI. Exit codes: 0; 2 on a bad option or a refused ``--out``; 1 when the disk filled or
+    the output could not be swapped in; 130 on Ctrl-C and 143 on SIGTERM (one line each)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -698,49 +736,75 @@ def main(argv: Sequence[str] | None = None) -> int:
         _check(args)
     except ValueError as err:
         parser.error(str(err))
-    if args.command == "record":
-        team = parse_overrides(args.overrides)
-        info = record(
-            args.steps,
-            args.seed,
-            args.out,
-            args.distribution,
-            args.heldout,
-            team.get("n_uav", 1),
-            team.get("n_ugv", 1),
-            args.gamma,
-            argv=argv,
-            act_with=args.act_with,
-            expert_share=args.expert_share,
-            threads=args.threads,
-        )
-        print(
-            f"recorded {info['samples']:,} env-agent steps ({info['episodes']} episodes) in {info['seconds']:.0f} s into {args.out}/"
-        )
-    else:
-        rec = clone(
-            args.data,
-            args.out,
-            args.eval_data,
-            args.epochs,
-            args.batch_size,
-            args.learning_rate,
-            args.value_coef,
-            args.val_fraction,
-            args.seed,
-            args.threads,
-            argv,
-            not args.quiet,
-            args.init_from,
-            settings_for_run(args.extractor, args.init_from),
-            args.soft_labels,
-        )
-        last = rec["history"][-1]
-        print(
-            f"cloned in {rec['seconds']:.0f} s: accuracy train {last['train_accuracy']:.3f}, validation {last['val_accuracy']:.3f}; model in {args.out}/"
-        )
+    what = "dataset" if args.command == "record" else "model"
+    try:
+        with sigterm_as_interrupt():
+            results = prepare_out(parser, args.out, args.overwrite, _command(argv))
+            with writing(results, what):
+                summary = (
+                    _record(args, argv, results) if args.command == "record" else _clone(args, argv, results)
+                )
+                for note in commit_or_keep(results, what):
+                    print(note, file=sys.stderr)
+                print(summary)
+    except RunStoppedError as stop:
+        print(stop, file=sys.stderr)
+        return stop.code
     return 0
 
 
+def _record(args: argparse.Namespace, argv: Sequence[str], results: ResultsDir) -> str:
+    """``record`` as the command line says, into ``results``; the line to print."""
+    team = parse_overrides(args.overrides)
+    info = record(
+        args.steps,
+        args.seed,
+        args.out,
+        args.distribution,
+        args.heldout,
+        team.get("n_uav", 1),
+        team.get("n_ugv", 1),
+        args.gamma,
+        argv=argv,
+        act_with=args.act_with,
+        expert_share=args.expert_share,
+        threads=args.threads,
+        results=results,
+    )
+    return (
+        f"recorded {info['samples']:,} env-agent steps ({info['episodes']} episodes) in "
+        f"{info['seconds']:.0f} s into {args.out}/"
+    )
+
+
+def _clone(args: argparse.Namespace, argv: Sequence[str], results: ResultsDir) -> str:
+    """``clone`` as the command line says, into ``results``; the line to print."""
+    rec = clone(
+        args.data,
+        args.out,
+        args.eval_data,
+        args.epochs,
+        args.batch_size,
+        args.learning_rate,
+        args.value_coef,
+        args.val_fraction,
+        args.seed,
+        args.threads,
+        argv,
+        not args.quiet,
+        args.init_from,
+        settings_for_run(args.extractor, args.init_from),
+        args.soft_labels,
+        results=results,
+    )
+    last = rec["history"][-1]
+    return (
+        f"cloned in {rec['seconds']:.0f} s: accuracy train {last['train_accuracy']:.3f}, validation "
+        f"{last['val_accuracy']:.3f}; model in {args.out}/"
+    )
+
+
 if __name__ == "__main__":
-    raise SystemExit(main())
+    code = main()
+    exit_quietly_on_signals("the run had ended")
+    raise SystemExit(code)

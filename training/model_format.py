@@ -405,10 +405,3 @@ def load_trusted_sb3_zip(path: str | Path) -> BaseAlgorithm:
     module = str(data.get("policy_class", {}).get("__module__", "")) if isinstance(data, dict) else ""
     algorithm = MaskablePPO if module.startswith("sb3_contrib.common.maskable") else PPO
     return algorithm.load(path, device="cpu")
-
-
-def convert_sb3_zip(path: str | Path, directory: str | Path, training: dict[str, Any] | None = None) -> Path:
-    """Convert a TRUSTED stable-baselines3 zip into our format in ``directory`` (see :func:`load_trusted_sb3_zip`)."""
-    model = load_trusted_sb3_zip(path)
-    record = {"num_timesteps": int(model.num_timesteps), "seed": model.seed, **(training or {})}
-    return save_policy(model.policy, directory, record)

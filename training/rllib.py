@@ -25,8 +25,8 @@ What runs (RLlib's new API stack):
 - **Ray**: ``--address`` (or ``RAY_ADDRESS``) joins a running cluster (``ray://host:10001`` or
   ``auto``); otherwise a local Ray with this machine's CPUs is started and shut down at the end.
 
-Outputs in ``--out`` (the run-directory rules of :mod:`training.run_dir`: staged in a hidden
-sibling, renamed in at the end, never replacing what is not a run of ours):
+Outputs in ``--out`` (the output-directory rules of :mod:`baselines.outputs`: locked, staged in a
+hidden sibling, renamed in at the end, never replacing what is not an output of ours):
 
 - ``policy.json`` + ``policy.safetensors``: our safe copy of the trained module
   (:mod:`training.rllib_format`, format ``tracking-env-rllib-policy``), which
@@ -226,11 +226,13 @@ def rllib_versions() -> dict[str, str]:
     return versions
 
 
-def train_rllib(args: argparse.Namespace, argv: Sequence[str], configs: Sequence[Config], hyper: Any) -> dict:
-    """Train as the parsed CLI arguments say; returns the run record (see the module).
+def train_rllib(
+    args: argparse.Namespace, argv: Sequence[str], configs: Sequence[Config], hyper: Any, staging: Path
+) -> dict:
+    """Train as the parsed CLI arguments say, writing every output into ``staging`` (the staging
+    directory of ``--out``, which the caller commits); returns the run record (see the module).
 
     Raises:
-        ValueError: a bad ``--out`` (before anything is built or written).
         training.extra.TrainingExtraMissingError: the ``rllib`` extra is not installed.
     """
     require_rllib_extra()
@@ -241,131 +243,123 @@ def train_rllib(args: argparse.Namespace, argv: Sequence[str], configs: Sequence
     from training.callbacks import EVAL_FIELDS
     from training.model_format import describe_space
     from training.rllib_format import save_network
-    from training.run_dir import StagedRun
     from training.train import plot_learning_curve, write_csv
 
     torch.set_num_threads(args.threads)
     n_agents = configs[0].n_uav + configs[0].n_ugv
     per_iteration = args.n_steps * args.n_envs * max(1, args.num_env_runners) * n_agents
-    run = StagedRun(args.out)
     address = ray_address(args)
     started_ray = False
-    with run as staging:
-        record: dict[str, Any] = {
-            "command": "python -m training.train " + shlex.join(argv),
-            "backend": "rllib",
-            "algo": "ppo",
-            "masked": True,
-            "seed": args.seed,
-            "timesteps": args.timesteps,
-            "n_envs_per_env_runner": args.n_envs,
-            "num_env_runners": args.num_env_runners,
-            "ray_address": address or "local",
-            "policy_mapping": "every agent -> 'shared' (one module for UAVs and UGVs)",
-            "timesteps_per_iteration": per_iteration,
-            "scenarios": list(args.scenario),
-            "overrides": _overrides(args),
-            "threads": args.threads,
-            "hyperparameters": vars(hyper),
-            "module": "training.rllib_module.TrackingRLModule",
-            "features_extractor_kwargs": parse_extractor_settings(args.extractor),
-            "eval": {"every": args.eval_every, "episodes": args.eval_episodes, "seed": args.eval_seed},
-            "configs": [c.to_dict() for c in configs],
-            "versions": rllib_versions(),
-            "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
-            "finished": False,
-        }
-        (staging / "run.json").write_text(json.dumps(record, indent=2))
-        if not ray.is_initialized():
-            if address is None:
-                init_local_ray(os.cpu_count() or 1)
-            else:
-                ray.init(address=address, logging_level=logging.ERROR)
-            started_ray = True
-        try:
-            start = time.perf_counter()
-            algo = algorithm_config(
-                configs,
-                hyper,
-                args.n_envs,
-                args.num_env_runners,
-                args.seed,
-                record["features_extractor_kwargs"],
-            ).build_algo()
-            built = time.perf_counter()
-            net = trained_network(algo)
-            record["parameters"] = sum(p.numel() for p in net.parameters())
-            evals = [evaluate_network(net, configs[0], args.eval_episodes, args.eval_seed, 0, start)]
-            eval_s = time.perf_counter() - built
-            returns: list[tuple[int, float, float]] = []
-            trained, next_eval, iterations = 0, args.eval_every, 0
-            train_s = 0.0
-            while trained < args.timesteps:
-                began = time.perf_counter()
-                result = algo.train()
-                train_s += time.perf_counter() - began
-                iterations += 1
-                env_steps = _metric(result, "env_runners", "num_env_steps_sampled_lifetime")
-                trained = int(env_steps) * n_agents if math.isfinite(env_steps) else trained + per_iteration
-                team_return = _metric(result, "env_runners", "episode_return_mean") / n_agents
-                if math.isfinite(team_return):
-                    returns.append((trained, team_return, _metric(result, "env_runners", "episode_len_mean")))
-                if trained >= next_eval and trained < args.timesteps:
-                    began = time.perf_counter()
-                    net = trained_network(algo)
-                    evals.append(
-                        evaluate_network(net, configs[0], args.eval_episodes, args.eval_seed, trained, start)
-                    )
-                    eval_s += time.perf_counter() - began
-                    next_eval += args.eval_every * max(
-                        1, math.ceil((trained - next_eval + 1) / args.eval_every)
-                    )
-                if not args.quiet:
-                    print(f"iteration {iterations}: {trained:,} of {args.timesteps:,} steps", flush=True)
+    record: dict[str, Any] = {
+        "command": "python -m training.train " + shlex.join(argv),
+        "backend": "rllib",
+        "algo": "ppo",
+        "masked": True,
+        "seed": args.seed,
+        "timesteps": args.timesteps,
+        "n_envs_per_env_runner": args.n_envs,
+        "num_env_runners": args.num_env_runners,
+        "ray_address": address or "local",
+        "policy_mapping": "every agent -> 'shared' (one module for UAVs and UGVs)",
+        "timesteps_per_iteration": per_iteration,
+        "scenarios": list(args.scenario),
+        "overrides": _overrides(args),
+        "threads": args.threads,
+        "hyperparameters": vars(hyper),
+        "module": "training.rllib_module.TrackingRLModule",
+        "features_extractor_kwargs": parse_extractor_settings(args.extractor),
+        "eval": {"every": args.eval_every, "episodes": args.eval_episodes, "seed": args.eval_seed},
+        "configs": [c.to_dict() for c in configs],
+        "versions": rllib_versions(),
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
+        "finished": False,
+    }
+    (staging / "run.json").write_text(json.dumps(record, indent=2))
+    if not ray.is_initialized():
+        if address is None:
+            init_local_ray(os.cpu_count() or 1)
+        else:
+            ray.init(address=address, logging_level=logging.ERROR)
+        started_ray = True
+    try:
+        start = time.perf_counter()
+        algo = algorithm_config(
+            configs,
+            hyper,
+            args.n_envs,
+            args.num_env_runners,
+            args.seed,
+            record["features_extractor_kwargs"],
+        ).build_algo()
+        built = time.perf_counter()
+        net = trained_network(algo)
+        record["parameters"] = sum(p.numel() for p in net.parameters())
+        evals = [evaluate_network(net, configs[0], args.eval_episodes, args.eval_seed, 0, start)]
+        eval_s = time.perf_counter() - built
+        returns: list[tuple[int, float, float]] = []
+        trained, next_eval, iterations = 0, args.eval_every, 0
+        train_s = 0.0
+        while trained < args.timesteps:
             began = time.perf_counter()
-            net = trained_network(algo)
-            evals.append(
-                evaluate_network(net, configs[0], args.eval_episodes, args.eval_seed, trained, start)
-            )
-            eval_s += time.perf_counter() - began
-            algo.save_to_path(str((staging / "checkpoints" / "final").resolve()))
-            record["timesteps_trained"] = trained
-            training = {
-                key: record[key] for key in ("command", "algo", "seed", "timesteps", "scenarios", "overrides")
-            }
-            probe = configs[0]
-            from tracking_env.env import UrbanTrackingEnv
-
-            env = UrbanTrackingEnv(config=probe)
-            first = env.possible_agents[0]
-            spaces = {
-                "observation_space": describe_space(env.observation_space(first)),
-                "action_space": describe_space(env.action_space(first)),
-            }
-            env.close()
-            save_network(net, staging, spaces, record["versions"], {**training, "timesteps_trained": trained})
-            algo.stop()
-        finally:
-            if started_ray:
-                ray.shutdown()
-        total = time.perf_counter() - start
-        record["timing"] = {
-            "total_s": total,
-            "build_s": built - start,
-            "train_s": train_s,
-            "eval_s": eval_s,
-            "iterations": iterations,
-            "timesteps": trained,
-            "steps_per_s": trained / train_s if train_s else math.nan,
+            result = algo.train()
+            train_s += time.perf_counter() - began
+            iterations += 1
+            env_steps = _metric(result, "env_runners", "num_env_steps_sampled_lifetime")
+            trained = int(env_steps) * n_agents if math.isfinite(env_steps) else trained + per_iteration
+            team_return = _metric(result, "env_runners", "episode_return_mean") / n_agents
+            if math.isfinite(team_return):
+                returns.append((trained, team_return, _metric(result, "env_runners", "episode_len_mean")))
+            if trained >= next_eval and trained < args.timesteps:
+                began = time.perf_counter()
+                net = trained_network(algo)
+                evals.append(
+                    evaluate_network(net, configs[0], args.eval_episodes, args.eval_seed, trained, start)
+                )
+                eval_s += time.perf_counter() - began
+                next_eval += args.eval_every * max(1, math.ceil((trained - next_eval + 1) / args.eval_every))
+            if not args.quiet:
+                print(f"iteration {iterations}: {trained:,} of {args.timesteps:,} steps", flush=True)
+        began = time.perf_counter()
+        net = trained_network(algo)
+        evals.append(evaluate_network(net, configs[0], args.eval_episodes, args.eval_seed, trained, start))
+        eval_s += time.perf_counter() - began
+        algo.save_to_path(str((staging / "checkpoints" / "final").resolve()))
+        record["timesteps_trained"] = trained
+        training = {
+            key: record[key] for key in ("command", "algo", "seed", "timesteps", "scenarios", "overrides")
         }
-        write_csv(staging / "eval.csv", EVAL_FIELDS, [[row[k] for k in EVAL_FIELDS] for row in evals])
-        write_csv(staging / "returns.csv", ("timesteps", "team_return", "length"), returns)
-        plot_learning_curve(
-            returns, evals, staging / "learning_curve.png", title=f"rllib ppo, {record['scenarios']}"
-        )
-        record.update(final_eval=evals[-1], finished=True)
-        (staging / "run.json").write_text(json.dumps(record, indent=2, default=float))
-        run.commit()
+        probe = configs[0]
+        from tracking_env.env import UrbanTrackingEnv
+
+        env = UrbanTrackingEnv(config=probe)
+        first = env.possible_agents[0]
+        spaces = {
+            "observation_space": describe_space(env.observation_space(first)),
+            "action_space": describe_space(env.action_space(first)),
+        }
+        env.close()
+        save_network(net, staging, spaces, record["versions"], {**training, "timesteps_trained": trained})
+        algo.stop()
+    finally:
+        if started_ray:
+            ray.shutdown()
+    total = time.perf_counter() - start
+    record["timing"] = {
+        "total_s": total,
+        "build_s": built - start,
+        "train_s": train_s,
+        "eval_s": eval_s,
+        "iterations": iterations,
+        "timesteps": trained,
+        "steps_per_s": trained / train_s if train_s else math.nan,
+    }
+    write_csv(staging / "eval.csv", EVAL_FIELDS, [[row[k] for k in EVAL_FIELDS] for row in evals])
+    write_csv(staging / "returns.csv", ("timesteps", "team_return", "length"), returns)
+    plot_learning_curve(
+        returns, evals, staging / "learning_curve.png", title=f"rllib ppo, {record['scenarios']}"
+    )
+    record.update(final_eval=evals[-1], finished=True)
+    (staging / "run.json").write_text(json.dumps(record, indent=2, default=float))
     return record
 
 

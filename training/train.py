@@ -42,9 +42,12 @@ every scenario's config, hyperparameters, library versions, timing, the steps tr
 ``tb/`` (TensorBoard) and ``checkpoints/`` (SB3 zips).
 
 Every option is checked before anything is built or written (ranges in ``--help``). ``--out``
-must be missing, empty, or a previous run's directory (replaced at the end); the run is staged
-in a hidden sibling directory and renamed in when it finishes, so a failed or interrupted run
-leaves ``--out`` as it was (:mod:`training.run_dir`).
+must be missing, empty, or a previous output of ours that nobody changed (replaced at the end);
+anything else is refused naming what is in the way (a file a user added inside ``checkpoints/``,
+say), unless ``--overwrite`` moves it aside whole; a second run into the same ``--out`` while
+one runs is refused, naming it. The run is staged in a hidden sibling directory and renamed in
+when it finishes, so a failed or interrupted run (Ctrl-C, SIGTERM: one line, exit code 130 or
+143) or a full disk (one line, exit code 1) leaves ``--out`` as it was (:mod:`baselines.outputs`).
 
 Threads: torch uses ``--threads`` intra-op threads (default 1). On a 2-core machine one thread
 for the network leaves the other core to the envs (``--subprocess`` steps each copy in its own
@@ -79,13 +82,14 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from baselines.evaluate import parse_overrides, scenario_config
+from baselines.outputs import RunStoppedError, commit_or_keep, prepare_out, writing
+from baselines.signals import exit_quietly_on_signals, sigterm_as_interrupt
 from tracking_env.config import SCENARIOS, Config, ConfigError
 from tracking_env.distributions import DISTRIBUTIONS, distribution
 from tracking_env.env import UrbanTrackingEnv
 from training.extra import library_versions, require_training_extra
 from training.extractor_settings import extractor_help, settings_for_run
 from training.policy import ALGORITHM_NAMES
-from training.run_dir import StagedRun, check_out
 
 if TYPE_CHECKING:
     from stable_baselines3.common.base_class import BaseAlgorithm
@@ -396,11 +400,13 @@ def hyperparameters(args: argparse.Namespace) -> Hyperparameters:
     )
 
 
-def train(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
-    """Run one training as configured by the parsed CLI arguments; returns the run record.
+def train(args: argparse.Namespace, argv: Sequence[str], staging: Path) -> dict[str, Any]:
+    """Run one training as configured by the parsed CLI arguments, writing every output into
+    ``staging`` (the staging directory of ``--out``, :class:`baselines.outputs.ResultsDir`, which
+    the caller commits); returns the run record.
 
     Raises:
-        ValueError: a bad option, config or ``--out`` (before anything is built or written).
+        ValueError: a bad option or config (before anything is built or written).
         training.extra.TrainingExtraMissingError: the ``training`` extra is not installed.
     """
     configs = run_configs(args)
@@ -423,113 +429,111 @@ def train(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
     from training.model_format import save_policy
 
     torch.set_num_threads(args.threads)
-    run = StagedRun(args.out)
-    with run as staging:
-        record: dict[str, Any] = {
-            "command": "python -m training.train " + shlex.join(argv),
-            "algo": args.algo,
-            "seed": args.seed,
-            "timesteps": args.timesteps,
-            "n_copies": args.n_envs,
-            "scenarios": list(args.scenario) if args.scenario_distribution is None else [],
-            "scenario_distribution": args.scenario_distribution,
-            "init_from": None if args.init_from is None else str(args.init_from),
-            "fine_tuning": fine_tuning_record(args),
-            "overrides": parse_overrides(args.overrides),
-            "subprocess": args.subprocess,
-            "start_method": args.start_method,
-            "threads": args.threads,
-            "hyperparameters": vars(hyper),
-            "features_extractor": TrackingExtractor.__name__,
-            "features_extractor_kwargs": settings_for_run(args.extractor, args.init_from),
-            "eval": {"every": args.eval_every, "episodes": args.eval_episodes, "seed": args.eval_seed},
-            "checkpoint_every": args.checkpoint_every,
-            "configs": [c.to_dict() for c in configs],
-            "versions": library_versions(),
-            "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
-            "finished": False,
-        }
-        (staging / "run.json").write_text(json.dumps(record, indent=2))
-        if args.scenario_distribution is None:
-            vec_env = make_vec_env(configs, args.n_envs, args.subprocess, args.start_method)
-        else:
-            vec_env = make_distribution_vec_env(
-                args.scenario_distribution,
-                parse_overrides(args.overrides),
-                args.n_envs,
-                args.subprocess,
-                args.start_method,
-            )
-        timer = StepTimer(vec_env)
-        env = VecMonitor(timer)
-        try:
-            model = make_model(
-                args.algo,
-                env,
-                args.seed,
-                hyper,
-                staging / "tb",
-                record["fine_tuning"] is not None,
-                record["features_extractor_kwargs"],
-            )
-            if args.init_from is not None:
-                record["init_from"] = init_from(model, args.init_from)
-            if record["fine_tuning"] is not None:
-                model.set_fine_tuning(**record["fine_tuning"])
-            record["n_slots"] = vec_env.num_envs
-            record["parameters"] = sum(p.numel() for p in model.policy.parameters())
-            timing = Timing()
-            returns = ReturnRecorder(vec_env.n_agents)
-            evaluator = EvalMetricsCallback(
-                configs[0], args.eval_every, args.eval_episodes, args.eval_seed, staging / "eval.csv", timing
-            )
-            callbacks = CallbackList(
-                [
-                    TimingCallback(timing, timer),
-                    ProgressCallback(args.timesteps, disable=args.quiet),
-                    CheckpointCallback(
-                        max(1, args.checkpoint_every // vec_env.num_envs),
-                        str(staging / "checkpoints"),
-                        name_prefix="model",
-                    ),
-                    returns,
-                    evaluator,
-                ]
-            )
-            model.learn(total_timesteps=args.timesteps, callback=callbacks, tb_log_name=args.algo)
-        finally:
-            env.close()
-        record["timesteps_trained"] = int(model.num_timesteps)
-        model.save(staging / "sb3_resume.zip")
-        save_policy(
-            model.policy,
-            staging,
-            training={
-                key: record[key]
-                for key in (
-                    "command",
-                    "algo",
-                    "seed",
-                    "timesteps",
-                    "timesteps_trained",
-                    "scenarios",
-                    "scenario_distribution",
-                    "init_from",
-                    "fine_tuning",
-                    "overrides",
-                )
-            },
+    record: dict[str, Any] = {
+        "command": "python -m training.train " + shlex.join(argv),
+        "algo": args.algo,
+        "seed": args.seed,
+        "timesteps": args.timesteps,
+        "n_copies": args.n_envs,
+        "scenarios": list(args.scenario) if args.scenario_distribution is None else [],
+        "scenario_distribution": args.scenario_distribution,
+        "init_from": None if args.init_from is None else str(args.init_from),
+        "fine_tuning": fine_tuning_record(args),
+        "overrides": parse_overrides(args.overrides),
+        "subprocess": args.subprocess,
+        "start_method": args.start_method,
+        "threads": args.threads,
+        "hyperparameters": vars(hyper),
+        "features_extractor": TrackingExtractor.__name__,
+        "features_extractor_kwargs": settings_for_run(args.extractor, args.init_from),
+        "eval": {"every": args.eval_every, "episodes": args.eval_episodes, "seed": args.eval_seed},
+        "checkpoint_every": args.checkpoint_every,
+        "configs": [c.to_dict() for c in configs],
+        "versions": library_versions(),
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
+        "finished": False,
+    }
+    (staging / "run.json").write_text(json.dumps(record, indent=2))
+    if args.scenario_distribution is None:
+        vec_env = make_vec_env(configs, args.n_envs, args.subprocess, args.start_method)
+    else:
+        vec_env = make_distribution_vec_env(
+            args.scenario_distribution,
+            parse_overrides(args.overrides),
+            args.n_envs,
+            args.subprocess,
+            args.start_method,
         )
-        write_csv(staging / "returns.csv", ("timesteps", "team_return", "length"), returns.rows)
-        plot_learning_curve(
-            returns.rows,
-            evaluator.rows,
-            staging / "learning_curve.png",
-            title=f"{args.algo}, {args.scenario_distribution or record['scenarios']}",
+    timer = StepTimer(vec_env)
+    env = VecMonitor(timer)
+    try:
+        model = make_model(
+            args.algo,
+            env,
+            args.seed,
+            hyper,
+            staging / "tb",
+            record["fine_tuning"] is not None,
+            record["features_extractor_kwargs"],
         )
-        record.update(timing=timing.summary(), final_eval=evaluator.rows[-1], finished=True)
-        (staging / "run.json").write_text(json.dumps(record, indent=2, default=float))
-        run.commit()
+        if args.init_from is not None:
+            record["init_from"] = init_from(model, args.init_from)
+        if record["fine_tuning"] is not None:
+            model.set_fine_tuning(**record["fine_tuning"])
+        record["n_slots"] = vec_env.num_envs
+        record["parameters"] = sum(p.numel() for p in model.policy.parameters())
+        timing = Timing()
+        returns = ReturnRecorder(vec_env.n_agents)
+        evaluator = EvalMetricsCallback(
+            configs[0], args.eval_every, args.eval_episodes, args.eval_seed, staging / "eval.csv", timing
+        )
+        callbacks = CallbackList(
+            [
+                TimingCallback(timing, timer),
+                ProgressCallback(args.timesteps, disable=args.quiet),
+                CheckpointCallback(
+                    max(1, args.checkpoint_every // vec_env.num_envs),
+                    str(staging / "checkpoints"),
+                    name_prefix="model",
+                ),
+                returns,
+                evaluator,
+            ]
+        )
+        model.learn(total_timesteps=args.timesteps, callback=callbacks, tb_log_name=args.algo)
+    finally:
+        env.close()
+    model.logger.close()  # TensorBoard's files are whole before the run's inventory is taken
+    record["timesteps_trained"] = int(model.num_timesteps)
+    model.save(staging / "sb3_resume.zip")
+    save_policy(
+        model.policy,
+        staging,
+        training={
+            key: record[key]
+            for key in (
+                "command",
+                "algo",
+                "seed",
+                "timesteps",
+                "timesteps_trained",
+                "scenarios",
+                "scenario_distribution",
+                "init_from",
+                "fine_tuning",
+                "overrides",
+            )
+        },
+    )
+    write_csv(staging / "returns.csv", ("timesteps", "team_return", "length"), returns.rows)
+    plot_learning_curve(
+        returns.rows,
+        evaluator.rows,
+        staging / "learning_curve.png",
+        title=f"{args.algo}, {args.scenario_distribution or record['scenarios']}",
+    )
+    record.update(timing=timing.summary(), final_eval=evaluator.rows[-1], finished=True)
+    (staging / "run.json").write_text(json.dumps(record, indent=2, default=float))
     return record
 
 
@@ -647,7 +651,16 @@ def build_parser() -> argparse.ArgumentParser:
         default=0,
     )
     option(
-        "--out", "output directory: missing, empty, or a previous run's (replaced)", type=Path, required=True
+        "--out",
+        "output directory: missing, empty, or a previous run's (replaced); anything else is refused",
+        type=Path,
+        required=True,
+    )
+    option(
+        "--overwrite",
+        "move what is at --out aside whole (to OUT.old-<UTC time>) when it is not a previous run of ours; "
+        "nothing is deleted",
+        action="store_true",
     )
     option("--subprocess", "step each env copy in its own process", action="store_true")
     option(
@@ -691,7 +704,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The CLI: check every option, the configs and ``--out``, then train; 2 on a bad option."""
+    """The CLI: check every option, the configs and ``--out``, then train. Exit codes: 0; 2 on a
+    bad option or a refused ``--out``; 1 when the disk filled or the run could not be swapped in;
+    130 on Ctrl-C and 143 on SIGTERM (each early end says one line)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -700,7 +715,6 @@ def main(argv: Sequence[str] | None = None) -> int:
         hyper = hyperparameters(args)
         copies = args.n_envs * max(1, args.num_env_runners) if args.backend == "rllib" else args.n_envs
         hyper.check_batch(slots_of(configs, copies))
-        check_out(args.out)
         if args.init_from is None and (args.value_warmup > 0 or args.anchor_kl > 0):
             raise ValueError("--value-warmup and --anchor-kl fine-tune a loaded model: give --init-from")
         if args.init_from is not None and not (args.init_from / "policy.json").is_file():
@@ -721,21 +735,42 @@ def main(argv: Sequence[str] | None = None) -> int:
             require_training_extra("training")
     except (ValueError, ConfigError) as err:
         parser.error(str(err))
-    if args.backend == "rllib":
-        print(rllib.summary_line(rllib.train_rllib(args, argv, configs, hyper), args))
-        return 0
-    record = train(args, argv)
+    try:
+        with sigterm_as_interrupt():
+            results = prepare_out(parser, args.out, args.overwrite, ["python", "-m", "training.train", *argv])
+            with writing(results, "run"):
+                try:
+                    if args.backend == "rllib":
+                        record = rllib.train_rllib(args, argv, configs, hyper, results.staging)
+                        summary = rllib.summary_line(record, args)
+                    else:
+                        record = train(args, argv, results.staging)
+                        summary = summary_line(record, args)
+                except (ValueError, FileNotFoundError) as err:  # an --init-from model that does not fit
+                    parser.error(str(err))
+                for note in commit_or_keep(results, "run"):
+                    print(note, file=sys.stderr)
+                print(summary)
+    except RunStoppedError as stop:
+        print(stop, file=sys.stderr)
+        return stop.code
+    return 0
+
+
+def summary_line(record: Mapping[str, Any], args: argparse.Namespace) -> str:
+    """What a finished SB3 run prints: steps, time, the final evaluation and where the model is."""
     final = record["final_eval"]
     timing = record["timing"]
     rollout = args.n_steps * record["n_slots"]
-    print(
+    return (
         f"trained {record['timesteps_trained']:,} steps (asked for {args.timesteps:,}, rounded up to whole "
         f"rollouts of {rollout:,}) in {timing['total_s']:.0f} s ({timing['steps_per_s']:.0f} steps/s); "
         f"final eval: observed {final['observed_percent']:.1f} %, mean joint P_D {final['mean_joint_pd']:.3f}; "
         f"model in {args.out}/ (policy.json, policy.safetensors)"
     )
-    return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    code = main()
+    exit_quietly_on_signals("the training had ended")
+    raise SystemExit(code)

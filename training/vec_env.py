@@ -49,6 +49,7 @@ bootstrapping the value there; and it exposes no action masks, so ``MaskablePPO`
 from __future__ import annotations
 
 import multiprocessing as mp
+import signal
 import traceback
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from copy import deepcopy
@@ -70,6 +71,8 @@ MASK_KEY = "action_mask"
 #: Per-slot methods the vector env itself serves: ``env_method(name)`` returns row ``slot`` of
 #: ``self.name()`` for each slot (what sb3-contrib's ``get_action_masks`` calls).
 SLOT_METHODS = ("action_masks",)
+#: Seconds a worker is given to answer while it is being closed, and then to exit.
+_CLOSE_TIMEOUT_S = 10.0
 
 EnvFactory = Callable[[], ParallelEnv]
 #: What a copy's step returns: stacked observations, rewards (n_agents,), dones (n_agents,),
@@ -277,13 +280,18 @@ def _shared_action_space(env: ParallelEnv) -> spaces.Space:
 
 
 def _worker(remote: Any, parent_remote: Any, env_fn: CloudpickleWrapper) -> None:
-    """Serve one copy in a subprocess: ``(command, data)`` in, ``(ok, result)`` out."""
+    """Serve one copy in a subprocess: ``(command, data)`` in, ``(ok, result)`` out.
+
+    The worker ignores Ctrl-C (the parent stops it: the terminal signals the whole process group)
+    and ends quietly when the parent's end of the pipe is gone.
+    """
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     parent_remote.close()
     copy = None
     while True:
         try:
             command, data = remote.recv()
-        except (EOFError, KeyboardInterrupt):
+        except (EOFError, OSError):
             break
         try:
             if copy is None:
@@ -292,11 +300,15 @@ def _worker(remote: Any, parent_remote: Any, env_fn: CloudpickleWrapper) -> None
                 copy.close()
                 remote.send((True, None))
                 break
-            remote.send((True, getattr(copy, command)(*data)))
+            answer = (True, getattr(copy, command)(*data))
         except Exception as err:
             missing_attribute = isinstance(err, AttributeError)
             message = str(err) if missing_attribute else repr(err)
-            remote.send((False, (missing_attribute, message, traceback.format_exc())))
+            answer = (False, (missing_attribute, message, traceback.format_exc()))
+        try:
+            remote.send(answer)
+        except OSError:  # the parent is gone
+            break
     remote.close()
 
 
@@ -306,7 +318,9 @@ class _Remote:
     def __init__(self, ctx: Any, env_fn: EnvFactory) -> None:
         self.pipe, work_end = ctx.Pipe()
         self.process = ctx.Process(
-            target=_worker, args=(work_end, self.pipe, CloudpickleWrapper(env_fn)), daemon=True
+            target=_worker,
+            args=(work_end, self.pipe, CloudpickleWrapper(env_fn)),
+            daemon=True,
         )
         self.process.start()
         work_end.close()
@@ -330,6 +344,25 @@ class _Remote:
     def call(self, command: str, *data: Any) -> Any:
         self.send(command, *data)
         return _unwrap([self.recv()])[0]
+
+    def shut_down(self, waiting: bool) -> None:
+        """Close the copy and end the worker; a worker already gone (stopped with the parent's
+        process group by Ctrl-C, or crashed) is only reaped. ``waiting``: a step was sent whose
+        answer is still to be read."""
+        try:
+            if waiting and self.pipe.poll(_CLOSE_TIMEOUT_S):
+                self.pipe.recv()
+            if self.process.is_alive():
+                self.pipe.send(("close", ()))
+                if self.pipe.poll(_CLOSE_TIMEOUT_S):
+                    self.pipe.recv()
+        except (EOFError, OSError):
+            pass
+        self.process.join(timeout=_CLOSE_TIMEOUT_S)
+        if self.process.is_alive():
+            self.process.terminate()
+            self.process.join()
+        self.pipe.close()
 
 
 def _unwrap(answers: Sequence[tuple[bool, Any]]) -> list[Any]:
@@ -557,16 +590,9 @@ class MultiAgentVecEnv(VecEnv):
         if self.closed:
             return
         if self.subprocess:
-            if self._waiting:
-                for remote in self._remotes:
-                    remote.recv()
             for remote in self._remotes:
-                if remote.process.is_alive():
-                    remote.send("close")
-                    remote.recv()
-            for remote in self._remotes:
-                remote.process.join(timeout=10)
-                remote.pipe.close()
+                remote.shut_down(self._waiting)
+            self._waiting = False
         else:
             for copy in self._copies:
                 copy.close()

@@ -355,7 +355,7 @@ def test_a_set_with_folders_is_listed_whole_and_replaced_whole(tmp_path: Path) -
     ("added", "shown"),
     [
         ("checkpoints/my_best_model.zip", "checkpoints/my_best_model.zip"),
-        ("tb/mynotes/important.txt", "tb/mynotes/important.txt"),
+        ("tb/mynotes/important.txt", "tb/mynotes/)"),
         ("logs/notes.txt", "logs/notes.txt"),
         ("figures/", "figures/"),
     ],
@@ -371,7 +371,7 @@ def test_a_users_file_deep_inside_a_previous_set_is_refused_and_kept(
         path.mkdir()  # an empty folder of the user's
     else:
         path.write_text("precious")
-    with pytest.raises(ResultsDirError, match=rf"holding files we did not write \({shown}"):
+    with pytest.raises(ResultsDirError, match=rf"holding files we did not write \({re.escape(shown)}"):
         ResultsDir.prepare(target)
     assert path.exists() and (target / "run.json").read_text() == "one"
     # --overwrite moves the whole set aside, the user's file with it.

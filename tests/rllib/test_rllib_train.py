@@ -12,10 +12,10 @@ import pytest
 import torch
 
 from baselines.evaluate import main as evaluate_main
+from baselines.outputs import MANIFEST, ResultsDir
 from training.rllib import ray_address
 from training.rllib_format import load_network
 from training.rllib_policy import load_trusted_ray_checkpoint
-from training.run_dir import check_out
 from training.train import main as train_main
 
 # 1 UAV + 1 UGV, 1 env runner with 1 copy, 16 env steps per iteration: 32 env-agent steps.
@@ -45,7 +45,7 @@ def test_the_run_writes_every_output_and_counts_whole_iterations(run: tuple[Path
     names = {p.name for p in out.iterdir()}
     assert names == {
         "policy.json", "policy.safetensors", "checkpoints", "run.json", "eval.csv", "returns.csv",
-        "learning_curve.png",
+        "learning_curve.png", MANIFEST,
     }  # fmt: skip
     assert (out / "checkpoints" / "final" / "rllib_checkpoint.json").is_file()
     record = json.loads((out / "run.json").read_text())
@@ -57,7 +57,7 @@ def test_the_run_writes_every_output_and_counts_whole_iterations(run: tuple[Path
         rows = list(csv.DictReader(handle))
     assert [int(r["timesteps"]) for r in rows] == [0, 64]  # start and end (eval-every 50,000)
     # The directory is a run of ours: a later run may replace it.
-    check_out(out)
+    ResultsDir.prepare(out).discard()
 
 
 def test_extractor_settings_reach_the_rllib_network(local_ray: None, tmp_path: Path) -> None:

@@ -420,3 +420,59 @@ def test_record_refuses_no_threads_before_loading_or_writing(tmp_path):
             threads=0,
         )
     assert not out.exists()
+
+
+# --------------------------------------------------------------------------- --out, and bad models
+
+
+def _tree(root):
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_a_second_recording_replaces_ours_and_refuses_a_folder_a_user_added_to(tmp_path, capsys):
+    out = tmp_path / "data"
+    argv = ["record", "--heldout", "heldout:cities", "--steps", "5", "--set", "n_uav=1", "--out", str(out)]
+    small = {"heldout": "heldout:cities", "overrides": {"duration_s": 4.0}}
+    record(steps=3, seed=0, out=out, **small)
+    first = (out / "action.npy").read_bytes()
+    record(steps=3, seed=1, out=out, **small)  # a dataset of ours: replaced
+    assert json.loads((out / "dataset.json").read_text())["seed"] == 1
+    (out / "notes").mkdir()
+    (out / "notes" / "where_it_came_from.txt").write_text("the user's notes")
+    before = _tree(out)
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    assert "holding files we did not write (notes/)" in capsys.readouterr().err
+    assert _tree(out) == before and sorted(p.name for p in tmp_path.iterdir()) == ["data"]
+    with pytest.raises(ValueError, match="holding files we did not write"):
+        record(steps=3, seed=2, out=out, **small)
+    assert _tree(out) == before and first
+
+
+def test_a_second_clone_replaces_ours_and_refuses_a_changed_one(dataset, tmp_path):
+    out = tmp_path / "bc"
+    clone(dataset, out, epochs=1, progress=False)
+    clone(dataset, out, epochs=1, progress=False, seed=1)  # a model of ours: replaced
+    assert json.loads((out / "run.json").read_text())["seed"] == 1
+    (out / "history.csv").write_text("edited by hand\n")
+    with pytest.raises(ValueError, match=r"history\.csv \(changed since it was written\)"):
+        clone(dataset, out, epochs=1, progress=False)
+    assert (out / "history.csv").read_text() == "edited by hand\n"
+
+
+@pytest.mark.parametrize("kind", ["zip file", "missing", "empty folder"])
+def test_act_with_a_model_that_is_not_there_is_refused_in_one_line(kind, tmp_path, capsys):
+    model = tmp_path / "evil.zip"
+    if kind == "zip file":
+        model.write_bytes(b"PK\x03\x04 not a model")
+    elif kind == "empty folder":
+        model.mkdir()
+    out = tmp_path / "out"
+    argv = ["record", "--heldout", "heldout:cities", "--steps", "5", "--act-with", f"learned:{model}"]
+    with pytest.raises(SystemExit) as exit_info:
+        main([*argv, "--out", str(out)])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert f"--act-with 'learned:{model}': {model} is " in err and "expected a model directory of ours" in err
+    assert "Traceback" not in err and not out.exists()

@@ -4,15 +4,22 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
 import json
 import math
 import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
 
-from training import run_dir, train
-from training.run_dir import StagedRun, check_out
+from training import train
 from training.train import Hyperparameters, Range, build_parser, main
 
 # 1 UAV + 1 UGV, 2 copies: 4 slots; n_steps 32 gives rollouts of 128 slot steps.
@@ -118,73 +125,6 @@ def test_every_option_shows_its_default_and_the_rounding_is_explained() -> None:
     assert "rounded up to a whole number of rollouts" in " ".join(text.split())
 
 
-def test_out_must_be_missing_empty_or_one_of_our_runs(tmp_path: Path) -> None:
-    check_out(tmp_path / "new")
-    (tmp_path / "empty").mkdir()
-    check_out(tmp_path / "empty")
-    thesis = tmp_path / "thesis"
-    thesis.mkdir()
-    (thesis / "chapter1.tex").write_text("precious")
-    with pytest.raises(ValueError, match=r"not a training run of ours .*'chapter1\.tex'"):
-        check_out(thesis)
-    (tmp_path / "file").write_text("x")
-    with pytest.raises(ValueError, match="is a file"):
-        check_out(tmp_path / "file")
-    with pytest.raises(ValueError, match="is under the file"):
-        check_out(tmp_path / "file" / "run")
-    ours = tmp_path / "ours"
-    ours.mkdir()
-    (ours / "run.json").write_text(json.dumps({"command": "python -m training.train --timesteps 5"}))
-    (ours / "eval.csv").write_text("")
-    check_out(ours)
-    (ours / "notes.md").write_text("mine")  # a file no run writes: the run is no longer only ours
-    with pytest.raises(ValueError, match=r"'notes\.md'"):
-        check_out(ours)
-
-
-def test_a_committed_run_replaces_a_previous_one_by_renames(tmp_path: Path) -> None:
-    out = tmp_path / "run"
-    out.mkdir()
-    (out / "run.json").write_text(json.dumps({"command": "python -m training.train old"}))
-    run = StagedRun(out)
-    with run as staging:
-        assert staging.parent == tmp_path and staging.name.startswith(f".run.staging-{os.getpid()}-")
-        (staging / "run.json").write_text(json.dumps({"command": "python -m training.train new"}))
-        assert json.loads((out / "run.json").read_text())["command"].endswith("old")
-        run.commit()
-    assert json.loads((out / "run.json").read_text())["command"].endswith("new")
-    assert [p.name for p in tmp_path.iterdir()] == ["run"]
-
-
-def test_a_failed_run_leaves_out_as_it_was(tmp_path: Path) -> None:
-    out = tmp_path / "deep" / "er" / "run"
-    with pytest.raises(RuntimeError, match="boom"), StagedRun(out) as staging:
-        (staging / "run.json").write_text("{}")
-        raise RuntimeError("boom")
-    assert not (tmp_path / "deep").exists()  # the parents it created are gone too
-    previous = tmp_path / "previous"
-    previous.mkdir()
-    (previous / "eval.csv").write_text("kept")
-    (previous / "run.json").write_text(json.dumps({"command": "python -m training.train x"}))
-    with pytest.raises(KeyboardInterrupt), StagedRun(previous) as staging:
-        raise KeyboardInterrupt
-    assert (previous / "eval.csv").read_text() == "kept"
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["previous"]
-
-
-def test_a_stale_staging_directory_of_a_dead_process_is_removed(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    stale = tmp_path / ".run.staging-999999-abc"
-    stale.mkdir()
-    alive = tmp_path / f".run.staging-{os.getpid()}-def"
-    alive.mkdir()
-    monkeypatch.setattr(run_dir, "_pid_alive", lambda pid: pid == os.getpid())
-    with StagedRun(tmp_path / "run"):
-        pass
-    assert not stale.exists() and alive.exists()
-
-
 def test_a_training_that_fails_midway_leaves_nothing(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
@@ -203,17 +143,168 @@ def test_a_foreign_out_directory_is_refused_untouched(
 ) -> None:
     (tmp_path / "chapter1.tex").write_text("precious")
     code, err = run_cli(["--timesteps", "100", "--out", str(tmp_path), *SMALL], capsys)
-    assert code == 2 and "not a training run of ours" in err
+    assert code == 2 and r"is a non-empty directory (chapter1.tex) without our manifest" in err
     assert [p.name for p in tmp_path.iterdir()] == ["chapter1.tex"]
 
 
-def test_a_finished_run_is_kept_when_out_was_taken_meanwhile(tmp_path: Path) -> None:
+# --------------------------------------------------------------------------- --out, whatever happens
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A finished tiny run (trained once for the module; copy it, times kept, before changing it)."""
+    out = tmp_path_factory.mktemp("finished") / "run0"
+    assert main(["--timesteps", "100", "--out", str(out), *SMALL]) == 0
+    return out
+
+
+def copy_run(run: Path, to: Path) -> Path:
+    """``run`` copied to ``to`` with its files' modification times (as ``cp -a`` does)."""
+    shutil.copytree(run, to, copy_function=shutil.copy2)
+    return to
+
+
+def tree(root: Path) -> dict[str, bytes]:
+    return {str(p.relative_to(root)): p.read_bytes() for p in sorted(root.rglob("*")) if p.is_file()}
+
+
+def test_a_second_run_keeps_a_users_files_inside_the_first_runs_folder(
+    finished_run: Path, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = copy_run(finished_run, tmp_path / "run0")
+    (out / "checkpoints").mkdir(exist_ok=True)
+    (out / "checkpoints" / "my_best_model.zip").write_bytes(b"the user's model")
+    (out / "tb" / "mynotes").mkdir(parents=True)
+    (out / "tb" / "mynotes" / "important.txt").write_text("the user's notes")
+    before = tree(out)
+    code, err = run_cli(["--timesteps", "100", "--out", str(out), *SMALL], capsys)
+    assert code == 2
+    assert "holding files we did not write (checkpoints/my_best_model.zip, tb/mynotes/" in err
+    assert tree(out) == before and sorted(p.name for p in tmp_path.iterdir()) == ["run0"]
+    # --overwrite moves the earlier run aside whole, the user's files with it.
+    assert main(["--timesteps", "100", "--out", str(out), "--overwrite", *SMALL]) == 0
+    (aside,) = [p for p in tmp_path.iterdir() if p.name != "run0"]
+    assert aside.name.startswith("run0.old-") and tree(aside) == before
+    assert (out / "policy.json").is_file() and not (out / "tb" / "mynotes").exists()
+
+
+def test_a_previous_run_nobody_changed_is_replaced(finished_run: Path, tmp_path: Path) -> None:
+    out = copy_run(finished_run, tmp_path / "run0")
+    before = json.loads((out / "run.json").read_text())
+    assert main(["--timesteps", "100", "--out", str(out), "--seed", "1", *SMALL]) == 0
+    after = json.loads((out / "run.json").read_text())
+    assert (before["seed"], after["seed"]) == (0, 1)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run0"]
+
+
+def refuse_to_train(monkeypatch: pytest.MonkeyPatch) -> None:
+    def built(*args: object, **kwargs: object) -> None:
+        raise AssertionError("the run started although --out was refused")
+
+    monkeypatch.setattr(train, "make_model", built)
+    monkeypatch.setattr(train, "make_vec_env", built)
+
+
+def test_out_of_the_current_directory_is_refused_before_anything_runs(
+    finished_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    refuse_to_train(monkeypatch)
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    previous = copy_run(finished_run, tmp_path / "run0")
+    before = tree(previous)
+    for here in (empty, previous):
+        monkeypatch.chdir(here)
+        for out in (".", str(here), ".."):
+            code, err = run_cli(["--timesteps", "100", "--out", out, *SMALL], capsys)
+            assert code == 2 and "is the current directory or holds it" in err, err
+    assert list(empty.iterdir()) == [] and tree(previous) == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["empty", "run0"]
+
+
+def no_space(*args: object, **kwargs: object) -> None:
+    raise OSError(errno.ENOSPC, "No space left on device", "returns.csv")
+
+
+def test_a_disk_that_fills_says_one_line_and_keeps_the_previous_run(
+    finished_run: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = copy_run(finished_run, tmp_path / "run0")
+    before = tree(out)
+    monkeypatch.setattr(train, "write_csv", no_space)
+    capsys.readouterr()
+    assert main(["--timesteps", "100", "--out", str(out), *SMALL]) == 1
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith("no space left on the device writing returns.csv: ")
+    assert re.search(r"the output had reached \d+\.\d MiB when the disk filled", line)
+    assert line.endswith(f"{out} is as it was")
+    assert tree(out) == before and sorted(p.name for p in tmp_path.iterdir()) == ["run0"]
+
+
+def test_a_disk_already_full_says_one_line_before_anything_runs(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from baselines import outputs
+
+    refuse_to_train(monkeypatch)
+    monkeypatch.setattr(outputs, "_write_manifest", no_space)
     out = tmp_path / "run"
-    run = StagedRun(out)
-    with pytest.raises(ValueError, match="the finished run is kept in"), run as staging:
-        (staging / "run.json").write_text("{}")
-        out.mkdir()
-        (out / "notes.md").write_text("someone else's")
-        run.commit()
-    assert staging.is_dir() and (staging / "run.json").is_file()
-    assert (out / "notes.md").read_text() == "someone else's"
+    assert main(["--timesteps", "100", "--out", str(out), *SMALL]) == 1
+    (line,) = capsys.readouterr().err.splitlines()
+    assert line.startswith(f"--out {out} cannot be written: no space left on the device of {tmp_path}")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_second_training_into_a_busy_out_is_refused_naming_the_first(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from baselines.outputs import ResultsDir
+
+    refuse_to_train(monkeypatch)
+    out = tmp_path / "run"
+    with ResultsDir.prepare(out, command=["python", "-m", "training.train", "--seed", "100"]):
+        code, err = run_cli(["--timesteps", "100", "--out", str(out), "--seed", "200", *SMALL], capsys)
+    assert code == 2
+    assert f"--out {out} is being written by process {os.getpid()} on " in err and "--seed 100" in err
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize(
+    ("signum", "code", "message"),
+    [(signal.SIGTERM, 143, "stopped by SIGTERM"), (signal.SIGINT, 130, "stopped by an interrupt")],
+    ids=["sigterm", "ctrl-c"],
+)
+def test_a_signal_stops_a_subprocess_training_with_one_line_and_its_exit_code(
+    tmp_path: Path, signum: int, code: int, message: str
+) -> None:
+    """SIGTERM to the trainer, or Ctrl-C (SIGINT to its whole process group, the env copies'
+    processes included): one line, the signal's exit code, no traceback, nothing left."""
+    out = tmp_path / "run"
+    argv = ["--timesteps", "1000000", "--out", str(out), "--subprocess", *SMALL]
+    trainer = subprocess.Popen(
+        [sys.executable, "-m", "training.train", *argv],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+        cwd=Path(__file__).resolve().parents[2],
+    )
+    try:
+        deadline = time.monotonic() + 120
+        # TensorBoard's folder appears in the staging when the learning starts.
+        while not any(tmp_path.glob(".run.tracking-env-staging-*/tb/*")):
+            assert trainer.poll() is None, trainer.communicate()
+            assert time.monotonic() < deadline, "the training did not start"
+            time.sleep(0.1)
+        time.sleep(1.0)
+        if signum == signal.SIGINT:
+            os.killpg(trainer.pid, signal.SIGINT)
+        else:
+            trainer.send_signal(signal.SIGTERM)
+        _, err = trainer.communicate(timeout=60)
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(trainer.pid, signal.SIGKILL)
+    assert trainer.returncode == code, err
+    assert err.splitlines() == [f"{message}: no run written, {out} is as it was"], err
+    assert list(tmp_path.iterdir()) == []
