@@ -434,6 +434,11 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
             overrides[path] = json.loads(text)
         except json.JSONDecodeError:
             overrides[path] = text
+        except ValueError:  # a number of more digits than Python converts
+            raise ValueError(
+                f"--set {path}={text[:12]}… ({len(text):,} characters): a number of more digits than are "
+                f"read (at most {sys.get_int_max_str_digits():,}); {path} takes a value in its range"
+            ) from None
     return overrides
 
 

@@ -46,6 +46,7 @@ import socket
 import stat
 import sys
 import tempfile
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
@@ -54,6 +55,7 @@ from types import TracebackType
 from typing import Any
 
 from baselines.signals import deferred_signals, exit_code, signal_name
+from tracking_env.safe_files import FileRefusedError, parse_json, read_regular_file
 
 #: The manifest's file name inside every output directory we write.
 MANIFEST = ".tracking_env_results.json"
@@ -101,25 +103,20 @@ class RunStoppedError(Exception):
 
 
 def _read_small(path: Path) -> bytes | None:
-    """The bytes of the regular file ``path`` (not following a final symbolic link, never blocking
-    on a FIFO, at most :data:`_MAX_RECORD_BYTES`), or None when it is anything else."""
+    """The bytes of the regular file ``path`` (at most :data:`_MAX_RECORD_BYTES`), or None when
+    it is missing, unreadable or anything else."""
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOFOLLOW | os.O_CLOEXEC)
-    except OSError:
+        return read_regular_file(path, _MAX_RECORD_BYTES, "record")
+    except (OSError, FileRefusedError):
         return None
-    with os.fdopen(fd, "rb") as handle:
-        if not stat.S_ISREG(os.fstat(handle.fileno()).st_mode):
-            return None
-        data = handle.read(_MAX_RECORD_BYTES + 1)
-    return data if len(data) <= _MAX_RECORD_BYTES else None
 
 
 def read_manifest(directory: Path) -> dict[str, Any] | None:
     """The manifest of ``directory`` when it is one of ours (JSON, our format name), else None."""
     raw = _read_small(directory / MANIFEST)
     try:
-        data = json.loads(raw) if raw is not None else None
-    except (ValueError, RecursionError):
+        data = parse_json(raw, directory / MANIFEST, max_depth=4) if raw is not None else None
+    except ValueError:
         return None
     if not isinstance(data, dict) or data.get("format") != FORMAT or not isinstance(data.get("files"), list):
         return None
@@ -420,8 +417,8 @@ def _lock_path(target: Path) -> Path:
 def _describe_holder(raw: bytes | None) -> str:
     """Who holds a lock, from its file: pid, host, command and start time (what is known)."""
     try:
-        holder = json.loads(raw) if raw else {}
-    except (ValueError, RecursionError):
+        holder = parse_json(raw, "lock", max_depth=3) if raw else {}
+    except ValueError:
         holder = {}
     if not isinstance(holder, dict) or "pid" not in holder:
         return "another process"
@@ -431,6 +428,15 @@ def _describe_holder(raw: bytes | None) -> str:
         f"process {holder.get('pid')} on {holder.get('host', '?')} (`{shown[:300]}`, "
         f"started {holder.get('started_utc', '?')})"
     )
+
+
+def _holder_record(path: Path, patience_s: float = 2.0) -> bytes | None:
+    """The lock file's record of its holder, waiting up to ``patience_s`` for a holder that has
+    just taken the lock to write it."""
+    deadline = time.monotonic() + patience_s
+    while not (raw := _read_small(path)) and time.monotonic() < deadline:
+        time.sleep(0.02)
+    return raw
 
 
 def _acquire_lock(target: Path, command: list[str]) -> int:
@@ -454,8 +460,8 @@ def _acquire_lock(target: Path, command: list[str]) -> int:
             if err.errno not in (errno.EAGAIN, errno.EACCES):
                 raise ResultsDirError(f"--out {target}: cannot lock {path}: {err.strerror}") from err
             raise ResultsDirError(
-                f"--out {target} is being written by {_describe_holder(_read_small(path))}: wait for it "
-                "to finish, or name another directory"
+                f"--out {target} is being written by {_describe_holder(_holder_record(path))}: wait for "
+                "it to finish, or name another directory"
             ) from None
         try:
             same = os.path.samestat(os.fstat(fd), os.stat(path, follow_symlinks=False))

@@ -304,7 +304,7 @@ def _read_features(path: Path) -> list:
         ) from None
     try:
         data = json.loads(text)
-    except json.JSONDecodeError as err:
+    except ValueError as err:  # not JSON, or a number of more digits than Python converts
         raise MapError(f"GeoJSON map {path} is not readable JSON: {err}") from err
     except RecursionError:
         raise MapError(

@@ -23,7 +23,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import json
 import os
 import shutil
 import sys
@@ -34,8 +33,12 @@ from typing import Any
 
 import numpy as np
 
+from tracking_env.safe_files import read_json_file
 from training.extra import require_training_extra
 from training.policy import SETTINGS_FILE, WEIGHTS_FILE
+
+#: Largest ``run.json`` read beside the zip (a run's record is tens of kB).
+MAX_RUN_RECORD_BYTES = 16 << 20
 
 
 def action_probabilities(policy: Any, observations: dict[str, np.ndarray]) -> Any:
@@ -83,9 +86,9 @@ def convert(zip_path: Path, directory: Path, batch: int = 64, seed: int = 0) -> 
     }
     run_json = zip_path.parent / "run.json"
     if run_json.is_file():
-        run = json.loads(run_json.read_text(encoding="utf-8"))
+        run = read_json_file(run_json, MAX_RUN_RECORD_BYTES, "run record")
         keep = ("command", "algo", "seed", "timesteps", "scenarios", "overrides")
-        training.update({key: run[key] for key in keep if key in run})
+        training.update({key: run[key] for key in keep if isinstance(run, dict) and key in run})
     created = [p for p in (directory, *directory.parents) if not p.exists()]
     directory.mkdir(parents=True, exist_ok=True)
     staging = Path(tempfile.mkdtemp(prefix=".tracking-env-convert-", dir=directory))

@@ -8,10 +8,12 @@ them, so ``learned:DIR`` rebuilds the same network. With ``--init-from DIR`` and
 
 from __future__ import annotations
 
-import json
 import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
+
+from tracking_env.safe_files import read_json_file
+from training.model_limits import MAX_SETTINGS_BYTES
 
 #: Each setting: (type, default, smallest and largest allowed value, what it is). ``view_px``
 #: starts at 7, the smallest view the two strided 3 x 3 convolutions reduce to one pixel.
@@ -99,8 +101,8 @@ def settings_for_run(pairs: Sequence[str], init_from: Path | None) -> dict[str, 
         return given
     path = Path(init_from) / "policy.json"
     try:
-        saved = json.loads(path.read_text())["policy"]["features_extractor"]["kwargs"]
-        saved = check_extractor_settings(saved)
+        saved = read_json_file(path, MAX_SETTINGS_BYTES, "model's settings file")
+        saved = check_extractor_settings(saved["policy"]["features_extractor"]["kwargs"])
     except (OSError, ValueError, KeyError, TypeError) as err:
         raise ValueError(
             f"--init-from {init_from}: cannot read its extractor settings from {path}: {err}"

@@ -71,6 +71,7 @@ import numpy as np
 from baselines.evaluate import parse_overrides
 from baselines.outputs import ResultsDir, RunStoppedError, commit_or_keep, prepare_out, staged, writing
 from baselines.signals import exit_quietly_on_signals, sigterm_as_interrupt
+from tracking_env.safe_files import read_json_file
 from training.extra import library_versions, require_training_extra
 from training.extractor_settings import extractor_help, settings_for_run
 
@@ -79,6 +80,8 @@ ARRAYS = ("map", "vector", "action_mask", "action", "returns", "episode")
 #: Arrays that datasets recorded before they existed lack (``--soft-labels`` needs them).
 OPTIONAL_ARRAYS = ("action_values",)
 DATASET_FILE = "dataset.json"
+#: Largest ``dataset.json`` read (ours hold a few numbers per episode).
+MAX_RECORD_BYTES = 16 << 20
 #: What ``--overwrite`` does.
 OVERWRITE_HELP = (
     "move what is at --out aside whole (to OUT.old-<UTC time>) when it is not a previous output of "
@@ -291,7 +294,9 @@ def load_dataset(directory: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]
     directory (no pickles are read); those of :data:`OPTIONAL_ARRAYS` when present.
 
     Raises:
-        FileNotFoundError: a missing file; ValueError: arrays of different lengths or dtypes.
+        FileNotFoundError: a missing file; ValueError: a record that is not a regular file of
+            bounded size and depth, an array that is not a regular file, or arrays of different
+            lengths.
     """
     directory = Path(directory)
     info_path = directory / DATASET_FILE
@@ -299,8 +304,11 @@ def load_dataset(directory: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]
         raise FileNotFoundError(
             f"no {DATASET_FILE} in {directory}: not a dataset of training.imitation record"
         )
-    info = json.loads(info_path.read_text())
+    info = read_json_file(info_path, MAX_RECORD_BYTES, "dataset record")
     present = ARRAYS + tuple(name for name in OPTIONAL_ARRAYS if (directory / f"{name}.npy").is_file())
+    for name in present:
+        if not (directory / f"{name}.npy").is_file():  # a FIFO or a device would block or never end
+            raise ValueError(f"{directory / name}.npy is not a regular file: only regular files are read")
     arrays = {name: np.load(directory / f"{name}.npy", mmap_mode="r", allow_pickle=False) for name in present}
     lengths = {name: len(a) for name, a in arrays.items()}
     if len(set(lengths.values())) != 1:

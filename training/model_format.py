@@ -46,7 +46,15 @@ from torch import nn
 from training.extra import library_versions
 from training.extractor_settings import check_extractor_settings
 from training.features import TrackingExtractor
+from training.model_limits import MAX_LAYERS, MAX_SPACE_ENTRIES, MAX_WIDTH
 from training.policy import SETTINGS_FILE, WEIGHTS_FILE, is_sb3_zip
+from training.weights_file import (
+    build_on_meta,
+    check_weights,
+    fill,
+    read_settings_json,
+    read_weights,
+)
 
 FORMAT = "tracking-env-policy"
 FORMAT_VERSION = 1
@@ -60,10 +68,6 @@ ALGORITHMS: dict[str, tuple[type[BaseAlgorithm], type[ActorCriticPolicy]]] = {
 ACTIVATIONS: dict[str, type[nn.Module]] = {"tanh": nn.Tanh, "relu": nn.ReLU}
 #: Feature extractors a saved policy may name.
 EXTRACTORS: dict[str, type[nn.Module]] = {"TrackingExtractor": TrackingExtractor}
-#: Largest layer width accepted in ``net_arch`` (a bound against absurd allocations).
-MAX_LAYER = 4096
-#: Most entries of one ``Box`` space (the default map is 8 x 49 x 49 = 19,208).
-MAX_SPACE_SIZE = 1 << 24
 
 
 class ModelFormatError(ValueError):
@@ -120,9 +124,9 @@ def space_from_description(description: Any, where: str = "space") -> spaces.Spa
             )
         if kind == "Box":
             shape = tuple(_field(description, "shape", list, where))
-            if not all(isinstance(n, int) and n > 0 for n in shape) or math.prod(shape) > MAX_SPACE_SIZE:
+            if not all(isinstance(n, int) and n > 0 for n in shape) or math.prod(shape) > MAX_SPACE_ENTRIES:
                 raise ModelFormatError(
-                    f"{where}.shape: {list(shape)} must be positive integers of at most {MAX_SPACE_SIZE} entries"
+                    f"{where}.shape: {list(shape)} must be positive integers of at most {MAX_SPACE_ENTRIES} entries"
                 )
             dtype = np.dtype(_field(description, "dtype", str, where))
             if dtype.kind not in "biuf":
@@ -268,11 +272,9 @@ def read_settings(directory: str | Path) -> dict[str, Any]:
     """
     path = Path(directory) / SETTINGS_FILE
     try:
-        settings = json.loads(path.read_text(encoding="utf-8"))
+        settings = read_settings_json(path, ModelFormatError)
     except FileNotFoundError:
         raise FileNotFoundError(f"no {SETTINGS_FILE} in {directory}: not a saved model directory") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise ModelFormatError(f"{path} is not valid JSON: {err}") from err
     if not isinstance(settings, dict) or settings.get("format") != FORMAT:
         raise ModelFormatError(f"{path}: 'format' must be {FORMAT!r}; this is not a saved tracking-env model")
     if settings.get("format_version") != FORMAT_VERSION:
@@ -306,16 +308,17 @@ def read_settings(directory: str | Path) -> dict[str, Any]:
 
 
 def _check_net_arch(net_arch: Any, path: Path) -> None:
-    layers = net_arch.values() if isinstance(net_arch, dict) else [net_arch]
+    heads = net_arch.values() if isinstance(net_arch, dict) else [net_arch]
     ok = (not isinstance(net_arch, dict) or set(net_arch) <= {"pi", "vf"}) and all(
-        isinstance(layer, list)
-        and all(isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= MAX_LAYER for n in layer)
-        for layer in layers
+        isinstance(head, list)
+        and len(head) <= MAX_LAYERS
+        and all(isinstance(n, int) and not isinstance(n, bool) and 1 <= n <= MAX_WIDTH for n in head)
+        for head in heads
     )
     if not ok:
         raise ModelFormatError(
-            f"{path}: policy.net_arch {net_arch!r:.100} must be a list of layer widths in [1, {MAX_LAYER}] "
-            "or {'pi': [...], 'vf': [...]}"
+            f"{path}: policy.net_arch {net_arch!r:.100} must be a list of at most {MAX_LAYERS} layers of widths "
+            f"in [1, {MAX_WIDTH}], or {{'pi': [...], 'vf': [...]}} of such lists"
         )
 
 
@@ -330,27 +333,28 @@ def _check_extractor_kwargs(cls: type, kwargs: dict[str, Any], path: Path) -> No
 def load_policy(directory: str | Path) -> tuple[ActorCriticPolicy, dict[str, Any]]:
     """Rebuild a saved policy (CPU, evaluation mode) and its settings from a model directory.
 
+    Both files are read within bounds, the weights are checked against the settings (parameter
+    count, every tensor's dtype and shape) before the policy is built: see
+    :mod:`training.weights_file`.
+
     Raises:
         FileNotFoundError: no ``policy.json`` or ``policy.safetensors`` in ``directory``.
-        ModelFormatError: a malformed or mismatched settings or weights file.
+        ModelFormatError: a malformed, oversized, mismatched or damaged settings or weights file.
     """
     directory = Path(directory)
     settings = read_settings(directory)
     weights = directory / WEIGHTS_FILE
-    if not weights.is_file():
-        raise FileNotFoundError(f"no {WEIGHTS_FILE} in {directory}: the model's weights are missing")
-    if sha256(weights) != settings["weights"]["sha256"]:
-        raise ModelFormatError(
-            f"{weights} does not match the sha256 recorded in {directory / SETTINGS_FILE}: "
-            "a damaged file, or the two files come from different models"
-        )
+    data = read_weights(weights, settings["weights"]["sha256"], directory / SETTINGS_FILE, ModelFormatError)
     arch = settings["policy"]
     extractor = arch["features_extractor"]
     _, policy_class = ALGORITHMS[settings["algorithm"]]
-    try:
-        policy = policy_class(
-            space_from_description(settings["observation_space"], "observation_space"),
-            space_from_description(settings["action_space"], "action_space"),
+    observation_space = space_from_description(settings["observation_space"], "observation_space")
+    action_space = space_from_description(settings["action_space"], "action_space")
+
+    def build() -> ActorCriticPolicy:
+        return policy_class(
+            observation_space,
+            action_space,
             lr_schedule=_no_learning,
             net_arch=arch["net_arch"],
             activation_fn=ACTIVATIONS[arch["activation_fn"]],
@@ -361,16 +365,17 @@ def load_policy(directory: str | Path) -> tuple[ActorCriticPolicy, dict[str, Any
             normalize_images=arch["normalize_images"],
             optimizer_class=NoOptimizer,
         )
+
+    try:
+        check_weights(data, build_on_meta(build), weights, directory / SETTINGS_FILE, ModelFormatError)
+        policy = build()
     except (AssertionError, RuntimeError, TypeError, ValueError) as err:
+        if isinstance(err, ModelFormatError):
+            raise
         raise ModelFormatError(
             f"{directory / SETTINGS_FILE}: the policy cannot be built from it ({err})"
         ) from err
-    try:
-        safetensors.torch.load_model(policy, str(weights), strict=True, device="cpu")
-    except (safetensors.SafetensorError, RuntimeError, OSError, ValueError) as err:
-        raise ModelFormatError(
-            f"{weights} is not a safetensors file of this policy's weights: {str(err).splitlines()[0]:.300}"
-        ) from err
+    fill(policy, data, weights, ModelFormatError)
     policy.set_training_mode(False)
     return policy, settings
 

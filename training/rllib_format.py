@@ -11,17 +11,21 @@ writes and reads with pickle and cloudpickle), our copy of the trained module:
 - ``policy.safetensors``: the ``state_dict`` of :class:`training.rllib_net.MaskedActorCritic`
   (float32 tensors).
 
-:func:`load_network` rebuilds the network from the JSON (every number bounded) and fills it
-with ``safetensors``: nothing in either file can run code. Needs torch, safetensors and
-stable-baselines3 (the encoder's base class), not Ray.
+:func:`load_network` rebuilds the network from the JSON (every number bounded: widths, channels
+and map sides, the map's entries, the hidden layers and the parameters within the caps of
+:mod:`training.model_limits`, counted before anything is allocated) and fills it with
+``safetensors`` after checking every tensor's dtype and shape (:mod:`training.weights_file`):
+nothing in either file can run code. Needs torch, safetensors and stable-baselines3 (the
+encoder's base class), not Ray.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -29,14 +33,14 @@ import safetensors
 import safetensors.torch
 
 from training.extractor_settings import EXTRACTOR_SETTINGS, check_extractor_settings
+from training.model_limits import MAX_LAYERS, MAX_SPACE_ENTRIES, MAX_WIDTH
 from training.rllib_net import MaskedActorCritic
 from training.rllib_policy import FORMAT
+from training.weights_file import build_on_meta, check_weights, fill, read_settings_json, read_weights
 
 FORMAT_VERSION = 1
 #: The files of a model directory (the names the SB3 backend uses, so run directories share rules).
 SETTINGS_FILE, WEIGHTS_FILE = "policy.json", "policy.safetensors"
-#: Largest layer width, channel count or map side accepted in the settings.
-MAX_SIZE = 4096
 #: The encoder arguments a settings file may give.
 EXTRACTOR_ARGS = tuple(EXTRACTOR_SETTINGS)
 
@@ -107,13 +111,19 @@ def save_network(
 
 
 def _size(value: Any, where: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= MAX_SIZE:
-        raise RLlibFormatError(f"{where}: {value!r:.100} must be an integer in [1, {MAX_SIZE}]")
+    if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= MAX_WIDTH:
+        raise RLlibFormatError(f"{where}: {value!r:.100} must be an integer in [1, {MAX_WIDTH}]")
     return value
 
 
-def build_network(settings: Mapping[str, Any], where: str = SETTINGS_FILE) -> MaskedActorCritic:
-    """A fresh network of the given ``network`` settings, every number checked.
+def build_network(
+    settings: Mapping[str, Any],
+    where: str = SETTINGS_FILE,
+    build: Callable[[Callable[[], MaskedActorCritic]], MaskedActorCritic] = lambda make: make(),
+) -> MaskedActorCritic:
+    """A fresh network of the given ``network`` settings, every number checked; ``build`` makes
+    it from its constructor (:func:`training.weights_file.build_on_meta` for one that allocates
+    nothing).
 
     Raises:
         RLlibFormatError: a missing or out-of-range setting (naming it).
@@ -128,11 +138,18 @@ def build_network(settings: Mapping[str, Any], where: str = SETTINGS_FILE) -> Ma
                 f"{where}: network.map_shape {shape!r:.100} must be [channels, rows, cols]"
             )
         map_shape = [_size(n, f"{where}: network.map_shape") for n in shape]
+        if math.prod(map_shape) > MAX_SPACE_ENTRIES:
+            raise RLlibFormatError(
+                f"{where}: network.map_shape {map_shape} has {math.prod(map_shape):,} entries, more than "
+                f"the {MAX_SPACE_ENTRIES:,} a map may have"
+            )
         n_vector = _size(network["n_vector"], f"{where}: network.n_vector")
         n_actions = _size(network["n_actions"], f"{where}: network.n_actions")
         hidden = network["hidden"]
-        if not isinstance(hidden, list) or not 1 <= len(hidden) <= 8:
-            raise RLlibFormatError(f"{where}: network.hidden {hidden!r:.100} must list 1 to 8 layer widths")
+        if not isinstance(hidden, list) or not 1 <= len(hidden) <= MAX_LAYERS:
+            raise RLlibFormatError(
+                f"{where}: network.hidden {hidden!r:.100} must list 1 to {MAX_LAYERS} layer widths"
+            )
         hidden = [_size(n, f"{where}: network.hidden") for n in hidden]
         extractor = network["extractor"]
     except KeyError as err:
@@ -146,7 +163,7 @@ def build_network(settings: Mapping[str, Any], where: str = SETTINGS_FILE) -> Ma
     except ValueError as err:
         raise RLlibFormatError(f"{where}: network.extractor: {err}") from None
     try:
-        return MaskedActorCritic(map_shape, n_vector, n_actions, hidden, extractor)
+        return build(lambda: MaskedActorCritic(map_shape, n_vector, n_actions, hidden, extractor))
     except (RuntimeError, TypeError, ValueError) as err:
         raise RLlibFormatError(f"{where}: the network cannot be built from it ({err})") from err
 
@@ -156,16 +173,14 @@ def load_network(directory: str | Path) -> tuple[MaskedActorCritic, dict[str, An
 
     Raises:
         FileNotFoundError: no ``policy.json`` or ``policy.safetensors`` in ``directory``.
-        RLlibFormatError: not this format, or a malformed, mismatched or damaged file.
+        RLlibFormatError: not this format, or a malformed, oversized, mismatched or damaged file.
     """
     directory = Path(directory)
     path = directory / SETTINGS_FILE
     try:
-        settings = json.loads(path.read_text(encoding="utf-8"))
+        settings = read_settings_json(path, RLlibFormatError)
     except FileNotFoundError:
         raise FileNotFoundError(f"no {SETTINGS_FILE} in {directory}: not a saved model directory") from None
-    except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise RLlibFormatError(f"{path} is not valid JSON: {err}") from err
     if not isinstance(settings, dict) or settings.get("format") != FORMAT:
         raise RLlibFormatError(f"{path}: 'format' must be {FORMAT!r}")
     if settings.get("format_version") != FORMAT_VERSION:
@@ -173,22 +188,10 @@ def load_network(directory: str | Path) -> tuple[MaskedActorCritic, dict[str, An
             f"{path}: format_version {settings.get('format_version')!r} is not supported (expected {FORMAT_VERSION})"
         )
     weights = directory / WEIGHTS_FILE
-    if not weights.is_file():
-        raise FileNotFoundError(f"no {WEIGHTS_FILE} in {directory}: the model's weights are missing")
-    recorded = (
-        settings.get("weights", {}).get("sha256") if isinstance(settings.get("weights"), dict) else None
-    )
-    if _sha256(weights) != recorded:
-        raise RLlibFormatError(
-            f"{weights} does not match the sha256 recorded in {path}: "
-            "a damaged file, or the two files come from different models"
-        )
+    recorded = settings["weights"].get("sha256") if isinstance(settings.get("weights"), dict) else None
+    data = read_weights(weights, recorded, path, RLlibFormatError)
+    check_weights(data, build_network(settings, str(path), build_on_meta), weights, path, RLlibFormatError)
     net = build_network(settings, str(path))
-    try:
-        safetensors.torch.load_model(net, str(weights), strict=True, device="cpu")
-    except (safetensors.SafetensorError, RuntimeError, OSError, ValueError) as err:
-        raise RLlibFormatError(
-            f"{weights} is not a safetensors file of this network's weights: {str(err).splitlines()[0]:.300}"
-        ) from err
+    fill(net, data, weights, RLlibFormatError)
     net.eval()
     return net, settings

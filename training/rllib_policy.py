@@ -14,7 +14,6 @@ checkpoint directory are, and refuses a bare Ray checkpoint without them.
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
@@ -22,6 +21,8 @@ import numpy as np
 
 from baselines.policies import Actions, Observations, Policy
 from tracking_env.env import UrbanTrackingEnv
+from tracking_env.safe_files import read_json_file
+from training.model_limits import MAX_SETTINGS_BYTES
 
 #: The file naming a Ray RLlib checkpoint directory (written by ``Algorithm.save_to_path``).
 RAY_CHECKPOINT_MARKER = "rllib_checkpoint.json"
@@ -34,8 +35,10 @@ RAY_MODULE_PATH = ("learner_group", "learner", "rl_module", "shared")
 def is_rllib_model(directory: str | Path) -> bool:
     """Whether ``directory`` holds a ``policy.json`` of :data:`FORMAT` (read as JSON, nothing else)."""
     try:
-        settings = json.loads((Path(directory) / "policy.json").read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        settings = read_json_file(
+            Path(directory) / "policy.json", MAX_SETTINGS_BYTES, "model's settings file"
+        )
+    except (OSError, ValueError):  # not there, not a regular file, too large, not JSON
         return False
     return isinstance(settings, dict) and settings.get("format") == FORMAT
 

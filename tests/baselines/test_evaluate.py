@@ -842,3 +842,48 @@ def test_a_signal_once_the_run_is_done_exits_with_its_code_and_one_line(tmp_path
     )
     assert done.returncode == 130
     assert done.stderr == "stopped by SIGINT while exiting: the results in OUT are complete\n"
+
+
+def test_a_number_of_5000_digits_is_refused_naming_the_field(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    out = tmp_path / "out"
+    with pytest.raises(SystemExit) as exit_info:
+        main(["--set", f"city.height_max_m={'9' * 5000}", "--out", str(out), "--quiet"])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert (
+        "--set city.height_max_m=999999999999… (5,000 characters): a number of more digits than are read"
+        in err
+    )
+    assert "Traceback" not in err and not out.exists()
+
+
+def test_a_building_height_of_5000_digits_is_refused_naming_the_map(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    path = tmp_path / "map.geojson"
+    ring = [[0.0, 0.0], [0.0, 10.0], [10.0, 10.0], [10.0, 0.0], [0.0, 0.0]]
+    feature = {
+        "type": "Feature",
+        "properties": {"height": "HEIGHT"},
+        "geometry": {"type": "Polygon", "coordinates": [ring]},
+    }
+    text = json.dumps({"type": "FeatureCollection", "features": [feature]})
+    path.write_text(text.replace('"HEIGHT"', "9" * 5000))
+    out = tmp_path / "out"
+    argv = [
+        "--set",
+        "city.layout=geojson",
+        "--set",
+        f"city.geojson_path={path}",
+        "--out",
+        str(out),
+        "--quiet",
+    ]
+    with pytest.raises(SystemExit) as exit_info:
+        main(argv)
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert f"GeoJSON map {path} is not readable JSON: Exceeds the limit (4300 digits)" in err, err
+    assert not out.exists()

@@ -195,7 +195,8 @@ def edit_settings(directory: Path, change: Any) -> None:
         (lambda s: s["weights"].update(sha256="0" * 64), "does not match the sha256"),
         (
             lambda s: s["policy"]["features_extractor"]["kwargs"].update(cnn_dim=100),
-            "is not a safetensors file of this policy's weights",
+            r"tensor 'features_extractor.cnn_head.0.bias' is F32 of shape \[128\], the settings imply F32 of "
+            r"shape \[100\]",
         ),
         (
             lambda s: s["observation_space"]["spaces"]["vector"].update(shape=[12]),
