@@ -5,7 +5,11 @@ package must work without it. Where it is kept is decided once, at import, here:
 
 1. ``$NUMBA_CACHE_DIR`` (numba's ``config.CACHE_DIR``), in numba's per-source-folder subfolder;
 2. else the ``__pycache__`` folder beside the sources, as numba does by default;
-3. else numba's user-wide cache (``~/.cache/numba/...``, or under ``$XDG_CACHE_HOME``).
+3. else numba's user-wide cache (``~/.cache/numba/...``, or under ``$XDG_CACHE_HOME`` when it is
+   an absolute path: an empty or relative one is ignored, as the XDG specification asks).
+
+A relative candidate (``NUMBA_CACHE_DIR=cache``, say) is never used: it would be a folder inside
+whatever folder the process starts in.
 
 (Kernels defined elsewhere with :func:`jit` get the same choice for their own source folder.)
 
@@ -54,8 +58,11 @@ def candidate_cache_dirs(source_dir: Path = _SOURCE_DIR) -> list[Path]:
     if numba.config.CACHE_DIR:
         candidates.append(Path(numba.config.CACHE_DIR) / subpath)
     candidates.append(source_dir / "__pycache__")
-    candidates.append(_numba_cache.user_cache_root() / subpath)
-    return candidates
+    user_root = _numba_cache.user_cache_root()
+    if user_root is not None:
+        candidates.append(user_root / subpath)
+    # A relative folder would be one inside wherever the process happens to start.
+    return [path for path in candidates if path.is_absolute()]
 
 
 def is_private_dir(path: Path) -> bool:

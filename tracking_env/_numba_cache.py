@@ -39,9 +39,20 @@ def cache_subpath(source_dir: Path) -> str:
     return _CacheLocator.get_suitable_cache_subpath(str(source_dir / "__init__.py"))
 
 
-def user_cache_root() -> Path:
-    """Numba's user-wide cache folder (``~/.cache/numba`` or under ``$XDG_CACHE_HOME``)."""
-    return Path(AppDirs(appname="numba", appauthor=False).user_cache_dir)
+def user_cache_root() -> Path | None:
+    """Numba's user-wide cache folder (``~/.cache/numba`` or under ``$XDG_CACHE_HOME``), always an
+    absolute path; None when there is no home to put it in.
+
+    An empty or relative ``$XDG_CACHE_HOME`` is ignored, as the XDG base directory specification
+    asks (numba would take it as a folder relative to wherever the process starts).
+    """
+    folder = Path(AppDirs(appname="numba", appauthor=False).user_cache_dir)
+    if folder.is_absolute():
+        return folder
+    try:
+        return Path.home() / ".cache" / "numba"
+    except (KeyError, RuntimeError):  # no $HOME and no entry in the password database
+        return None
 
 
 def enable(dispatcher: Any, py_func: Callable[..., Any]) -> None:

@@ -143,12 +143,13 @@ def read_entry(path: Path, key: str, shape: tuple[int, ...]) -> np.ndarray | Non
 
 
 def write_entry(path: Path, table: np.ndarray, key: str) -> None:
-    """Store ``table`` for ``key`` at ``path``, creating its folder; atomic (temp file, rename).
+    """Store ``table`` for ``key`` at ``path``, creating its folder (mode 0o700); atomic (temp
+    file, rename).
 
     Raises:
         OSError: the folder cannot be created or written.
     """
-    path.parent.mkdir(parents=True, exist_ok=True)
+    path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)  # a new folder only we can write
     fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".visibility_", suffix=".tmp")
     try:
         with os.fdopen(fd, "wb") as handle:

@@ -32,6 +32,7 @@ import functools
 import json
 import math
 import os
+import stat
 import warnings
 from collections import OrderedDict
 from collections.abc import Sequence
@@ -438,6 +439,8 @@ _TABLES = MemoryCache(DEFAULT_MEMORY_CACHE_BYTES)
 _DISK_LIMIT = {"disk_bytes": DEFAULT_DISK_CACHE_BYTES}
 #: Cache folders found unwritable in this process (warned about once, then not written).
 _UNWRITABLE_DIRS: set[Path] = set()
+#: Cache folders others could write to, warned about once each (see :func:`_trusted_cache_dir`).
+_UNTRUSTED_DIRS: set[Path] = set()
 
 
 def clear_memory_cache() -> None:
@@ -520,6 +523,36 @@ def _warn_unwritable(cache_dir: Path, exc: OSError) -> None:
         )
 
 
+def _trusted_cache_dir(cache_dir: Path) -> bool:
+    """Whether tables may be read from and written to ``cache_dir``: a folder that is missing
+    (it is made private when first written) or that only we can write (ours, not writable by
+    group or others), as the kernel cache (:mod:`tracking_env._jit`). Otherwise someone else
+    could have left tables there, keyed and checksummed as ours but wrong, that would change
+    the episodes: warn once per folder and keep the tables in memory."""
+    try:
+        info = os.stat(cache_dir)
+    except OSError:
+        return True  # missing (made private on the first write), or failing later with its own warning
+    if not stat.S_ISDIR(info.st_mode):
+        return True  # a file: writing fails with its own warning
+    if hasattr(os, "geteuid") and info.st_uid != os.geteuid():
+        reason = "it belongs to another user"
+    elif info.st_mode & 0o022:
+        reason = f"others can write to it (mode {stat.S_IMODE(info.st_mode):o})"
+    else:
+        return True
+    if cache_dir not in _UNTRUSTED_DIRS:
+        _UNTRUSTED_DIRS.add(cache_dir)
+        warnings.warn(
+            f"tracking_env: not using {cache_dir} for line-of-sight tables: {reason}, so a table there "
+            "could be someone else's; they are kept in memory only. Use a folder only you can write "
+            f"(chmod go-w {cache_dir}) or set {CACHE_DIR_ENV} to one.",
+            RuntimeWarning,
+            stacklevel=3,
+        )
+    return False
+
+
 def load_clear_table(
     city: City,
     sensor_height_m: float,
@@ -533,7 +566,8 @@ def load_clear_table(
 
     A disk entry is used only if it is a regular file of plausible size whose stored key
     (format, map fingerprint, heights, R, shape) and SHA-256 match; any other file is rebuilt
-    and replaced. Something that is not a regular file at the entry's path is left alone (the
+    and replaced. A cache folder that others can write to, or that belongs to another user, is
+    neither read nor written (one warning per folder; the tables stay in memory). Something that is not a regular file at the entry's path is left alone (the
     table stays in memory, with a warning). A folder that cannot be written keeps the tables in
     memory with one warning per process. See :mod:`tracking_env.table_cache`.
 
@@ -557,8 +591,8 @@ def load_clear_table(
     directory = Path(cache_dir) if cache_dir else default_cache_dir()
     path = table_cache_path(directory, *key)
     stored_key = _table_key(*key, shape)
-    store = disk_cache
-    if disk_cache:
+    store = disk_cache and _trusted_cache_dir(directory)
+    if store:
         try:
             table = read_entry(path, stored_key, shape)
         except ForeignEntryError:

@@ -50,9 +50,11 @@ def reference(city: City) -> np.ndarray:
 
 @pytest.fixture(autouse=True)
 def fresh_caches(monkeypatch: pytest.MonkeyPatch) -> Iterator[None]:
-    """Each test starts with empty memory, default bounds and no folder known as unwritable."""
+    """Each test starts with empty memory, default bounds and no folder known as unwritable or
+    untrusted."""
     clear_memory_cache()
     monkeypatch.setattr(visibility, "_UNWRITABLE_DIRS", set())
+    monkeypatch.setattr(visibility, "_UNTRUSTED_DIRS", set())
     yield
     set_cache_limits(memory_bytes=DEFAULT_MEMORY_CACHE_BYTES, disk_bytes=DEFAULT_DISK_CACHE_BYTES)
     clear_memory_cache()
@@ -380,3 +382,42 @@ def test_the_cache_folder_is_bounded_oldest_first_and_only_our_files_go(
     _load(city, tmp_path, (6.0, 0.5, 2))
     newest = table_cache_path(tmp_path, city.fingerprint, 6.0, 0.5, 2)
     assert {p.name for p in tmp_path.iterdir()} == {newest.name, lookalike_dir.name, *foreign}
+
+
+@pytest.mark.parametrize("kind", ["world-writable", "group-writable", "another user's"])
+def test_a_cache_folder_others_can_write_is_neither_read_nor_written(
+    kind: str, city: City, reference: np.ndarray, tmp_path: Path
+) -> None:
+    """A correctly keyed and checksummed table that someone else could have put there (all
+    False here: every target hidden) is never used, and the folder is left as it is."""
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    path = table_cache_path(shared, city.fingerprint, *ARGS)
+    key = visibility._table_key(city.fingerprint, *ARGS, SHAPE)
+    table_cache.write_entry(path, np.zeros(SHAPE, dtype=bool), key)
+    if kind == "another user's":
+        if not hasattr(os, "geteuid") or os.geteuid() != 0:
+            pytest.skip("chown needs root")
+        os.chown(shared, 65534, 65534)
+        os.chown(path, 65534, 65534)
+        reason = "it belongs to another user"
+    else:
+        shared.chmod(0o777 if kind == "world-writable" else 0o770)
+        reason = "others can write to it"
+    assert table_cache.read_entry(path, key, SHAPE) is not None  # the planted entry is valid
+    before = {p.name: p.read_bytes() for p in shared.iterdir()}
+    with pytest.warns(RuntimeWarning, match=rf"not using {shared} for line-of-sight tables: {reason}") as caught:
+        assert np.array_equal(_load(city, shared), reference)
+        assert np.array_equal(_load(city, shared, (100.0, 0.5, 2)), build_clear_table(city, 100.0, 0.5, 2))
+    assert len(caught) == 1 and "kept in memory only" in str(caught[0].message)
+    assert {p.name: p.read_bytes() for p in shared.iterdir()} == before
+
+
+def test_a_new_cache_folder_is_made_private(city: City, tmp_path: Path) -> None:
+    folder = tmp_path / "new" / "tables"
+    _load(city, folder)
+    assert stat.S_IMODE(folder.stat().st_mode) == 0o700
+    clear_memory_cache()
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        _load(city, folder)  # read back without a warning

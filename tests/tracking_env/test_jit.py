@@ -99,6 +99,22 @@ def test_this_checkout_caches_beside_the_sources() -> None:
         assert visibility._sort_prefix.stats.cache_path == str(KERNEL_CACHE_DIR)
 
 
+@pytest.mark.parametrize("xdg", ["", "relative/cache"])
+def test_an_empty_or_relative_xdg_cache_home_never_gives_a_relative_cache(
+    xdg: str, monkeypatch: pytest.MonkeyPatch, tmp_path: Path
+) -> None:
+    from tracking_env import _numba_cache
+    from tracking_env._jit import candidate_cache_dirs
+
+    monkeypatch.setenv("XDG_CACHE_HOME", xdg)
+    monkeypatch.setenv("HOME", str(tmp_path))
+    assert _numba_cache.user_cache_root() == tmp_path / ".cache" / "numba"
+    monkeypatch.setattr(numba.config, "CACHE_DIR", "relative/numba")
+    candidates = candidate_cache_dirs(PACKAGE_DIR)
+    assert candidates and all(path.is_absolute() for path in candidates)
+    assert candidates[-1].parent == tmp_path / ".cache" / "numba"
+
+
 def test_jit_owns_the_cache_option() -> None:
     with pytest.raises(TypeError, match="drop the cache option"):
         jit(cache=True)
@@ -194,7 +210,9 @@ def read_only_copy() -> Iterator[Path]:
     shutil.rmtree(base)
 
 
-def test_a_read_only_install_without_a_home_imports_and_runs(read_only_copy: Path) -> None:
+def test_a_read_only_install_without_a_home_imports_and_runs(read_only_copy: Path, tmp_path: Path) -> None:
+    """Read-only sources, no home, an empty ``XDG_CACHE_HOME``: no cache anywhere, and nothing
+    written into the (writable) folder the process starts in."""
     user: list[str] = []
     if hasattr(os, "geteuid") and os.geteuid() == 0:
         setpriv = shutil.which("setpriv")
@@ -225,11 +243,15 @@ print(json.dumps({"kernels": str(tracking_env._jit.KERNEL_CACHE_DIR),
                   "file": tracking_env.__file__,
                   "warnings": [str(w.message) for w in caught]}))
 """
-    env = _clean_env(HOME="/nonexistent", PYTHONPATH=str(read_only_copy))
-    run = _run(code, env, cwd=read_only_copy, user=user)
+    env = _clean_env(HOME="/nonexistent", PYTHONPATH=str(read_only_copy), XDG_CACHE_HOME="")
+    start_in = tmp_path / "anywhere"
+    start_in.mkdir(mode=0o777)
+    start_in.chmod(0o777)
+    run = _run(code, env, cwd=start_in, user=user)
     assert run["file"].startswith(str(read_only_copy))
     assert run["kernels"] == "None"
     assert not (read_only_copy / "tracking_env" / "__pycache__").exists()
+    assert list(start_in.iterdir()) == []
     (message,) = [m for m in run["warnings"] if "line-of-sight" in m]
     assert "/nonexistent/.cache/tracking_env" in message and "TRACKING_ENV_CACHE_DIR" in message
 
