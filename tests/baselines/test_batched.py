@@ -63,20 +63,16 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 def test_the_cli_gives_the_same_csv_batched_or_not(tmp_path: Path) -> None:
-    policies = ["random"]
-    try:
-        import torch  # noqa: F401
-
-        policies.append(f"learned:{MODEL}")
-    except ImportError:
-        pass
+    # The shipped learned policy is batched too (the suite runs with the training extra).
+    policies = ["random", f"learned:{MODEL}"]
     argv = ["--scenario", "fig12", "--policy", *policies, "--episodes", "6", "--set", "duration_s=40"]
     argv += ["--no-gif", "--quiet"]
     main([*argv, "--workers", "1", "--batch-worlds", "1", "--out", str(tmp_path / "one")])
     main([*argv, "--workers", "2", "--batch-worlds", "4", "--out", str(tmp_path / "batched")])
     one, batched = _rows(tmp_path / "one" / "episodes.csv"), _rows(tmp_path / "batched" / "episodes.csv")
-    assert len(one) == 6 * len(policies) and one == batched
-    assert [row["seed"] for row in batched[:6]] == [str(s) for s in range(6)]
+    assert len(one) == 12 and one == batched
+    assert [row["policy"] for row in batched] == ["random"] * 6 + [f"learned:{MODEL}"] * 6
+    assert [row["seed"] for row in batched] == [str(s) for s in range(6)] * 2
 
 
 def test_bad_batch_sizes_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -406,7 +406,9 @@ def test_a_cache_folder_others_can_write_is_neither_read_nor_written(
         reason = "others can write to it"
     assert table_cache.read_entry(path, key, SHAPE) is not None  # the planted entry is valid
     before = {p.name: p.read_bytes() for p in shared.iterdir()}
-    with pytest.warns(RuntimeWarning, match=rf"not using {shared} for line-of-sight tables: {reason}") as caught:
+    with pytest.warns(
+        RuntimeWarning, match=rf"not using {shared} for line-of-sight tables: {reason}"
+    ) as caught:
         assert np.array_equal(_load(city, shared), reference)
         assert np.array_equal(_load(city, shared, (100.0, 0.5, 2)), build_clear_table(city, 100.0, 0.5, 2))
     assert len(caught) == 1 and "kept in memory only" in str(caught[0].message)

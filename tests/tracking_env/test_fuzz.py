@@ -7,6 +7,12 @@ of the project's own kinds (``ConfigError``, ``ScenarioError``, ``MapError``, al
 with a non-empty message, or an env whose observations over a few steps of random actions all
 lie in their spaces and hold no NaN. A refused action or reset changes nothing.
 
+What may be refused is decided independently of the env, from its documented contract: a config
+whose every change is an in-range value of a field that no other field constrains
+(:data:`INDEPENDENT`) must build; a seed, a start and an action are valid or not by the rules of
+:func:`_valid_seed`, :func:`_valid_starts` and :func:`_valid_action`, and a valid one must be
+accepted, an invalid one refused.
+
 The base config is a small map (17 x 17 cells, 2 x 2 blocks) with a small table budget, so that
 every example is fast. ``TRACKING_ENV_FUZZ_EXAMPLES`` sets the number of examples of the main test.
 """
@@ -15,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import numbers
 import os
 from typing import Any
 
@@ -135,19 +142,97 @@ _POSE = st.one_of(
 )
 
 
-@settings(max_examples=FUZZ_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(mutations=st.lists(_mutation(), min_size=1, max_size=3), data=st.data())
-def test_random_configs_and_actions_fail_clearly_or_run_cleanly(mutations: list, data: st.DataObject) -> None:
-    config = BASE
-    try:
-        for path, value in mutations:
-            config = config.with_path(path, value)
-        env = tracking_env.parallel_env(config=config)
-    except Exception as err:
-        _assert_clear(err)
-        event(f"refused: {type(err).__name__}")
-        return
-    event("env built")
+#: Fields any of whose in-range values builds an env on :data:`BASE`, whatever the other fields
+#: hold (no cross-field rule, no effect on the map, the starts or the table budget), with the
+#: values they allow where the range alone does not say (``ugv.connectivity`` is 4 or 8).
+INDEPENDENT: dict[str, st.SearchStrategy | None] = {
+    "reward": None,
+    "capture_radius_m": None,
+    "target_start_random": None,
+    "uav.speed_mps": None,
+    "uav.gravity_mps2": None,
+    "ugv.connectivity": st.sampled_from([4, 8]),
+    "ugv.motion": None,
+    "ugv.road_cells": None,
+    "sensor.p_max": None,
+    "sensor.sigma2_cells": None,
+    "sensor.target_height_m": None,
+    "sensor.uav_report_noise_cells": None,
+    "target.motion": None,
+    "target.speed_mps": None,
+    "target.evasion": None,
+    "belief.p_continue": None,
+    "belief.turn_split": None,
+    "belief.floor": None,
+    "belief.prior_uniform_share": None,
+    "belief.recovery": None,
+    "belief.precision": None,
+    "city.seed": None,
+    "render.fps": None,
+    "render.trail_steps": None,
+}
+_FIELDS = dict(LEAVES)
+
+
+@st.composite
+def _independent_change(draw: st.DrawFn) -> tuple[str, Any]:
+    path = draw(st.sampled_from(sorted(INDEPENDENT)))
+    values = INDEPENDENT[path]
+    if values is None:
+        values = _in_range(_FIELDS[path])
+        if "range" in _FIELDS[path].metadata and not isinstance(_FIELDS[path].default, int | bool):
+            lo, hi, lo_open = _FIELDS[path].metadata["range"]
+            values = st.floats(min_value=lo, max_value=hi, allow_nan=False, exclude_min=lo_open)
+    return path, draw(values)
+
+
+def _valid_seed(seed: Any) -> bool:
+    """The documented seeds: None, an integer >= 0 (numpy's too, not a bool), a SeedSequence."""
+    if seed is None or isinstance(seed, np.random.SeedSequence):
+        return True
+    return isinstance(seed, numbers.Integral) and not isinstance(seed, bool | np.bool_) and seed >= 0
+
+
+def _valid_starts(env: tracking_env.UrbanTrackingEnv, options: dict | None) -> bool:
+    """The documented starts: known agents, each at (north, east) in finite numbers inside the
+    grid's half-open area; a UGV's on free space (by the city's own test of a point)."""
+    if options is None:
+        return True
+    hn, he = env.world.city.grid.half_extent_m
+    for agent, pose in options["starts"].items():
+        values = list(pose) if isinstance(pose, tuple | list) else None
+        if values is None or len(values) not in (2, 3):
+            return False
+        for v in values:
+            if not isinstance(v, numbers.Real) or isinstance(v, bool | np.bool_):
+                return False
+            if isinstance(v, numbers.Integral) and abs(v) > 1e300:
+                return False
+            if not isinstance(v, numbers.Integral) and not math.isfinite(v):
+                return False
+        if not (-hn <= values[0] < hn and -he <= values[1] < he):
+            return False
+        clearance = env.config.ugv.clearance_m
+        if (
+            agent.startswith("ugv")
+            and not env.world.city.points_free(np.array([values[:2]], float), clearance)[0]
+        ):
+            return False
+    return True
+
+
+def _valid_action(action: Any, n_actions: int) -> bool:
+    """The documented actions: an integer (numpy's, or a 0-d integer array, too; not a bool) in
+    [0, n_actions)."""
+    if isinstance(action, np.ndarray) and action.shape == ():
+        action = action.item()
+    integer = isinstance(action, numbers.Integral) and not isinstance(action, bool | np.bool_)
+    return integer and 0 <= action < n_actions
+
+
+def _reset_and_step(env: tracking_env.UrbanTrackingEnv, data: st.DataObject) -> None:
+    """A random reset and a few steps of random actions: valid ones accepted and run cleanly,
+    invalid ones refused clearly without changing anything."""
     seed = data.draw(_SEED, label="seed")
     options = data.draw(
         st.one_of(
@@ -158,27 +243,56 @@ def test_random_configs_and_actions_fail_clearly_or_run_cleanly(mutations: list,
         ),
         label="options",
     )
-    try:
+    if _valid_seed(seed) and _valid_starts(env, options):
         observations, _ = env.reset(seed=seed, options=options)
-    except Exception as err:
-        _assert_clear(err)
-        observations, _ = env.reset(seed=0)
+    else:
+        with pytest.raises(ValueError) as refused:
+            env.reset(seed=seed, options=options)
+        _assert_clear(refused.value)
+        observations, _ = env.reset(seed=0)  # the refused reset is done with a valid one
     _check_observations(env, observations)
     for _ in range(data.draw(st.integers(min_value=1, max_value=4), label="steps")):
         actions = {agent: data.draw(_ACTION, label=agent) for agent in env.agents}
-        before = env.world_state
-        try:
-            observations, rewards, _, _, _ = env.step(actions)
-        except Exception as err:
-            _assert_clear(err)
+        valid = all(_valid_action(a, env.action_space(agent).n) for agent, a in actions.items())
+        if not valid:
+            before = env.world_state
+            with pytest.raises(ValueError) as refused:
+                env.step(actions)
+            _assert_clear(refused.value)
             assert env.world_state is before
             masks = {agent: obs["action_mask"] for agent, obs in observations.items()}
             actions = {agent: int(np.flatnonzero(mask)[0]) for agent, mask in masks.items()}
-            observations, rewards, _, _, _ = env.step(actions)
+        observations, rewards, _, _, _ = env.step(actions)
         _check_observations(env, observations)
         assert all(math.isfinite(r) for r in rewards.values())
         if not env.agents:
             break
+
+
+@settings(max_examples=FUZZ_EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(mutations=st.lists(_mutation(), min_size=1, max_size=3), data=st.data())
+def test_random_configs_and_actions_fail_clearly_or_run_cleanly(mutations: list, data: st.DataObject) -> None:
+    config = BASE
+    try:
+        for path, value in mutations:
+            config = config.with_path(path, value)
+        env = tracking_env.parallel_env(config=config)
+    except ValueError as err:
+        _assert_clear(err)
+        event(f"refused: {type(err).__name__}")
+        return
+    event("env built")
+    _reset_and_step(env, data)
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(changes=st.lists(_independent_change(), min_size=1, max_size=3), data=st.data())
+def test_any_allowed_value_of_independent_fields_builds_and_runs(changes: list, data: st.DataObject) -> None:
+    """No refusal is allowed here: every value is one the config documents as allowed."""
+    config = BASE
+    for path, value in changes:
+        config = config.with_path(path, value)
+    _reset_and_step(tracking_env.parallel_env(config=config), data)
 
 
 @settings(max_examples=30, deadline=None)

@@ -1,5 +1,10 @@
 """Scenario distributions: what a draw holds, the held-out split, and the env that redraws."""
 
+import json
+import subprocess
+import sys
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -73,7 +78,30 @@ def test_distribution_fields_out_of_range_fail_naming_them(field, value, allowed
 
 
 def test_a_city_is_a_function_of_its_map_seed_and_fits_the_grid():
-    assert city_overrides(MIXED, 7) == city_overrides(MIXED, 7)
+    # A function of the map seed alone: the same in a fresh process and under any global
+    # NumPy state, different for another seed.
+    seven = city_overrides(MIXED, 7)
+    fresh = subprocess.run(
+        [
+            sys.executable,
+            "-c",
+            "import json; from tracking_env.distributions import DISTRIBUTIONS, city_overrides; "
+            "print(json.dumps(city_overrides(DISTRIBUTIONS['train:mixed'], 7)))",
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+        timeout=120,
+        cwd=Path(__file__).resolve().parents[2],
+    )
+    assert seven == json.loads(fresh.stdout)
+    state = np.random.get_state()
+    try:
+        np.random.seed(0)
+        assert city_overrides(MIXED, 7) == seven
+    finally:
+        np.random.set_state(state)
+    assert city_overrides(MIXED, 8) != seven and seven["seed"] == 7
     for seed in range(40):
         city = city_overrides(MIXED, seed)
         lines = street_lines(city)
