@@ -43,17 +43,11 @@ from tqdm import tqdm
 
 from baselines.batched import can_batch, run_episodes
 from baselines.metrics import DEFAULT_WINDOW_S, EpisodeRecord, episode_metrics, summarize
-from baselines.outputs import (
-    ResultsDir,
-    RunStoppedError,
-    commit_or_keep,
-    prepare_out,
-    writing,
-)
+from baselines.outputs import ResultsDir, run_command
 from baselines.planning import TIE_BREAKS
 from baselines.policies import POLICIES, PlannerOptions, Policy, is_learned_spec, make_policy
 from baselines.runners import BACKENDS, require_ray, run_jobs, run_jobs_ray
-from baselines.signals import exit_quietly_on_signals, sigterm_as_interrupt
+from baselines.signals import exit_quietly_on_signals
 from tracking_env.config import SCENARIOS, Config, make_config, sweep_point
 from tracking_env.distributions import HELDOUT, heldout_configs
 from tracking_env.env import UrbanTrackingEnv
@@ -647,44 +641,38 @@ def _prepare(
 def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print) -> int:
     """The CLI; returns the exit code (0; 1 when the disk filled or the results could not be
     swapped in; 130 on Ctrl-C, 143 on SIGTERM; bad options, a refused ``--out`` or one that
-    another run is writing exit 2 through ``parser.error``). Every early end says one line."""
+    another run is writing exit 2 through ``parser.error``). Every early end says one line
+    (:func:`baselines.outputs.run_command`)."""
     parser = _parser()
     args = parser.parse_args(argv)
     groups = _groups_from_args(parser, args)
     command = ["python", "-m", "baselines.evaluate", *(sys.argv[1:] if argv is None else argv)]
-    try:
-        with sigterm_as_interrupt():
-            results_dir = prepare_out(parser, args.out, args.overwrite, command)
-            with writing(results_dir):
-                for note in results_dir.notes:
-                    print(note, file=sys.stderr)
-                start = time.perf_counter()
-                _prepare(parser, groups, args, results_dir)
-                prepared = time.perf_counter()
-                planner = _planner_options(args)
-                results = evaluate(
-                    groups,
-                    args.episodes,
-                    args.seed,
-                    args.workers,
-                    planner,
-                    not args.quiet,
-                    args.backend,
-                    args.batch_worlds,
-                )
-                summary = write_results(results, results_dir.staging, args.gif, planner, args.window_s)
-                notes = commit_or_keep(results_dir)
-                for note in notes:
-                    print(note, file=sys.stderr)
-                echo(results_table(summary))
-                echo(
-                    f"{len(results)} episodes in {time.perf_counter() - prepared:.1f} s "
-                    f"(after {prepared - start:.1f} s preparing); results in {args.out}/"
-                )
-    except RunStoppedError as stop:
-        print(stop, file=sys.stderr)
-        return stop.code
-    return 0
+
+    def work(results_dir: ResultsDir) -> list[str]:
+        for note in results_dir.notes:
+            print(note, file=sys.stderr)
+        start = time.perf_counter()
+        _prepare(parser, groups, args, results_dir)
+        prepared = time.perf_counter()
+        planner = _planner_options(args)
+        results = evaluate(
+            groups,
+            args.episodes,
+            args.seed,
+            args.workers,
+            planner,
+            not args.quiet,
+            args.backend,
+            args.batch_worlds,
+        )
+        summary = write_results(results, results_dir.staging, args.gif, planner, args.window_s)
+        return [
+            results_table(summary),
+            f"{len(results)} episodes in {time.perf_counter() - prepared:.1f} s "
+            f"(after {prepared - start:.1f} s preparing); results in {args.out}/",
+        ]
+
+    return run_command(parser, args.out, args.overwrite, command, work, echo=echo)
 
 
 if __name__ == "__main__":

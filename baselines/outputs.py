@@ -15,9 +15,9 @@ modification time) and every folder, at any depth. ``--out`` may name:
   deleted.
 
 One writer at a time: :meth:`ResultsDir.prepare` takes an exclusive lock on the sibling file
-``.NAME.tracking-env-lock`` (``flock``, released by the kernel if the process dies) and holds it
-until the commit or the discard; a second run towards ``NAME`` meanwhile is refused with the
-first one's pid, host, command and start time.
+``.NAME.tracking-env-lock`` (:mod:`baselines.output_lock`: ``flock``, released by the kernel if
+the process dies) and holds it until the commit or the discard; a second run towards ``NAME``
+meanwhile is refused with the first one's pid, host, command and start time.
 
 New results are written into a hidden sibling ``.NAME.tracking-env-staging-<pid>-<random>``. The
 commit is renames only, with Ctrl-C and SIGTERM held back until it is done: the old results to
@@ -37,7 +37,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
-import fcntl
 import json
 import os
 import secrets
@@ -46,15 +45,15 @@ import socket
 import stat
 import sys
 import tempfile
-import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path, PurePosixPath
 from types import TracebackType
 from typing import Any
 
-from baselines.signals import deferred_signals, exit_code, signal_name
+from baselines import output_lock
+from baselines.signals import deferred_signals, exit_code, signal_name, sigterm_as_interrupt
 from tracking_env.safe_files import FileRefusedError, parse_json, read_regular_file
 
 #: The manifest's file name inside every output directory we write.
@@ -75,7 +74,6 @@ _LEGACY_FILES = frozenset(
 )
 _STAGING = "tracking-env-staging"
 _PREVIOUS = "tracking-env-previous"
-_LOCK = "tracking-env-lock"
 #: Most bytes read from a manifest or a lock file (ours are a few kB even for big runs).
 _MAX_RECORD_BYTES = 16 << 20
 #: ``errno`` values of a write that failed for want of space.
@@ -407,96 +405,15 @@ def recover(target: Path) -> list[str]:
     return notes
 
 
-# --------------------------------------------------------------------------- the lock
-
-
-def _lock_path(target: Path) -> Path:
-    return target.with_name(f".{target.name}.{_LOCK}")
-
-
-def _describe_holder(raw: bytes | None) -> str:
-    """Who holds a lock, from its file: pid, host, command and start time (what is known)."""
-    try:
-        holder = parse_json(raw, "lock", max_depth=3) if raw else {}
-    except ValueError:
-        holder = {}
-    if not isinstance(holder, dict) or "pid" not in holder:
-        return "another process"
-    command = holder.get("command")
-    shown = " ".join(str(a) for a in command) if isinstance(command, list) else "?"
-    return (
-        f"process {holder.get('pid')} on {holder.get('host', '?')} (`{shown[:300]}`, "
-        f"started {holder.get('started_utc', '?')})"
-    )
-
-
-def _holder_record(path: Path, patience_s: float = 2.0) -> bytes | None:
-    """The lock file's record of its holder, waiting up to ``patience_s`` for a holder that has
-    just taken the lock to write it."""
-    deadline = time.monotonic() + patience_s
-    while not (raw := _read_small(path)) and time.monotonic() < deadline:
-        time.sleep(0.02)
-    return raw
-
-
-def _acquire_lock(target: Path, command: list[str]) -> int:
-    """An open descriptor holding the exclusive lock of ``target`` (see the module).
-
-    Raises:
-        ResultsDirError: another process holds it (named), or the lock file cannot be made.
-    """
-    path = _lock_path(target)
-    while True:
-        try:
-            fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_NOFOLLOW | os.O_CLOEXEC | os.O_NONBLOCK, 0o644)
-        except OSError as err:
-            raise ResultsDirError(
-                f"--out {target}: cannot make its lock file {path}: {err.strerror}"
-            ) from err
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except OSError as err:
-            os.close(fd)
-            if err.errno not in (errno.EAGAIN, errno.EACCES):
-                raise ResultsDirError(f"--out {target}: cannot lock {path}: {err.strerror}") from err
-            raise ResultsDirError(
-                f"--out {target} is being written by {_describe_holder(_holder_record(path))}: wait for "
-                "it to finish, or name another directory"
-            ) from None
-        try:
-            same = os.path.samestat(os.fstat(fd), os.stat(path, follow_symlinks=False))
-        except FileNotFoundError:
-            same = False
-        if not same:  # the previous holder removed the file as we opened it: lock the new one
-            os.close(fd)
-            continue
-        if not stat.S_ISREG(os.fstat(fd).st_mode):
-            os.close(fd)
-            raise ResultsDirError(f"--out {target}: its lock file {path} is not a regular file")
-        holder = {
-            "pid": os.getpid(),
-            "host": socket.gethostname(),
-            "command": command,
-            "started_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-        }
-        try:
-            os.ftruncate(fd, 0)
-            os.write(fd, json.dumps(holder).encode())
-        except OSError:
-            pass  # a full disk: the lock holds without its description
-        return fd
-
-
-def _release_lock(target: Path, fd: int) -> None:
-    """Remove the lock file (when it is still ours) and release the lock."""
-    path = _lock_path(target)
-    with contextlib.suppress(OSError):
-        if os.path.samestat(os.fstat(fd), os.stat(path, follow_symlinks=False)):
-            path.unlink()
-    os.close(fd)
-
-
 # --------------------------------------------------------------------------- the output directory
+
+
+def _lock(target: Path, command: list[str]) -> int:
+    """:func:`baselines.output_lock.acquire`, its refusal a :class:`ResultsDirError`."""
+    try:
+        return output_lock.acquire(target, command)
+    except output_lock.LockError as err:
+        raise ResultsDirError(str(err)) from None
 
 
 def _tree_bytes(directory: Path) -> int:
@@ -556,7 +473,7 @@ class ResultsDir:
             raise ResultsDirError(f"--out {target} {what}: {existing} is not writable")
         if existing != target.parent:
             return cls._create(target, command, overwrite=False, notes=[])
-        lock_fd = _acquire_lock(target, command)
+        lock_fd = _lock(target, command)
         try:
             try:
                 notes = recover(target)
@@ -576,7 +493,7 @@ class ResultsDir:
                     f"--out {target}: the previous results in it cannot be removed (not writable)"
                 )
         except BaseException:
-            _release_lock(target, lock_fd)
+            output_lock.release(target, lock_fd)
             raise
         return cls._create(target, command, bool(problem), notes, lock_fd)
 
@@ -596,7 +513,7 @@ class ResultsDir:
                         raise ResultsDirError(f"--out {target} cannot be created: {err}") from err
                     created.append(directory)
             if lock_fd is None:
-                lock_fd = _acquire_lock(target, command)
+                lock_fd = _lock(target, command)
             try:
                 staging = Path(
                     tempfile.mkdtemp(prefix=f".{target.name}.{_STAGING}-{os.getpid()}-", dir=target.parent)
@@ -614,7 +531,7 @@ class ResultsDir:
             if staging is not None:
                 shutil.rmtree(staging, ignore_errors=True)
             if lock_fd is not None:
-                _release_lock(target, lock_fd)
+                output_lock.release(target, lock_fd)
             cls._remove_created(created)
             raise
         return cls(target, staging, command, overwrite, created, notes, lock_fd)
@@ -719,7 +636,7 @@ class ResultsDir:
 
     def _unlock(self) -> None:
         if self.lock_fd is not None:
-            _release_lock(self.target, self.lock_fd)
+            output_lock.release(self.target, self.lock_fd)
             self.lock_fd = None
 
     @staticmethod
@@ -749,9 +666,43 @@ def staged(
         own.commit()
 
 
+def run_command(
+    parser: argparse.ArgumentParser,
+    out: Path,
+    overwrite: bool,
+    command: list[str],
+    work: Callable[[ResultsDir], Sequence[str]],
+    what: str = "results",
+    echo: Callable[[str], None] = print,
+) -> int:
+    """A command-line run writing into ``out``, start to end; returns its exit code.
+
+    Prepares ``out`` (a refused one exits 2 through ``parser.error``), runs ``work`` on the
+    :class:`ResultsDir` (it writes into its staging and returns the lines to print once the
+    output is in place), commits, prints the notes (stderr) and the lines (``echo``). SIGTERM is
+    an interrupt meanwhile. Every early end says one line on stderr and gives its exit code: 1
+    for a full disk or an output that could not be swapped in (kept beside), 130 for Ctrl-C, 143
+    for SIGTERM, with the staging removed and ``out`` as it was (or, after the swap, holding the
+    new ``what``).
+    """
+    try:
+        with sigterm_as_interrupt():
+            results = _prepare_out(parser, out, overwrite, command)
+            with _writing(results, what):
+                lines = work(results)
+                for note in _commit_or_keep(results, what):
+                    print(note, file=sys.stderr)
+                for line in lines:
+                    echo(line)
+    except RunStoppedError as stop:
+        print(stop, file=sys.stderr)
+        return stop.code
+    return 0
+
+
 @contextlib.contextmanager
-def writing(results: ResultsDir, what: str = "results") -> Iterator[ResultsDir]:
-    """The body of a command-line run writing into ``results`` (which it commits).
+def _writing(results: ResultsDir, what: str = "results") -> Iterator[ResultsDir]:
+    """The body of :func:`run_command`, writing into ``results`` (which it commits).
 
     On leaving without a commit the staging is discarded; an interrupt (Ctrl-C, or SIGTERM under
     :func:`baselines.signals.sigterm_as_interrupt`) then raises :class:`RunStoppedError` with one line
@@ -779,7 +730,7 @@ def writing(results: ResultsDir, what: str = "results") -> Iterator[ResultsDir]:
         results.discard()
 
 
-def prepare_out(
+def _prepare_out(
     parser: argparse.ArgumentParser, out: Path, overwrite: bool, command: list[str]
 ) -> ResultsDir:
     """:meth:`ResultsDir.prepare` for a command-line tool: a refused ``--out`` (or one another run
@@ -798,15 +749,15 @@ def prepare_out(
         ) from None
 
 
-def commit_or_keep(results: ResultsDir, what: str = "results") -> list[str]:
+def _commit_or_keep(results: ResultsDir, what: str = "results") -> list[str]:
     """:meth:`ResultsDir.commit`; when the swap cannot be made (the target changed meanwhile, a
     rename failed), the staged ``what`` are kept aside (:meth:`ResultsDir.keep_aside`) and
-    :class:`RunStoppedError` (exit code 1) says where."""
+    :class:`RunStoppedError` (exit code 1) says where. A full disk propagates."""
     try:
         return results.commit()
     except (ResultsDirError, OSError) as err:
-        if not results.staging.exists():
-            raise
+        if not results.staging.exists() or getattr(err, "errno", None) in NO_SPACE:
+            raise  # a full disk: :func:`_writing` says so and removes the staging
         kept = results.keep_aside()
         raise RunStoppedError(
             f"could not replace {results.target} ({err}); the {what} are in {kept}", 1

@@ -33,6 +33,8 @@ from typing import Any
 
 import numpy as np
 
+from baselines.outputs import NO_SPACE
+from baselines.signals import exit_code, exit_quietly_on_signals, signal_name, sigterm_as_interrupt
 from tracking_env.safe_files import read_json_file
 from training.extra import require_training_extra
 from training.policy import SETTINGS_FILE, WEIGHTS_FILE
@@ -148,7 +150,8 @@ def _link_new(source: Path, target: Path) -> os.stat_result:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The CLI; 2 on a bad argument or a refused file."""
+    """The CLI: 0; 2 on a bad argument or a refused file; 1 when the disk filled; 130 on Ctrl-C,
+    143 on SIGTERM (nothing kept in each case, one line said)."""
     parser = argparse.ArgumentParser(prog="python -m training.convert", description=__doc__.split("\n")[0])
     parser.add_argument("zip", type=Path, help="the stable-baselines3 .zip")
     parser.add_argument("directory", type=Path, help="the model directory to write (created if missing)")
@@ -166,9 +169,21 @@ def main(argv: Sequence[str] | None = None) -> int:
     if not args.zip.is_file():
         parser.error(f"no file at {args.zip}")
     try:
-        require_training_extra("converting a model")
-        figures = convert(args.zip, args.directory)
-    except (ValueError, OSError) as err:
+        with sigterm_as_interrupt():
+            require_training_extra("converting a model")
+            figures = convert(args.zip, args.directory)
+    except KeyboardInterrupt as interrupt:
+        print(f"stopped by {signal_name(interrupt)}: nothing kept in {args.directory}", file=sys.stderr)
+        return exit_code(interrupt)
+    except OSError as err:
+        if err.errno in NO_SPACE:
+            print(
+                f"no space left on the device writing {err.filename or args.directory}: nothing kept",
+                file=sys.stderr,
+            )
+            return 1
+        parser.error(str(err))
+    except ValueError as err:
         parser.error(str(err))
     print(
         f"converted {args.zip} into {args.directory}/ ({SETTINGS_FILE}, {WEIGHTS_FILE}); action probabilities "
@@ -178,4 +193,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    code = main()
+    exit_quietly_on_signals("the conversion had ended")
+    raise SystemExit(code)

@@ -69,8 +69,8 @@ from typing import Any
 import numpy as np
 
 from baselines.evaluate import parse_overrides
-from baselines.outputs import ResultsDir, RunStoppedError, commit_or_keep, prepare_out, staged, writing
-from baselines.signals import exit_quietly_on_signals, sigterm_as_interrupt
+from baselines.outputs import ResultsDir, run_command, staged
+from baselines.signals import exit_quietly_on_signals
 from tracking_env.safe_files import read_json_file
 from training.extra import library_versions, require_training_extra
 from training.extractor_settings import extractor_help, settings_for_run
@@ -745,20 +745,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as err:
         parser.error(str(err))
     what = "dataset" if args.command == "record" else "model"
-    try:
-        with sigterm_as_interrupt():
-            results = prepare_out(parser, args.out, args.overwrite, _command(argv))
-            with writing(results, what):
-                summary = (
-                    _record(args, argv, results) if args.command == "record" else _clone(args, argv, results)
-                )
-                for note in commit_or_keep(results, what):
-                    print(note, file=sys.stderr)
-                print(summary)
-    except RunStoppedError as stop:
-        print(stop, file=sys.stderr)
-        return stop.code
-    return 0
+
+    def work(results: ResultsDir) -> list[str]:
+        try:
+            return [(_record if args.command == "record" else _clone)(args, argv, results)]
+        except (ValueError, FileNotFoundError) as err:  # a model or dataset that does not fit
+            parser.error(str(err))
+
+    return run_command(parser, args.out, args.overwrite, _command(argv), work, what)
 
 
 def _record(args: argparse.Namespace, argv: Sequence[str], results: ResultsDir) -> str:

@@ -82,8 +82,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from baselines.evaluate import parse_overrides, scenario_config
-from baselines.outputs import RunStoppedError, commit_or_keep, prepare_out, writing
-from baselines.signals import exit_quietly_on_signals, sigterm_as_interrupt
+from baselines.outputs import ResultsDir, run_command
+from baselines.signals import exit_quietly_on_signals
 from tracking_env.config import SCENARIOS, Config, ConfigError
 from tracking_env.distributions import DISTRIBUTIONS, distribution
 from tracking_env.env import UrbanTrackingEnv
@@ -735,26 +735,20 @@ def main(argv: Sequence[str] | None = None) -> int:
             require_training_extra("training")
     except (ValueError, ConfigError) as err:
         parser.error(str(err))
-    try:
-        with sigterm_as_interrupt():
-            results = prepare_out(parser, args.out, args.overwrite, ["python", "-m", "training.train", *argv])
-            with writing(results, "run"):
-                try:
-                    if args.backend == "rllib":
-                        record = rllib.train_rllib(args, argv, configs, hyper, results.staging)
-                        summary = rllib.summary_line(record, args)
-                    else:
-                        record = train(args, argv, results.staging)
-                        summary = summary_line(record, args)
-                except (ValueError, FileNotFoundError) as err:  # an --init-from model that does not fit
-                    parser.error(str(err))
-                for note in commit_or_keep(results, "run"):
-                    print(note, file=sys.stderr)
-                print(summary)
-    except RunStoppedError as stop:
-        print(stop, file=sys.stderr)
-        return stop.code
-    return 0
+
+    def work(results: ResultsDir) -> list[str]:
+        try:
+            if args.backend == "rllib":
+                return [
+                    rllib.summary_line(rllib.train_rllib(args, argv, configs, hyper, results.staging), args)
+                ]
+            return [summary_line(train(args, argv, results.staging), args)]
+        except (ValueError, FileNotFoundError) as err:  # an --init-from model that does not fit
+            parser.error(str(err))
+
+    return run_command(
+        parser, args.out, args.overwrite, ["python", "-m", "training.train", *argv], work, "run"
+    )
 
 
 def summary_line(record: Mapping[str, Any], args: argparse.Namespace) -> str:

@@ -656,13 +656,19 @@ def record_with_first(first: float | None, n: int = 150) -> EpisodeRecord:
     )
 
 
+def one_episode_into(out: Path) -> tuple[list[str], dict[str, bytes]]:
+    """Evaluate one short random episode into ``out``; the arguments (without ``--set`` and
+    ``--out``) and the files written."""
+    argv = ["--scenario", "fig6", "--policy", "random", "--episodes", "1", "--workers", "1", "--no-gif"]
+    run([*argv, "--set", "duration_s=20", "--out", str(out)])
+    return argv, {p.name: p.read_bytes() for p in out.iterdir()}
+
+
 def test_a_file_added_to_out_during_the_run_keeps_both_sets(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "out"
-    argv = ["--scenario", "fig6", "--policy", "random", "--episodes", "1", "--workers", "1", "--no-gif"]
-    run([*argv, "--set", "duration_s=20", "--out", str(out)])
-    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    argv, before = one_episode_into(out)
     real = plots.observed_plot
 
     def user_writes_meanwhile(*args: Any, **kwargs: Any) -> None:
@@ -787,9 +793,7 @@ def test_a_disk_that_fills_during_the_write_says_one_line_and_keeps_the_old_resu
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
 ) -> None:
     out = tmp_path / "results"
-    argv = ["--scenario", "fig6", "--policy", "random", "--episodes", "1", "--workers", "1", "--no-gif"]
-    run([*argv, "--set", "duration_s=20", "--out", str(out)])
-    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    argv, before = one_episode_into(out)
     capsys.readouterr()
 
     def full(*args: Any, **kwargs: Any) -> None:

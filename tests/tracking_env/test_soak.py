@@ -1,4 +1,5 @@
-"""Soak: a million env steps over every scenario with 8 + 8 teams, watching for drift.
+"""Soak: a million env steps over every scenario with 8 + 8 teams, and 100,000 steps of 64
+batched worlds, watching for drift.
 
 Random legal actions (drawn from each agent's action mask), episodes resetting as they end,
 the scenarios and their sweep points taken in turn. Every step checks that each observation
@@ -10,6 +11,18 @@ the bounded UGV move-mask caches gained meanwhile.
 ``TRACKING_ENV_SOAK_STEPS`` sets the number of steps (default 10^6, about 35 minutes on one
 free core); ``TRACKING_ENV_SOAK_SECONDS`` stops the run early after that many seconds, and the
 figures then cover the steps taken. Progress is printed every ``PROGRESS_STEPS`` steps.
+
+The vector soak steps ``tracking_env.vector_env(num_envs=64)`` (the default scenario) with random
+legal actions, the ended worlds resetting themselves at the next step (Gymnasium's autoreset),
+and checks at every step that no observation holds a NaN, that every one lies in its space (the
+bounds and dtypes of each key, and Gymnasium's own ``contains`` every ``FULL_CHECK_STEPS``
+steps), that rewards are finite in [0, 1] and that every world's belief is a probability
+distribution; and that the resident memory after a warm-up stays within ``MAX_RSS_GROWTH``.
+``TRACKING_ENV_VECTOR_SOAK_STEPS`` sets its steps (default 10^5, about 70 minutes on one free
+core; ``TRACKING_ENV_SOAK_SECONDS`` applies too). A short run of it is in the default suite::
+
+    TRACKING_ENV_VECTOR_SOAK_STEPS=100000 python -m pytest -m slow -s \
+        tests/tracking_env/test_soak.py -k vector
 """
 
 from __future__ import annotations
@@ -26,6 +39,14 @@ import tracking_env
 from tracking_env.config import SCENARIOS, make_config, sweep_point
 
 SOAK_STEPS = int(os.environ.get("TRACKING_ENV_SOAK_STEPS", 10**6))
+VECTOR_SOAK_STEPS = int(os.environ.get("TRACKING_ENV_VECTOR_SOAK_STEPS", 10**5))
+#: Worlds of the vector soak.
+VECTOR_WORLDS = 64
+#: Vector steps between two checks of every observation with Gymnasium's ``Box.contains``.
+FULL_CHECK_STEPS = 1000
+#: Vector steps before the vector soak's baseline memory is read (two episodes of the default
+#: scenario, 150 steps each, so that the autoreset's buffers exist).
+VECTOR_WARMUP_STEPS = 400
 SOAK_SECONDS = float(os.environ.get("TRACKING_ENV_SOAK_SECONDS", "inf"))
 PROGRESS_STEPS = 50_000
 #: Steps taken in each world before the baseline memory is read.
@@ -185,3 +206,120 @@ def test_soak_every_scenario_8_plus_8() -> None:
     assert growth < allowed, (
         f"resident memory grew by {growth / 2**20:.1f} MiB, over {allowed / 2**20:.1f} MiB"
     )
+
+
+def _legal_actions(rng: np.random.Generator, masks: np.ndarray) -> np.ndarray:
+    """(B, N) actions drawn uniformly among each agent's legal ones (the largest of independent
+    uniform draws over the legal actions is a uniform choice among them)."""
+    return np.argmax(rng.random(masks.shape) * masks, axis=-1)
+
+
+class _VectorTally(_Tally):
+    """What the vector soak counts (as :class:`_Tally`), and the full checks of the spaces."""
+
+    def __init__(self, venv: tracking_env.VectorTrackingEnv) -> None:
+        super().__init__()
+        self.venv = venv
+        self.full_checks = 0
+
+    def check_batch(self, observations: dict, rewards: np.ndarray, ended: np.ndarray) -> None:
+        space = self.venv.observation_space
+        for key, values in observations.items():
+            box = space[key]
+            low, high = box.low[0, 0], box.high[0, 0]  # every world and agent share the bounds
+            if values.dtype.kind == "f":
+                nan = int(np.isnan(values).sum())
+                if nan:
+                    self.nan += nan
+                    self.note("nan", f"step {self.steps} {key}: {nan} NaN")
+            inside = values.dtype == box.dtype and values.shape == box.shape
+            inside = inside and bool((values >= low).all() and (values <= high).all())
+            if not inside:
+                self.outside_space += 1
+                self.note("space", f"step {self.steps} {key}: outside {box}")
+        if self.steps % FULL_CHECK_STEPS == 0:
+            self.full_checks += 1
+            if not space.contains(observations):
+                self.outside_space += 1
+                self.note("contains", f"step {self.steps}: observation_space.contains is False")
+        if not (np.isfinite(rewards).all() and (rewards >= 0.0).all() and (rewards <= 1.0).all()):
+            self.bad_reward += 1
+            self.note("reward", f"step {self.steps}: rewards {rewards.min()!r} .. {rewards.max()!r}")
+        belief = self.venv.batch.belief
+        error = float(np.abs(belief.sum(axis=(1, 2, 3), dtype=np.float64) - 1.0).max())
+        self.max_belief_error = max(self.max_belief_error, error)
+        if error > BELIEF_SUM_TOLERANCE or not (belief >= 0.0).all():
+            self.bad_belief += 1
+            self.note("belief", f"step {self.steps}: |sum - 1| up to {error!r}, min {belief.min()!r}")
+        self.episodes += int(ended.sum())
+        self.steps += 1
+
+
+def _soak_vector(steps: int, warmup: int, seconds: float = math.inf) -> tuple[_VectorTally, dict[str, float]]:
+    """Run the vector soak (see the module): ``warmup`` steps, then ``steps`` more (fewer if
+    ``seconds`` pass); returns the tally and the figures (seconds, steps/s, RSS in bytes)."""
+    venv = tracking_env.vector_env(num_envs=VECTOR_WORLDS)
+    rng = np.random.default_rng(20261221)
+    tally = _VectorTally(venv)
+    observations, _ = venv.reset(seed=int(rng.integers(2**32)))
+    for _ in range(warmup):
+        observations, rewards, terminations, truncations, _ = venv.step(
+            _legal_actions(rng, observations["action_mask"])
+        )
+        tally.check_batch(observations, rewards, (terminations | truncations).any(axis=1))
+    rss_start = _rss_bytes()
+    start = time.perf_counter()
+    taken = 0
+    while taken < steps and time.perf_counter() - start < seconds:
+        observations, rewards, terminations, truncations, _ = venv.step(
+            _legal_actions(rng, observations["action_mask"])
+        )
+        tally.check_batch(observations, rewards, (terminations | truncations).any(axis=1))
+        taken += 1
+        if taken % PROGRESS_STEPS == 0:
+            elapsed = time.perf_counter() - start
+            print(
+                f"vector soak: {taken} steps, {elapsed:.0f} s, {taken / elapsed:.1f} steps/s, RSS "
+                f"{_rss_bytes() / 2**20:.1f} MiB, NaN {tally.nan}, failures {sorted(tally.first)}",
+                flush=True,
+            )
+    elapsed = time.perf_counter() - start
+    figures = {
+        "steps": taken,
+        "seconds": elapsed,
+        "rss_start": rss_start,
+        "rss_end": _rss_bytes(),
+        "peak": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
+    }
+    return tally, figures
+
+
+def _report_vector(tally: _VectorTally, figures: dict[str, float], warmup: int) -> str:
+    growth = figures["rss_end"] - figures["rss_start"]
+    return (
+        f"vector soak: {figures['steps']:.0f} steps (+{warmup} warm-up) of {VECTOR_WORLDS} worlds "
+        f"({(figures['steps'] + warmup) * VECTOR_WORLDS:,.0f} world steps, {tally.episodes} episodes ended), "
+        f"{figures['seconds']:.0f} s ({figures['steps'] / max(figures['seconds'], 1e-9):.1f} steps/s); NaN "
+        f"{tally.nan}, outside space {tally.outside_space} ({tally.full_checks} full checks), bad rewards "
+        f"{tally.bad_reward}, bad beliefs {tally.bad_belief} (max |sum - 1| {tally.max_belief_error:.2e}); RSS "
+        f"{figures['rss_start'] / 2**20:.1f} -> {figures['rss_end'] / 2**20:.1f} MiB (growth "
+        f"{growth / 2**20:+.1f} MiB), peak {figures['peak'] / 2**20:.1f} MiB"
+    )
+
+
+def test_a_short_vector_soak_stays_clean() -> None:
+    """An episode of 64 worlds (150 steps of the default scenario) and the start of the next
+    (the autoreset)."""
+    tally, figures = _soak_vector(steps=10, warmup=150)
+    print("\n" + _report_vector(tally, figures, 150))
+    assert tally.first == {}, tally.first
+    assert tally.episodes == VECTOR_WORLDS and tally.full_checks == 1
+
+
+@pytest.mark.slow
+def test_soak_vector_env_64_worlds() -> None:
+    tally, figures = _soak_vector(VECTOR_SOAK_STEPS, VECTOR_WARMUP_STEPS, SOAK_SECONDS)
+    print("\n" + _report_vector(tally, figures, VECTOR_WARMUP_STEPS))
+    assert tally.first == {}, tally.first
+    growth = figures["rss_end"] - figures["rss_start"]
+    assert growth < MAX_RSS_GROWTH, f"resident memory grew by {growth / 2**20:.1f} MiB"

@@ -79,6 +79,21 @@ def _reset_view(obs: dict, infos: dict) -> tuple:
     return obs, zero, false, false, infos
 
 
+def _step_both(venv: VectorTrackingEnv, singles: list, rng: np.random.Generator, masks: np.ndarray) -> dict:
+    """Step the vector env and every single env (an ended one resets) with the same random
+    actions, compare each world, and return the vector env's observations."""
+    agents = venv.possible_agents
+    actions = _actions(rng, masks, venv._n_actions)
+    vector = venv.step(actions)
+    for b, env in enumerate(singles):
+        if env.agents:
+            single = env.step({agent: int(actions[b, i]) for i, agent in enumerate(agents)})
+        else:
+            single = _reset_view(*env.reset())
+        _assert_world(vector, single, b, agents)
+    return vector[0]
+
+
 @pytest.mark.parametrize(("kwargs", "num_envs"), CASES)
 def test_each_world_is_the_single_env_seeded_s_plus_b(kwargs: dict[str, Any], num_envs: int) -> None:
     cycles = 6
@@ -86,7 +101,6 @@ def test_each_world_is_the_single_env_seeded_s_plus_b(kwargs: dict[str, Any], nu
     venv = tracking_env.vector_env(num_envs=num_envs, max_cycles=cycles, **kwargs)
     singles = [tracking_env.parallel_env(max_cycles=cycles, **kwargs) for _ in range(num_envs)]
     agents = venv.possible_agents
-    n_actions = venv._n_actions
     v_obs, v_info = venv.reset(seed=seed)
     vector = (
         v_obs,
@@ -99,15 +113,7 @@ def test_each_world_is_the_single_env_seeded_s_plus_b(kwargs: dict[str, Any], nu
     rng = np.random.default_rng(0)
     # Two whole episodes and the start of a third: two autoresets.
     for _ in range(2 * (cycles + 1) + 2):
-        actions = _actions(rng, v_obs["action_mask"], n_actions)
-        vector = venv.step(actions)
-        v_obs = vector[0]
-        for b, env in enumerate(singles):
-            if env.agents:
-                single = env.step({agent: int(actions[b, i]) for i, agent in enumerate(agents)})
-            else:
-                single = _reset_view(*env.reset())
-            _assert_world(vector, single, b, agents)
+        v_obs = _step_both(venv, singles, rng, v_obs["action_mask"])
 
 
 def test_batch_of_one_and_of_eight_agree() -> None:
@@ -231,21 +237,6 @@ def test_bad_seed_is_refused() -> None:
         venv.reset(seed=-1)
     with pytest.raises(RuntimeError, match="reset"):
         venv.step(np.zeros((2, 2), dtype=np.int64))
-
-
-def _step_both(venv: VectorTrackingEnv, singles: list, rng: np.random.Generator, masks: np.ndarray) -> dict:
-    """Step the vector env and every single env (an ended one resets) with the same random
-    actions, compare each world, and return the vector env's observations."""
-    agents = venv.possible_agents
-    actions = _actions(rng, masks, venv._n_actions)
-    vector = venv.step(actions)
-    for b, env in enumerate(singles):
-        if env.agents:
-            single = env.step({agent: int(actions[b, i]) for i, agent in enumerate(agents)})
-        else:
-            single = _reset_view(*env.reset())
-        _assert_world(vector, single, b, agents)
-    return vector[0]
 
 
 @pytest.mark.parametrize(

@@ -114,3 +114,17 @@ def test_the_cli_says_one_line_when_the_target_is_taken(
     assert exit_info.value.code == 2
     assert "already holds ['policy.json']: choose another directory" in capsys.readouterr().err
     assert (tmp_path / "policy.json").read_text() == "the user's"
+
+
+def test_a_full_disk_says_one_line_and_keeps_nothing(
+    sb3_zip: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]
+) -> None:
+    def full(*args: Any, **kwargs: Any) -> None:
+        raise OSError(28, "No space left on device", "policy.safetensors")
+
+    monkeypatch.setattr(model_format, "save_policy", full)
+    assert main(["--trust", str(sb3_zip), str(tmp_path / "model")]) == 1
+    assert capsys.readouterr().err.splitlines() == [
+        "no space left on the device writing policy.safetensors: nothing kept"
+    ]
+    assert list(tmp_path.iterdir()) == []

@@ -297,3 +297,24 @@ def test_a_safetensors_header_that_is_not_what_it_says_is_refused(model: tuple) 
         edit(directory, lambda s, digest=digest: s["weights"].update(sha256=digest))
         with pytest.raises(error, match=r"is not a safetensors file"):
             load(directory)
+
+
+def test_the_reliability_page_states_the_limits_in_force() -> None:
+    from tracking_env.safe_files import MAX_JSON_DEPTH
+    from training.model_limits import MAX_HEADER_BYTES, MAX_SPACE_ENTRIES, MAX_WIDTH
+
+    page = (Path(__file__).resolve().parents[2] / "docs" / "reliability.md").read_text()
+    section = page.split("## Model-file limits")[1].split("\n## ")[0]
+    rows = dict(re.findall(r"^\| (.+?) \| (.+?) \|$", section, re.MULTILINE))
+    assert rows == {
+        "limit": "value",
+        "size of `policy.json`": f"{MAX_SETTINGS_BYTES >> 20} MiB",
+        "nesting of `policy.json`": f"{MAX_JSON_DEPTH} levels",
+        "width of a hidden layer; a map side or channel count (RLlib)": f"{MAX_WIDTH:,}",
+        "hidden layers of each head": f"{MAX_LAYERS}",
+        "entries of one observation `Box` (the map)": f"{MAX_SPACE_ENTRIES:,}",
+        "parameters of the network": f"{MAX_PARAMETERS:,}",
+        "safetensors header": f"{MAX_HEADER_BYTES >> 20} MiB",
+        "size of `policy.safetensors`": f"{MAX_WEIGHTS_BYTES:,} bytes",
+        "---": "---",
+    }
