@@ -829,23 +829,28 @@ def test_a_disk_already_full_says_one_line_and_leaves_no_staging(
 
 
 def test_a_signal_once_the_run_is_done_exits_with_its_code_and_one_line(tmp_path: Path) -> None:
-    """Python's shutdown (joining pools, flushing) after a finished run: Ctrl-C there gives exit
-    code 130 and one line, not exit code 0 after a KeyboardInterrupt traceback."""
+    """Ctrl-C while Python shuts down after a finished evaluation (joining pools, running exit
+    handlers): exit code 130 and one line, not exit code 0 after a KeyboardInterrupt traceback."""
+    out = tmp_path / "out"
+    argv = ["--scenario", "fig6", "--policy", "random", "--episodes", "1", "--workers", "1", "--no-gif"]
+    argv += ["--set", "duration_s=20", "--out", str(out), "--quiet"]
     script = (
-        "import atexit, os, signal, time\n"
-        "from baselines.signals import exit_quietly_on_signals\n"
+        "import atexit, os, runpy, signal, sys, time\n"
+        # Registered first, so it runs last: the interpreter is shutting down.
         "atexit.register(lambda: (os.kill(os.getpid(), signal.SIGINT), time.sleep(30)))\n"
-        "exit_quietly_on_signals('the results in OUT are complete')\n"
+        f"sys.argv = ['baselines.evaluate', *{argv!r}]\n"
+        "runpy.run_module('baselines.evaluate', run_name='__main__')\n"
     )
     done = subprocess.run(
         [sys.executable, "-c", script],
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=300,
         cwd=Path(__file__).resolve().parents[2],
     )
-    assert done.returncode == 130
-    assert done.stderr == "stopped by SIGINT while exiting: the results in OUT are complete\n"
+    assert done.returncode == 130, done.stderr
+    assert done.stderr == "stopped by SIGINT while exiting: the evaluation had ended\n"
+    assert read_csv(out / "episodes.csv")  # the results were in place before
 
 
 def test_a_number_of_5000_digits_is_refused_naming_the_field(

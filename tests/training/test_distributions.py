@@ -101,7 +101,9 @@ def test_a_city_is_a_function_of_its_map_seed_and_fits_the_grid():
         assert city_overrides(MIXED, 7) == seven
     finally:
         np.random.set_state(state)
-    assert city_overrides(MIXED, 8) != seven and seven["seed"] == 7
+    eight = city_overrides(MIXED, 8)
+    assert seven["seed"] == 7 and eight["seed"] == 8
+    assert (seven["height_min_m"], seven["density"]) != (eight["height_min_m"], eight["density"])
     for seed in range(40):
         city = city_overrides(MIXED, seed)
         lines = street_lines(city)
