@@ -17,8 +17,9 @@ the manifest ``.tracking_env_results.json`` that marks the directory as ours.
 Every option and every group's config is checked, and ``--out`` with it, before the first
 episode; the kernels and line-of-sight tables are then prepared once in this process. ``--out``
 may be missing, empty or a results directory of ours (replaced); anything else is refused unless
-``--overwrite`` moves it aside (see :mod:`baselines.outputs`). The files appear together at the
-end, by renames: an interrupted run (Ctrl-C, SIGTERM) leaves the previous results as they were.
+``--overwrite`` moves it aside, and so is an ``--out`` another run is writing (see
+:mod:`baselines.outputs`). The files appear together at the end, by renames: an interrupted run
+(Ctrl-C, SIGTERM) or a full disk leaves the previous results as they were, and says so in one line.
 Policies: the names of :data:`baselines.policies.POLICIES`, or ``learned:PATH`` for a model
 saved by ``python -m training.train``.
 """
@@ -443,11 +444,13 @@ def scenario_config(name: str, overrides: dict[str, Any]) -> Config:
 
 _EPILOG = """\
 --out may be missing (created), an empty directory, or a results directory of ours (recognised by
-its manifest .tracking_env_results.json, and replaced). Anything else (a file, a directory with
-other files) is refused before the first episode, unless --overwrite is given: it is then moved
-aside whole, at the end of the run, to OUT.old-<UTC time> beside it; nothing is deleted. The new
-results are staged in a hidden sibling and swapped in by renames; Ctrl-C or SIGTERM stops the run
-(exit 130 or 143) and leaves OUT as it was. Exit 2: a bad option, config or --out."""
+its manifest .tracking_env_results.json, nothing in it changed or added, and replaced). Anything
+else (a file, a directory with other files) is refused before the first episode, unless
+--overwrite is given: it is then moved aside whole, at the end of the run, to OUT.old-<UTC time>
+beside it; nothing is deleted. One run at a time writes OUT: a second is refused, naming the
+first. The new results are staged in a hidden sibling and swapped in by renames; Ctrl-C or SIGTERM
+stops the run (exit 130 or 143) and a full disk (exit 1) leaves OUT as it was, each in one line.
+Exit 2: a bad option, config or --out."""
 
 
 def _parser() -> argparse.ArgumentParser:

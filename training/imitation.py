@@ -49,6 +49,12 @@ format (``policy.json``, ``policy.safetensors``: ``--policy learned:OUT``,
 ``python -m training.train --init-from DIR``), ``run.json`` (command, seed, settings, the data's
 records, per-epoch losses and accuracies, timing) and ``history.csv``.
 
+Both commands write their ``--out`` by the rules of :mod:`baselines.outputs`: it may be missing,
+empty or an earlier output of ours that nobody changed (replaced); anything else is refused
+(``--overwrite`` moves it aside whole), and so is an ``--out`` another run is writing; the output
+appears at the end by renames, and Ctrl-C, SIGTERM or a full disk end the run in one line with
+``--out`` as it was.
+
 The ``imitation`` library was not used: its releases pin gymnasium 0.29 and stable-baselines3
 2.2, while we run gymnasium 1.x and stable-baselines3 2.9; the loop here is short.
 """
