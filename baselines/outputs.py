@@ -45,7 +45,7 @@ import socket
 import stat
 import sys
 import tempfile
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path, PurePosixPath
@@ -53,12 +53,14 @@ from types import TracebackType
 from typing import Any
 
 from baselines import output_lock
+from baselines.provenance import portable_command
 from baselines.signals import deferred_signals, exit_code, signal_name, sigterm_as_interrupt
 from tracking_env.safe_files import FileRefusedError, parse_json, read_regular_file
 
 #: The manifest's file name inside every output directory we write.
 MANIFEST = ".tracking_env_results.json"
-#: The manifest's ``format`` value and the version written (version 1 listed top-level files only).
+#: The manifest's ``format`` value and the version written (version 1 listed top-level files only,
+#: without their sizes and times).
 FORMAT = "tracking-env-results"
 FORMAT_VERSION = 2
 #: The names outputs written before the manifest existed can hold (they get a hint, not a pass):
@@ -132,17 +134,23 @@ def _safe_relative(name: Any) -> PurePosixPath | None:
 
 
 def _listed(manifest: dict[str, Any]) -> tuple[dict[str, tuple[int, int] | None], set[str]]:
-    """The files a manifest lists (path -> (bytes, modification time in ns), None when version 1
-    did not record them) and the directories; entries that are not safe relative paths dropped."""
+    """The files a manifest lists (relative path -> (bytes, modification time in ns) from its
+    ``file_stats``, None where it records none, as version 1 did) and its directories; entries
+    that are not safe relative paths are dropped."""
+    stats = manifest.get("file_stats")
+    stats = stats if isinstance(stats, dict) else {}
     files: dict[str, tuple[int, int] | None] = {}
     for entry in manifest.get("files", []):
-        if isinstance(entry, dict):
-            size, mtime = entry.get("bytes"), entry.get("mtime_ns")
-            path = _safe_relative(entry.get("path"))
-            if path is not None and isinstance(size, int) and isinstance(mtime, int):
-                files[str(path)] = (size, mtime)
-        elif (path := _safe_relative(entry)) is not None and len(path.parts) == 1:
-            files[str(path)] = None
+        path = _safe_relative(entry)
+        if path is None:
+            continue
+        recorded = stats.get(entry)
+        valid = (
+            isinstance(recorded, list)
+            and len(recorded) == 2
+            and all(isinstance(n, int) and not isinstance(n, bool) for n in recorded)
+        )
+        files[str(path)] = (recorded[0], recorded[1]) if valid else None
     directories = manifest.get("directories", [])
     listed_dirs = {
         str(path)
@@ -277,19 +285,28 @@ def _utc_stamp() -> str:
 
 
 def _write_manifest(
-    directory: Path, state: str, command: list[str], files: list[Any], dirs: list[str]
+    directory: Path,
+    state: str,
+    command: list[str],
+    files: Mapping[str, tuple[int, int] | None],
+    dirs: Iterable[str],
 ) -> None:
-    """Write ``directory``'s manifest atomically (a temporary file renamed over it)."""
+    """Write ``directory``'s manifest atomically (a temporary file renamed over it): ``files``
+    maps each relative path to its (bytes, modification time in ns), or None when unknown.
+
+    The paths go to ``files`` (a list of names, as version 1 had) and their sizes and times to
+    ``file_stats``, so an older reader sees a list it knows and refuses the folders it does not."""
     data = {
         "format": FORMAT,
         "version": FORMAT_VERSION,
         "state": state,
-        "command": command,
+        "command": portable_command(command),
         "written_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
         "host": socket.gethostname(),
         "pid": os.getpid(),
-        "files": files,
-        "directories": dirs,
+        "files": sorted(files),
+        "file_stats": {name: list(known) for name, known in sorted(files.items()) if known is not None},
+        "directories": sorted(dirs),
     }
     temporary = directory / f"{MANIFEST}.tmp"
     temporary.write_text(json.dumps(data, indent=2) + "\n", encoding="utf-8")
@@ -318,15 +335,9 @@ def _remove_ours(directory: Path) -> bool:
     manifest = read_manifest(directory)
     if manifest is None:
         return False
-    if manifest.get("state") != "removing":
-        _write_manifest(
-            directory,
-            "removing",
-            list(manifest.get("command", [])),
-            list(manifest["files"]),
-            list(manifest.get("directories", [])),
-        )
     files, directories = _listed(manifest)
+    if manifest.get("state") != "removing":
+        _write_manifest(directory, "removing", list(manifest.get("command", [])), files, directories)
     for name, recorded in files.items():
         path = _inside(directory, name)
         if path is None:
@@ -518,7 +529,7 @@ class ResultsDir:
                 staging = Path(
                     tempfile.mkdtemp(prefix=f".{target.name}.{_STAGING}-{os.getpid()}-", dir=target.parent)
                 )
-                _write_manifest(staging, "staging", command, [], [])
+                _write_manifest(staging, "staging", command, {}, [])
             except OSError as err:
                 if err.errno in NO_SPACE:
                     free = shutil.disk_usage(target.parent).free
@@ -557,10 +568,7 @@ class ResultsDir:
             OSError: the manifest or a rename failed (the staging is then left as it is).
         """
         files, directories = _inventory(self.staging)
-        listed = [
-            {"path": name, "bytes": size, "mtime_ns": mtime} for name, (size, mtime) in sorted(files.items())
-        ]
-        _write_manifest(self.staging, "complete", self.command, listed, sorted(directories))
+        _write_manifest(self.staging, "complete", self.command, dict(files), directories)
         self.staging.chmod(0o755)
         with deferred_signals():
             notes = self._swap()

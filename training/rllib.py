@@ -59,6 +59,7 @@ from typing import Any
 
 import numpy as np
 
+from baselines.provenance import portable_command
 from tracking_env.config import Config
 from training.extra import TrainingExtraMissingError, library_versions
 from training.extractor_settings import parse_extractor_settings
@@ -251,7 +252,7 @@ def train_rllib(
     address = ray_address(args)
     started_ray = False
     record: dict[str, Any] = {
-        "command": "python -m training.train " + shlex.join(argv),
+        "command": "python -m training.train " + shlex.join(portable_command(argv)),
         "backend": "rllib",
         "algo": "ppo",
         "masked": True,

@@ -86,10 +86,20 @@ def test_fig6_two_policies_write_every_output(tmp_path: Path) -> None:
     assert manifest["format"] == "tracking-env-results" and manifest["version"] == 2
     assert manifest["state"] == "complete"
     listed = ["episode.gif", "episodes.csv", "observed.png", "returns.png", "summary.json"]
-    assert [entry["path"] for entry in manifest["files"]] == listed
-    assert [entry["bytes"] for entry in manifest["files"]] == [(out / name).stat().st_size for name in listed]
+    assert manifest["files"] == listed
+    assert [manifest["file_stats"][name][0] for name in listed] == [
+        (out / name).stat().st_size for name in listed
+    ]
     assert manifest["command"][:3] == ["python", "-m", "baselines.evaluate"]
-    assert manifest["command"][3:] == [*argv, "--set", "duration_s=20", "--out", str(out), "--quiet"]
+    # The output folder is recorded relative to the working directory.
+    assert manifest["command"][3:] == [
+        *argv,
+        "--set",
+        "duration_s=20",
+        "--out",
+        os.path.relpath(out),
+        "--quiet",
+    ]
     rows = read_csv(out / "episodes.csv")
     # 2 policies x 2 seeds; 20 s are 10 samples, one 20 s window.
     assert len(rows) == 4

@@ -64,8 +64,9 @@ def test_a_missing_target_and_its_parents_are_created(tmp_path: Path) -> None:
     assert results.commit() == []
     assert content_of(target) == "one" and siblings(target) == []
     manifest = json.loads((target / MANIFEST).read_text())
-    assert [f["path"] for f in manifest["files"]] == ["episodes.csv", "summary.json"]
-    assert [f["bytes"] for f in manifest["files"]] == [3, len(json.dumps({"content": "one"}))]
+    assert manifest["files"] == ["episodes.csv", "summary.json"]
+    assert [manifest["file_stats"][name][0] for name in manifest["files"]] == [3, len('{"content": "one"}')]
+    assert all(stat[1] == (target / name).stat().st_mtime_ns for name, stat in manifest["file_stats"].items())
     assert manifest["command"] == ["test", "one"] and manifest["directories"] == []
     assert manifest["format"] == "tracking-env-results" and manifest["version"] == 2
 
@@ -95,7 +96,7 @@ def test_what_is_not_ours_is_refused_and_left_as_it_was(tmp_path: Path, kind: st
         message = r"holding files we did not write \(notes.txt\)"
     elif kind == "unfinished":
         target.mkdir()
-        outputs._write_manifest(target, "staging", ["test"], [], [])
+        outputs._write_manifest(target, "staging", ["test"], {}, [])
         message = r"is an unfinished results directory \(manifest state 'staging'\)"
     else:
         (tmp_path / "elsewhere").mkdir()
@@ -340,11 +341,7 @@ def test_a_set_with_folders_is_listed_whole_and_replaced_whole(tmp_path: Path) -
     target = tmp_path / "run"
     write_run(target, "one").commit()
     manifest = json.loads((target / MANIFEST).read_text())
-    assert [f["path"] for f in manifest["files"]] == [
-        "checkpoints/model_1.zip",
-        "run.json",
-        "tb/PPO_1/events",
-    ]
+    assert manifest["files"] == ["checkpoints/model_1.zip", "run.json", "tb/PPO_1/events"]
     assert manifest["directories"] == ["checkpoints", "logs", "tb", "tb/PPO_1"]
     assert outputs._complete(target)
     write_run(target, "two").commit()
@@ -429,8 +426,15 @@ def test_a_manifest_that_names_paths_outside_is_not_obeyed(tmp_path: Path) -> No
     old = tmp_path / "old"
     old.mkdir()
     names = ["../victim.txt", str(victim), "a/../../victim.txt"]
-    files = [*names, *({"path": name, "bytes": size, "mtime_ns": mtime} for name in names)]
-    outputs._write_manifest(old, "complete", ["x"], files, ["..", "/", str(tmp_path)])
+    manifest = {
+        "format": "tracking-env-results",
+        "version": 2,
+        "state": "complete",
+        "files": names,
+        "file_stats": {name: [size, mtime] for name in names},
+        "directories": ["..", "/", str(tmp_path)],
+    }
+    (old / MANIFEST).write_text(json.dumps(manifest))
     assert outputs._remove_ours(old) and not old.exists()
     assert victim.read_text() == "precious" and tmp_path.is_dir()
 
