@@ -13,6 +13,7 @@ import tracking_env
 from baselines.batched import can_batch, run_episodes
 from baselines.evaluate import main, run_episode
 from baselines.policies import AuctionPlanner, RandomPolicy
+from baselines.provenance import portable_value
 from tracking_env.config import make_config
 
 MODEL = Path(__file__).resolve().parents[2] / "training" / "models" / "mppo_mixed_dagger_ppo"
@@ -71,7 +72,8 @@ def test_the_cli_gives_the_same_csv_batched_or_not(tmp_path: Path) -> None:
     main([*argv, "--workers", "2", "--batch-worlds", "4", "--out", str(tmp_path / "batched")])
     one, batched = _rows(tmp_path / "one" / "episodes.csv"), _rows(tmp_path / "batched" / "episodes.csv")
     assert len(one) == 12 and one == batched
-    assert [row["policy"] for row in batched] == ["random"] * 6 + [f"learned:{MODEL}"] * 6
+    # The learned policy's spec is recorded with its path relative to where the command ran.
+    assert [row["policy"] for row in batched] == ["random"] * 6 + [portable_value(f"learned:{MODEL}")] * 6
     assert [row["seed"] for row in batched] == [str(s) for s in range(6)] * 2
 
 
