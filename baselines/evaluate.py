@@ -17,8 +17,9 @@ the manifest ``.tracking_env_results.json`` that marks the directory as ours.
 Every option and every group's config is checked, and ``--out`` with it, before the first
 episode; the kernels and line-of-sight tables are then prepared once in this process. ``--out``
 may be missing, empty or a results directory of ours (replaced); anything else is refused unless
-``--overwrite`` moves it aside (see :mod:`baselines.outputs`). The files appear together at the
-end, by renames: an interrupted run (Ctrl-C, SIGTERM) leaves the previous results as they were.
+``--overwrite`` moves it aside, and so is an ``--out`` another run is writing (see
+:mod:`baselines.outputs`). The files appear together at the end, by renames: an interrupted run
+(Ctrl-C, SIGTERM) or a full disk leaves the previous results as they were, and says so in one line.
 Policies: the names of :data:`baselines.policies.POLICIES`, or ``learned:PATH`` for a model
 saved by ``python -m training.train``.
 """
@@ -43,11 +44,12 @@ from tqdm import tqdm
 
 from baselines.batched import can_batch, run_episodes
 from baselines.metrics import DEFAULT_WINDOW_S, EpisodeRecord, episode_metrics, summarize
-from baselines.outputs import ResultsDir, ResultsDirError
+from baselines.outputs import ResultsDir, run_command
 from baselines.planning import TIE_BREAKS
 from baselines.policies import POLICIES, PlannerOptions, Policy, is_learned_spec, make_policy
 from baselines.provenance import portable_value
-from baselines.runners import BACKENDS, Terminated, require_ray, run_jobs, run_jobs_ray, sigterm_as_interrupt
+from baselines.runners import BACKENDS, require_ray, run_jobs, run_jobs_ray
+from baselines.signals import exit_quietly_on_signals
 from tracking_env.config import SCENARIOS, Config, make_config, sweep_point
 from tracking_env.distributions import HELDOUT, heldout_configs
 from tracking_env.env import UrbanTrackingEnv
@@ -346,15 +348,12 @@ def write_outputs(
     renames (see :mod:`baselines.outputs`); return the summary.
 
     Raises:
-        ResultsDirError: ``out`` holds something not ours (without ``overwrite``) or cannot be written.
+        baselines.outputs.ResultsDirError: ``out`` holds something not ours (without ``overwrite``),
+            another run is writing it, or it cannot be written.
     """
-    results_dir = ResultsDir.prepare(out, overwrite)
-    try:
+    with ResultsDir.prepare(out, overwrite) as results_dir:
         summary = write_results(results, results_dir.staging, gif, planner, window_s)
         results_dir.commit()
-    except BaseException:
-        results_dir.discard()
-        raise
     return summary
 
 
@@ -431,6 +430,11 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
             overrides[path] = json.loads(text)
         except json.JSONDecodeError:
             overrides[path] = text
+        except ValueError:  # a number of more digits than Python converts
+            raise ValueError(
+                f"--set {path}={text[:12]}… ({len(text):,} characters): a number of more digits than are "
+                f"read (at most {sys.get_int_max_str_digits():,}); {path} takes a value in its range"
+            ) from None
     return overrides
 
 
@@ -441,11 +445,13 @@ def scenario_config(name: str, overrides: dict[str, Any]) -> Config:
 
 _EPILOG = """\
 --out may be missing (created), an empty directory, or a results directory of ours (recognised by
-its manifest .tracking_env_results.json, and replaced). Anything else (a file, a directory with
-other files) is refused before the first episode, unless --overwrite is given: it is then moved
-aside whole, at the end of the run, to OUT.old-<UTC time> beside it; nothing is deleted. The new
-results are staged in a hidden sibling and swapped in by renames; Ctrl-C or SIGTERM stops the run
-(exit 130 or 143) and leaves OUT as it was. Exit 2: a bad option, config or --out."""
+its manifest .tracking_env_results.json, nothing in it changed or added, and replaced). Anything
+else (a file, a directory with other files) is refused before the first episode, unless
+--overwrite is given: it is then moved aside whole, at the end of the run, to OUT.old-<UTC time>
+beside it; nothing is deleted. One run at a time writes OUT: a second is refused, naming the
+first. The new results are staged in a hidden sibling and swapped in by renames; Ctrl-C or SIGTERM
+stops the run (exit 130 or 143) and a full disk (exit 1) leaves OUT as it was, each in one line.
+Exit 2: a bad option, config or --out."""
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -637,69 +643,43 @@ def _prepare(
 
 
 def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print) -> int:
-    """The CLI; returns the exit code (0, 1 when the results could not be swapped in, 130 on
-    Ctrl-C, 143 on SIGTERM; bad options exit 2 through ``parser.error``)."""
+    """The CLI; returns the exit code (0; 1 when the disk filled or the results could not be
+    swapped in; 130 on Ctrl-C, 143 on SIGTERM; bad options, a refused ``--out`` or one that
+    another run is writing exit 2 through ``parser.error``). Every early end says one line
+    (:func:`baselines.outputs.run_command`)."""
     parser = _parser()
     args = parser.parse_args(argv)
     groups = _groups_from_args(parser, args)
     command = ["python", "-m", "baselines.evaluate", *(sys.argv[1:] if argv is None else argv)]
-    with sigterm_as_interrupt():
-        try:
-            results_dir = ResultsDir.prepare(args.out, args.overwrite, command)
-        except ResultsDirError as err:
-            parser.error(str(err))
-        except KeyboardInterrupt as interrupt:
-            print(f"stopped before the first episode: {args.out} is as it was", file=sys.stderr)
-            return 143 if isinstance(interrupt, Terminated) else 130
+
+    def work(results_dir: ResultsDir) -> list[str]:
         for note in results_dir.notes:
             print(note, file=sys.stderr)
-        try:
-            start = time.perf_counter()
-            _prepare(parser, groups, args, results_dir)
-            prepared = time.perf_counter()
-            planner = _planner_options(args)
-            results = evaluate(
-                groups,
-                args.episodes,
-                args.seed,
-                args.workers,
-                planner,
-                not args.quiet,
-                args.backend,
-                args.batch_worlds,
-            )
-            summary = write_results(results, results_dir.staging, args.gif, planner, args.window_s)
-            try:
-                notes = results_dir.commit()
-            except (ResultsDirError, OSError) as err:
-                if not results_dir.staging.exists():
-                    raise
-                kept = results_dir.keep_aside()
-                print(f"could not replace {args.out} ({err}); the results are in {kept}", file=sys.stderr)
-                return 1
-        except KeyboardInterrupt as interrupt:
-            swapped = not results_dir.staging.exists()
-            results_dir.discard()
-            cause = "SIGTERM" if isinstance(interrupt, Terminated) else "an interrupt"
-            where = (
-                f"the new results are in {args.out}"
-                if swapped
-                else f"no results written, {args.out} is as it was"
-            )
-            print(f"stopped by {cause}: {where}", file=sys.stderr)
-            return 143 if isinstance(interrupt, Terminated) else 130
-        except BaseException:
-            results_dir.discard()
-            raise
-    for note in notes:
-        print(note, file=sys.stderr)
-    echo(results_table(summary))
-    echo(
-        f"{len(results)} episodes in {time.perf_counter() - prepared:.1f} s "
-        f"(after {prepared - start:.1f} s preparing); results in {args.out}/"
-    )
-    return 0
+        start = time.perf_counter()
+        _prepare(parser, groups, args, results_dir)
+        prepared = time.perf_counter()
+        planner = _planner_options(args)
+        results = evaluate(
+            groups,
+            args.episodes,
+            args.seed,
+            args.workers,
+            planner,
+            not args.quiet,
+            args.backend,
+            args.batch_worlds,
+        )
+        summary = write_results(results, results_dir.staging, args.gif, planner, args.window_s)
+        return [
+            results_table(summary),
+            f"{len(results)} episodes in {time.perf_counter() - prepared:.1f} s "
+            f"(after {prepared - start:.1f} s preparing); results in {args.out}/",
+        ]
+
+    return run_command(parser, args.out, args.overwrite, command, work, echo=echo)
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    code = main()
+    exit_quietly_on_signals("the evaluation had ended")
+    raise SystemExit(code)
