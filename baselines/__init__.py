@@ -9,8 +9,8 @@
 """
 
 from baselines.policies import (
-    POLICIES,
     AuctionPlanner,
+    BasePolicy,
     CentralizedPlanner,
     GreedyPolicy,
     IndependentPlanner,
@@ -21,8 +21,8 @@ from baselines.policies import (
 )
 
 __all__ = [
-    "POLICIES",
     "AuctionPlanner",
+    "BasePolicy",
     "CentralizedPlanner",
     "GreedyPolicy",
     "IndependentPlanner",

@@ -1,7 +1,8 @@
 """Episodes of observation-only policies played on the batched worlds of one vector env.
 
-A policy that acts on its observations alone (``random``, ``learned:PATH``; not the planners,
-which read the env's own state through ``env.team_knowledge()``) can play B episodes at once:
+A policy that acts on its observations alone (it says so with ``observation_only = True``:
+``random``, ``learned:PATH``; not the planners, which read the env's own state through
+``env.team_knowledge()``) can play B episodes at once:
 world b of :class:`tracking_env.VectorTrackingEnv` reset with seed ``s_b`` is, bit for bit, the
 parallel env reset with ``s_b`` under the same actions, and each world's policy is its own copy
 (reset with the world's seed, so its random stream is the per-episode path's) acting on that
@@ -20,13 +21,13 @@ from typing import Any
 import numpy as np
 
 from baselines.metrics import EpisodeRecord
-from baselines.policies import Planner, Policy
+from tracking_env.policies import Policy, observation_only
 from tracking_env.vector import VectorTrackingEnv
 
 
 def can_batch(policy: Policy) -> bool:
-    """Whether ``policy`` acts on observations alone (every policy but the tree planners)."""
-    return not isinstance(policy, Planner)
+    """Whether ``policy`` acts on observations alone (:func:`tracking_env.policies.observation_only`)."""
+    return observation_only(policy)
 
 
 def run_episodes(venv: VectorTrackingEnv, policy: Policy, seeds: Sequence[int]) -> list[EpisodeRecord]:

@@ -19,8 +19,10 @@ episode; the kernels and line-of-sight tables are then prepared once in this pro
 may be missing, empty or a results directory of ours (replaced); anything else is refused unless
 ``--overwrite`` moves it aside (see :mod:`baselines.outputs`). The files appear together at the
 end, by renames: an interrupted run (Ctrl-C, SIGTERM) leaves the previous results as they were.
-Policies: the names of :data:`baselines.policies.POLICIES`, or ``learned:PATH`` for a model
-saved by ``python -m training.train``.
+Policies: the names registered through the entry points of :mod:`tracking_env.policies` (our
+planners, ``learned:PATH`` for a model saved by ``python -m training.train``, and any installed
+package's), each built for an env of the default observation format (what
+``tracking_env.parallel_env()`` gives).
 """
 
 from __future__ import annotations
@@ -45,11 +47,12 @@ from baselines.batched import can_batch, run_episodes
 from baselines.metrics import DEFAULT_WINDOW_S, EpisodeRecord, episode_metrics, summarize
 from baselines.outputs import ResultsDir, ResultsDirError
 from baselines.planning import TIE_BREAKS
-from baselines.policies import POLICIES, PlannerOptions, Policy, is_learned_spec, make_policy
+from baselines.policies import PlannerOptions
 from baselines.runners import BACKENDS, Terminated, require_ray, run_jobs, run_jobs_ray, sigterm_as_interrupt
 from tracking_env.config import SCENARIOS, Config, make_config, sweep_point
 from tracking_env.distributions import HELDOUT, heldout_configs
 from tracking_env.env import UrbanTrackingEnv
+from tracking_env.policies import Policy, check_spec, make_policy, spec_names
 from tracking_env.vector import VectorTrackingEnv
 
 
@@ -64,10 +67,9 @@ class Group:
 
 
 def build_policy(spec: str, env: UrbanTrackingEnv, planner: PlannerOptions | None = None) -> Policy:
-    """A policy from a CLI name: a :data:`POLICIES` name, ``learned:PATH`` or ``learned+trust:PATH``;
-    planners take the ``planner`` options (default: their own)."""
-    if is_learned_spec(spec):
-        return make_policy(spec, env)
+    """A policy from a CLI spec (a registered name or ``NAME:ARGUMENT``, see
+    :mod:`tracking_env.policies`); the ``planner`` options (default: each planner's own) go to the
+    policies whose factories take them."""
     return make_policy(spec, env, **(planner or PlannerOptions()).for_policy(spec))
 
 
@@ -124,10 +126,12 @@ def _run_job(
     then the batch's share; otherwise one after another."""
     group, seeds, planner = job
     env, policy = _worker_env(group, planner)
-    if len(seeds) > 1 and can_batch(policy):
+    if len(seeds) > 1 and _batchable(env, policy):
         key = (group.config, len(seeds))
         if key not in _WORKER_VENVS:
-            _WORKER_VENVS[key] = VectorTrackingEnv(num_envs=len(seeds), config=group.config)
+            _WORKER_VENVS[key] = VectorTrackingEnv(
+                num_envs=len(seeds), config=group.config, observation=env.observation_format
+            )
         start = time.perf_counter()
         records = run_episodes(_WORKER_VENVS[key], policy, seeds)
         share = (time.perf_counter() - start) / len(seeds)
@@ -138,6 +142,14 @@ def _run_job(
         record = run_episode(env, policy, seed)
         results.append((group, seed, record, time.perf_counter() - start))
     return results
+
+
+def _batchable(env: UrbanTrackingEnv, policy: Policy) -> bool:
+    """Whether ``policy`` may play several episodes at once on the worlds of a vector env of
+    ``env``'s format: it acts on observations alone, and the vector env takes the format (a
+    "flat" one needs every agent to have one action count)."""
+    counts = {env.action_space(agent).n for agent in env.possible_agents}
+    return can_batch(policy) and (env.observation_format != "flat" or len(counts) == 1)
 
 
 def warm_up(groups: Sequence[Group], seed: int, planner: PlannerOptions | None = None) -> None:
@@ -243,15 +255,16 @@ def evaluate(
     (never more than there are episodes), or as Ray tasks with ``backend="ray"``
     (:func:`baselines.runners.run_jobs_ray`); results in seed order either way.
 
-    The episodes of ``random`` and ``learned:`` policies, which act on observations alone, run
-    ``batch_worlds`` at a time on the worlds of one vector env (:mod:`baselines.batched`; fewer
-    when that would leave workers idle), with the same records as one at a time; the planners
-    play one episode per job.
+    The episodes of policies that act on observations alone (``observation_only``: ``random``,
+    ``learned:``) run ``batch_worlds`` at a time on the worlds of one vector env
+    (:mod:`baselines.batched`; fewer when that would leave workers idle), with the same records
+    as one at a time; the planners play one episode per job. Each group's env and policy are
+    built in this process first (:func:`warm_up` does it once), to see which policy is which.
     """
     jobs = []
     for group in groups:
         n = episodes if episodes is not None else _default_episodes(group.scenario)
-        batchable = group.policy == "random" or is_learned_spec(group.policy)
+        batchable = _batchable(*_worker_env(group, planner))
         size = max(1, min(batch_worlds, math.ceil(n / max(1, workers)))) if batchable else 1
         jobs.extend(
             (group, tuple(range(seed + k, seed + min(n, k + size))), planner) for k in range(0, n, size)
@@ -466,7 +479,10 @@ def _parser() -> argparse.ArgumentParser:
         "--policy",
         nargs="+",
         default=["auction"],
-        help=f"one or more of {sorted(POLICIES)}, learned:PATH or learned+trust:PATH (default: auction)",
+        help="one or more of the registered policies, "
+        + ", ".join(spec_names())
+        + " (learned:PATH: a model saved by python -m training.train; any installed package adds its own "
+        "under the entry-point group tracking_env.policies) (default: auction)",
     )
     parser.add_argument(
         "--episodes",
@@ -570,11 +586,7 @@ def _groups_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace)
                 f"unknown scenario(s) {unknown}: expected some of {sorted(SCENARIOS)} or {sorted(HELDOUT)}"
             )
         for spec in args.policy:
-            if spec not in POLICIES and not is_learned_spec(spec):
-                raise ValueError(
-                    f"policy={spec!r} is not known: expected one of {sorted(POLICIES)}, learned:PATH "
-                    "or learned+trust:PATH"
-                )
+            check_spec(spec)
         if args.episodes is not None and args.episodes < 1:
             raise ValueError(f"--episodes={args.episodes} must be at least 1")
         if args.seed < 0:
@@ -592,7 +604,7 @@ def _groups_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace)
         if args.backend == "ray":
             require_ray()
         overrides = parse_overrides(args.overrides)
-    except ValueError as err:
+    except (ValueError, ImportError) as err:  # ImportError: a registered policy that does not import
         parser.error(str(err))
     try:
         groups = make_groups(args.scenario, args.policy, overrides, args.sweep)

@@ -1,9 +1,11 @@
 """The paper's planners and simple reference policies, all with one interface.
 
-Every policy is built from an env, ``Policy(env, **options)``, and has ``reset(seed)`` and
-``act(observations) -> actions``. Planners read only what the vehicles know, through
-``env.team_knowledge()`` (their own states and the shared belief), plus the known map and
-the sensor and motion models; never the true target. Every planner also exposes
+Every policy here implements :class:`tracking_env.policies.Policy`: it is built from an env,
+``Policy(env, **options)``, and has ``reset(seed)`` and ``act(observations) -> actions``; the
+evaluation finds them by name through the registry of :mod:`tracking_env.policies` (their
+entry points are in tracking-env's ``pyproject.toml``). Planners read only what the vehicles
+know, through ``env.team_knowledge()`` (their own states and the shared belief), plus the known
+map and the sensor and motion models; never the true target. Every planner also exposes
 ``plan(observations) -> {agent: action sequence}`` and ``joint_return(observations,
 sequences) -> float`` (Eq. 12 of any given plans from the current state).
 
@@ -19,7 +21,6 @@ sequences) -> float`` (Eq. 12 of any given plans from the current state).
 
 from __future__ import annotations
 
-import inspect
 import itertools
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -30,14 +31,28 @@ import numpy as np
 from baselines.planning import ReturnModel, TieBreak, Tree
 from tracking_env.env import UrbanTrackingEnv
 from tracking_env.grid import add_window, window_slices
+from tracking_env.policies import Actions, Observations, Policy, accepted_options, make_policy
 from tracking_env.world import TeamKnowledge
 
-Observations = Mapping[str, Any]
-Actions = dict[str, int]
+__all__ = [
+    "AuctionPlanner",
+    "AuctionRound",
+    "BasePolicy",
+    "CentralizedPlanner",
+    "GreedyPolicy",
+    "IndependentPlanner",
+    "LookaheadPlanner",
+    "Planner",
+    "PlannerOptions",
+    "Policy",
+    "RandomPolicy",
+    "make_policy",
+]
 
 
-class Policy:
-    """A team policy over an env: one action per active agent."""
+class BasePolicy:
+    """The base of this package's policies (a :class:`tracking_env.policies.Policy`): keeps the
+    env, resets nothing, and leaves ``act`` to the subclass."""
 
     name = "policy"
 
@@ -51,12 +66,13 @@ class Policy:
         raise NotImplementedError
 
 
-class RandomPolicy(Policy):
+class RandomPolicy(BasePolicy):
     """Uniform over each agent's legal actions (its observation's action mask: the
     ``action_mask`` entry of a ``"dict"`` or ``"image"`` observation, the leading entries of a
-    ``"flat"`` one)."""
+    ``"flat"`` one). It acts on its observations alone (``observation_only``)."""
 
     name = "random"
+    observation_only = True
 
     def __init__(self, env: UrbanTrackingEnv, seed: int | None = None) -> None:
         super().__init__(env)
@@ -85,7 +101,7 @@ class AuctionRound:
     sequence: tuple[int, ...]
 
 
-class Planner(Policy):
+class Planner(BasePolicy):
     """Shared machinery of the tree planners: receding horizon over :class:`ReturnModel`.
 
     Args:
@@ -347,23 +363,14 @@ def _chunks(iterable: Any, size: int) -> Any:
         yield chunk
 
 
-POLICIES: dict[str, type[Policy]] = {
-    cls.name: cls
-    for cls in (
-        AuctionPlanner,
-        CentralizedPlanner,
-        IndependentPlanner,
-        LookaheadPlanner,
-        GreedyPolicy,
-        RandomPolicy,
-    )
-}
-
-
 @dataclass(frozen=True)
 class PlannerOptions:
     """The tree planners' options of a run (the command line's ``--horizon``, ``--tie-break``,
-    ``--tie-tolerance``); other policies take none of them.
+    ``--tie-tolerance``).
+
+    Each option goes to every policy whose factory has a parameter of that name (see
+    :meth:`for_policy`): all the tree planners take ``tie_break`` and ``tie_tolerance``, all but
+    greedy (whose horizon is 1) ``horizon``; the other policies take none of them.
 
     Attributes:
         horizon: look-ahead steps n, or None for each planner's own (3; greedy's is always 1).
@@ -375,75 +382,9 @@ class PlannerOptions:
     tie_break: str = "first"
     tie_tolerance: float = 0.0
 
-    def for_policy(self, name: str) -> dict[str, Any]:
-        """The keyword options these give the policy called ``name`` (empty for non-planners)."""
-        cls = POLICIES.get(name)
-        if cls is None or not issubclass(cls, Planner):
-            return {}
+    def for_policy(self, spec: str) -> dict[str, Any]:
+        """The keyword options these give the policy of ``spec`` (those its factory names)."""
         options: dict[str, Any] = {"tie_break": self.tie_break, "tie_tolerance": self.tie_tolerance}
-        if self.horizon is not None and cls is not GreedyPolicy:
+        if self.horizon is not None:
             options["horizon"] = self.horizon
-        return options
-
-
-#: Policy-spec prefixes of learned models, and whether each trusts a stable-baselines3 zip.
-LEARNED_PREFIXES = {"learned:": False, "learned+trust:": True}
-
-
-def is_learned_spec(spec: str) -> bool:
-    """Whether ``spec`` names a learned model (``learned:PATH`` or ``learned+trust:PATH``)."""
-    return spec.startswith(tuple(LEARNED_PREFIXES))
-
-
-def make_learned_policy(spec: str, env: UrbanTrackingEnv, **options: Any) -> Policy:
-    """A trained model from a policy spec, acting in ``env``.
-
-    ``learned:PATH`` loads a model saved by ``python -m training.train`` (a directory of
-    ``policy.json`` and ``policy.safetensors``; nothing in it can run code; either backend's,
-    told apart by the ``format`` in ``policy.json``) and refuses a stable-baselines3 zip or a bare
-    Ray RLlib checkpoint. ``learned+trust:PATH`` also loads such a zip, which SB3 does by
-    unpickling, and a Ray checkpoint without our safe files, which Ray restores by unpickling:
-    only for a file you would run as a program. ``options`` go to
-    :meth:`training.policy.LearnedPolicy.load` or, for an RLlib run,
-    :meth:`training.rllib_policy.RLlibLearnedPolicy.load` (``deterministic``, ``num_threads``).
-
-    Raises:
-        ValueError: not a learned spec, an empty path, bad options, a refused or malformed model
-            (:class:`training.policy.UntrustedModelError`), or a missing ``training`` extra
-            (:class:`training.extra.TrainingExtraMissingError`, a ``ValueError`` too).
-        FileNotFoundError: nothing at PATH.
-    """
-    prefix = next((p for p in LEARNED_PREFIXES if spec.startswith(p)), None)
-    if prefix is None or not spec[len(prefix) :]:
-        raise ValueError(
-            f"policy={spec!r} is not a learned-policy spec: expected learned:PATH or learned+trust:PATH"
-        )
-    from training.policy import LearnedPolicy
-    from training.rllib_policy import RLlibLearnedPolicy, is_rllib_path
-
-    if "trust" in options:
-        raise ValueError(
-            f"policy {spec!r}: trust comes from the spec's prefix (learned+trust:PATH), not an option"
-        )
-    path = spec[len(prefix) :]
-    loader = RLlibLearnedPolicy if is_rllib_path(path) else LearnedPolicy
-    try:
-        inspect.signature(loader.load).bind(path, env, **options)
-    except TypeError as err:
-        raise ValueError(f"bad options {options} for policy {spec!r}: {err}") from err
-    return loader.load(path, env, trust=LEARNED_PREFIXES[prefix], **options)
-
-
-def make_policy(name: str, env: UrbanTrackingEnv, **options: Any) -> Policy:
-    """A policy by name (see :data:`POLICIES`) or learned-policy spec (:func:`make_learned_policy`),
-    built from ``env`` with ``options``."""
-    if is_learned_spec(name):
-        return make_learned_policy(name, env, **options)
-    if name not in POLICIES:
-        raise ValueError(f"policy={name!r} is not known: expected one of {sorted(POLICIES)}")
-    cls = POLICIES[name]
-    try:
-        inspect.signature(cls).bind(env, **options)
-    except TypeError as err:
-        raise ValueError(f"bad options {options} for policy {name!r}: {err}") from err
-    return cls(env, **options)
+        return accepted_options(spec, options)

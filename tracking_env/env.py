@@ -18,7 +18,7 @@ from pettingzoo import ParallelEnv
 
 from tracking_env.config import Config, make_config, short_repr
 from tracking_env.observations import MAP_CHANNELS, POSITION_CLIP, VECTOR_FIELDS, ObservationBuilder
-from tracking_env.spaces import ObservationFormat
+from tracking_env.spaces import DEFAULT_OBSERVATION, ObservationFormat
 from tracking_env.world import (
     Batch,
     BatchEvents,
@@ -66,9 +66,21 @@ class UrbanTrackingEnv(ParallelEnv):
     ## Observation space
 
     Every agent has the same space (parameter sharing works out of the box; the space object is
-    shared), a ``Dict``:
+    shared). By default (``observation="flat"``) it is one float32 ``Box`` of A + 8·49·49 + 11 =
+    19224 entries, the layout every MARL library's own PettingZoo recipe takes (RLlib, TorchRL,
+    BenchMARL, AgileRL, SB3 + SuperSuit; see docs/libraries.md): the three parts below, in this
+    order, each raveled (``gymnasium.spaces.flatten`` of the ``Dict`` space
+    ``env.dict_observation_spaces[agent]``, whose ``gymnasium.spaces.unflatten`` gives them back
+    exactly, as :meth:`dict_observation` does). The mask is also in every agent's info, where the
+    libraries that mask actions read it. ``observation="dict"`` gives the parts as a ``Dict``:
 
-    ``map``: Box(0, 1, (8, 49, 49), float32), rows north, columns east:
+    ``action_mask``: Box(0, 1, (A,), int8), 1 for the agent's legal actions, A its action count
+    (entries ``[:A]`` of the flat Box).
+    With the default action sets every agent has A = 5 and so one shared observation space; if
+    the roll-angle set or the UGV connectivity makes the counts differ, the spaces differ only
+    in the mask's length.
+
+    ``map``: Box(0, 1, (8, 49, 49), float32), rows north, columns east (channel-major in the flat Box):
 
     | channel | meaning |
     | --- | --- |
@@ -83,18 +95,12 @@ class UrbanTrackingEnv(ParallelEnv):
 
     ``vector``: Box(-4, 4, (11,), float32): north and east / grid half-extent (clipped to ±4),
     cos and sin of the heading, speed / top speed, roll / largest roll (0 for UGVs), is_uav,
-    is_ugv, elapsed fraction of the episode, team detected the target last step, own detection.
+    is_ugv, elapsed fraction of the episode, team detected the target last step, own detection
+    (the last 11 entries of the flat Box).
 
-    ``action_mask``: Box(0, 1, (A,), int8), 1 for the agent's legal actions, A its action count.
-    With the default action sets every agent has A = 5 and so one shared observation space; if
-    the roll-angle set or the UGV connectivity makes the counts differ, the spaces differ only
-    in the mask's length.
-
-    ``observation="flat"`` gives each agent one float32 ``Box`` instead (the ``Dict`` through
-    ``gymnasium.spaces.flatten``: mask, map, vector), ``observation="image"`` the same ``Dict``
-    with ``map`` as a uint8 image Box(0, 255, (8, 49, 49)), round(255 · map), which
-    stable-baselines3 reads with its CNN (see :mod:`tracking_env.spaces`); the ``Dict`` space
-    stays in ``env.dict_observation_spaces[agent]`` and the name in ``env.observation_format``.
+    ``observation="image"`` gives the ``Dict`` with ``map`` as a uint8 image Box(0, 255, (8, 49,
+    49)), round(255 · map), which stable-baselines3 reads with its CNN (see
+    :mod:`tracking_env.spaces`). The format's name is in ``env.observation_format``.
 
     ``state()``: Box(-4, 4, (2 + 6 N + 49·49,), float32): the true target's normalized position,
     every vehicle's (north, east, cos, sin, speed, roll) normalized, and the belief.
@@ -154,27 +160,27 @@ class UrbanTrackingEnv(ParallelEnv):
     ## Arguments
 
     ``parallel_env(scenario="fig6", config=None, render_mode=None, max_cycles=None,
-    observation="dict", **overrides)``:
+    observation="flat", **overrides)``:
     ``scenario`` names a preset of :data:`tracking_env.config.SCENARIOS` (fig6, fig9, fig10, fig12,
     fig13, fig14) or None for the plain defaults; ``config`` a :class:`~tracking_env.config.Config`
     (or its dict) used instead; ``overrides`` any config field, root (``n_uav=2``) or section
     (``target={"motion": "evasive"}``); ``render_mode`` None, "rgb_array" or "human" (``render()``
-    also takes it positionally, as ``render(env.render_mode)``); ``observation`` "dict", "flat" or
-    "image" (see Observation space).
+    also takes it positionally, as ``render(env.render_mode)``); ``observation`` "flat" (default),
+    "dict" or "image" (see Observation space).
 
     ## Usage
 
     >>> import tracking_env
     >>> env = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2)
     >>> observations, infos = env.reset(seed=0)
-    >>> actions = {a: env.action_space(a).sample(observations[a]["action_mask"]) for a in env.agents}
+    >>> actions = {a: env.action_space(a).sample(infos[a]["action_mask"]) for a in env.agents}
     >>> observations, rewards, terminations, truncations, infos = env.step(actions)
 
     ## Version history
 
     * v0: first release. Infos hold numbers and arrays (per-vehicle arrays instead of dicts over
       agents, inf instead of None before the first detection, the action mask added); the
-      ``observation`` argument.
+      ``observation`` argument, ``"flat"`` by default (the layout the MARL libraries take).
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -190,7 +196,7 @@ class UrbanTrackingEnv(ParallelEnv):
         config: Config | Mapping[str, Any] | None = None,
         render_mode: str | None = None,
         max_cycles: int | None = None,
-        observation: str = "dict",
+        observation: str = DEFAULT_OBSERVATION,
         **overrides: Any,
     ) -> None:
         if config is None:
@@ -271,6 +277,16 @@ class UrbanTrackingEnv(ParallelEnv):
     def action_space(self, agent: str) -> gymnasium.Space:
         self._check_agent_name(agent)
         return self._action_spaces[agent]
+
+    def dict_observation(self, agent: str, observation: Any) -> dict[str, np.ndarray]:
+        """``agent``'s observation in this env's format as the ``"dict"`` format's ``map``,
+        ``vector`` and ``action_mask`` (exact for "flat"; for "image" the map is its uint8 / 255).
+
+        Raises:
+            ValueError: an unknown agent, or an observation not of this env's format.
+        """
+        self._check_agent_name(agent)
+        return self._format[agent].decode(observation)
 
     def _check_agent_name(self, agent: str) -> None:
         if agent not in self._index:

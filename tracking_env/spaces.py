@@ -2,11 +2,16 @@
 
 ``UrbanTrackingEnv(observation=...)`` picks one of :data:`OBSERVATION_FORMATS`:
 
-- ``"dict"`` (default): ``Dict(action_mask, map, vector)``, the map float32 (C, rows, cols) in [0, 1].
-- ``"flat"``: one float32 ``Box`` of ``gymnasium.spaces.flatten(dict_space, observation)``, i.e.
-  the Dict's entries in its (sorted) key order, each raveled: ``action_mask`` (A,), ``map``
-  (C · rows · cols, channel-major), ``vector`` (11,); ``gymnasium.spaces.unflatten`` of the env's
-  ``dict_observation_space`` gives the Dict back exactly. For libraries that take one Box.
+- ``"flat"`` (the default, :data:`DEFAULT_OBSERVATION`): one float32 ``Box`` of
+  ``gymnasium.spaces.flatten(dict_space, observation)``, i.e. the Dict's entries in its (sorted)
+  key order, each raveled: ``action_mask`` (A,), ``map`` (C · rows · cols, channel-major),
+  ``vector`` (11,); ``gymnasium.spaces.unflatten`` of the env's ``dict_observation_space`` gives
+  the Dict back exactly. The legal-action mask is also in every info (``info["action_mask"]``).
+  This is the layout that the MARL libraries' own PettingZoo recipes take as it is: RLlib's
+  default encoders, TorchRL's ``PettingZooWrapper`` (and BenchMARL through it) and AgileRL read a
+  ``Box`` and take the mask from the infos; SB3 and SuperSuit's ``MlpPolicy`` reads a ``Box``.
+- ``"dict"``: ``Dict(action_mask, map, vector)``, the map float32 (C, rows, cols) in [0, 1]; what
+  this project's own code (the SB3 slots, the RLlib backend, the imitation data) reads.
 - ``"image"``: the same Dict with ``map`` as a uint8 image Box(0, 255, (C, rows, cols)),
   channel-first, each channel value round(255 · v). This is what stable-baselines3 calls an image
   space (``is_image_space``: uint8, bounds 0-255, three dimensions, the smallest first), so its
@@ -25,6 +30,8 @@ from gymnasium import spaces
 
 #: The accepted values of ``UrbanTrackingEnv(observation=...)``.
 OBSERVATION_FORMATS: tuple[str, ...] = ("dict", "flat", "image")
+#: The format of ``tracking_env.parallel_env()`` and ``tracking_env.env()`` when none is given.
+DEFAULT_OBSERVATION = "flat"
 
 
 class ObservationFormat:
@@ -70,4 +77,31 @@ class ObservationFormat:
         if self.name == "image":
             image = np.rint(observation["map"] * np.float32(255.0)).astype(np.uint8)
             return {**observation, "map": image}
+        return observation
+
+    def decode(self, observation: Any) -> dict[str, np.ndarray]:
+        """One agent's observation of this format as the ``"dict"`` format's dict.
+
+        Exact for ``"dict"`` and ``"flat"`` (the Box unflattened: the map and vector as float32,
+        the mask as int8); for ``"image"`` the map is the uint8 value / 255 as float32, which
+        :meth:`encode` of ``"image"`` takes back to the same uint8 map.
+
+        Raises:
+            ValueError: an observation that is not of this format's shape.
+        """
+        if self.name == "flat":
+            array = np.asarray(observation)
+            if array.shape != self.space.shape:
+                raise ValueError(
+                    f"a flat observation has shape {self.space.shape}, got {array.shape}: not this env's format"
+                )
+            parts = spaces.unflatten(self.dict_space, array)
+            return {key: value.astype(self.dict_space[key].dtype, copy=False) for key, value in parts.items()}
+        if not isinstance(observation, dict) or set(observation) != set(self.dict_space.spaces):
+            raise ValueError(
+                f"a {self.name!r} observation is a dict of {sorted(self.dict_space.spaces)}, got "
+                f"{type(observation).__name__}: not this env's format"
+            )
+        if self.name == "image":
+            return {**observation, "map": observation["map"].astype(np.float32) / np.float32(255.0)}
         return observation

@@ -29,7 +29,9 @@ class VectorTrackingEnv:
     ``vector_env(num_envs=B, scenario="fig6", config=None, max_cycles=None, copy=True,
     observation="dict", **overrides)``: the keyword arguments of
     :func:`tracking_env.parallel_env` (scenarios, ``config``, ``max_cycles``, ``observation``, any
-    config override) and ``num_envs`` >= 1. ``render_mode`` must be None. With ``copy=False`` the
+    config override) and ``num_envs`` >= 1. The observation format defaults to "dict" here (the
+    parts as separate batched arrays, what array code reads), where the parallel env's default is
+    "flat" (one Box, what the MARL libraries' PettingZoo wrappers read); either face gives any format. ``render_mode`` must be None. With ``copy=False`` the
     ``map`` and ``vector`` observations of the "dict" format are written into the same arrays
     every step (Gymnasium's ``copy`` flag): faster, but a kept observation changes at the next
     step.
@@ -43,7 +45,8 @@ class VectorTrackingEnv:
     action count; shorter action sets are padded with 0). "image": the same with ``map`` uint8,
     round(255 v). "flat": one float32 ``Box`` (B, N, A + 8 rows cols + 11), each agent's row the
     parallel env's flat observation (mask, map, vector; it needs every agent to have the same
-    action count). World b's agent i is, bit for bit, what the parallel env gives in that format.
+    action count). World b's agent i is, bit for bit, what the parallel env gives in that format
+    (``parallel_env(observation=...)`` of the same name).
     ``action_space`` is ``MultiDiscrete`` of shape (B, N).
 
     ## reset(seed=None, options=None) -> (observations, infos)

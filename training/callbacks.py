@@ -207,7 +207,7 @@ class EvalMetricsCallback(BaseCallback):
         self._start = 0.0
 
     def _on_training_start(self) -> None:
-        self._env = UrbanTrackingEnv(config=self.config)
+        self._env = UrbanTrackingEnv(config=self.config, observation="dict")
         self._start = time.perf_counter()
         self.evaluate()
         self._next = self.num_timesteps + self.every

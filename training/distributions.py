@@ -58,7 +58,7 @@ class DistributionEnv(ParallelEnv):
 
     def _draw(self) -> UrbanTrackingEnv:
         config, self.map_seed = self.distribution.draw(self.rng, self.n_uav, self.n_ugv)
-        env = UrbanTrackingEnv(config=config)
+        env = UrbanTrackingEnv(config=config, observation="dict")
         check_not_held_out(env.world.city)
         return env
 

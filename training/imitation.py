@@ -150,7 +150,7 @@ def record(
                 observations, _ = source.reset(seed=seed if episode == 0 else None)
                 env, map_seeds = source.env, [*map_seeds, source.map_seed]
             else:
-                env = UrbanTrackingEnv(config=members[episode % len(members)])
+                env = UrbanTrackingEnv(config=members[episode % len(members)], observation="dict")
                 observations, _ = env.reset(seed=seed + episode)
             planner = AuctionPlanner(env, horizon=horizon)
             driver = None if learner is None else learner(env)
@@ -205,13 +205,14 @@ def _load_learner(spec: str, threads: int = 1) -> Any:
     with ``threads`` torch threads in this process."""
     import torch
 
-    from baselines.policies import is_learned_spec
+    from tracking_env.policies import PolicySpec
     from training.model_format import load_policy
     from training.policy import LearnedPolicy
 
-    if not is_learned_spec(spec) or spec.startswith("learned+trust:"):
+    parsed = PolicySpec.parse(spec)
+    if parsed.name != "learned" or not parsed.argument:
         raise ValueError(f"--act-with {spec!r}: expected learned:DIR, a model directory of ours")
-    directory = Path(spec.split(":", 1)[1])
+    directory = Path(parsed.argument)
     if not (directory / "policy.json").is_file():
         raise FileNotFoundError(f"--act-with {spec!r}: no policy.json in {directory}")
     torch.set_num_threads(threads)

@@ -1,4 +1,4 @@
-"""A trained stable-baselines3 policy as a :class:`baselines.policies.Policy`.
+"""A trained stable-baselines3 policy as a :class:`tracking_env.policies.Policy`.
 
 :class:`LearnedPolicy` drives every agent of a tracking env with one shared network (PPO or
 sb3-contrib's MaskablePPO, as saved by ``python -m training.train``), so that the evaluation
@@ -24,20 +24,27 @@ for the whole team):
 Sampling uses the policy's own generator, reseeded by ``reset(seed)``: equal seeds give equal
 episodes.
 
+The env may give its observations in any of its formats (``observation="flat"``, the default,
+``"dict"`` or ``"image"``): each is turned into the model's own (a ``"dict"`` or ``"image"``
+``Dict``, as it was trained) exactly, so a model acts the same in every format.
+
 This module imports without the ``training`` extra; building a policy needs it and says so.
 """
 
 from __future__ import annotations
 
+import functools
 import zipfile
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from gymnasium import spaces
 
-from baselines.policies import Actions, Observations, Policy
 from tracking_env.env import UrbanTrackingEnv
+from tracking_env.policies import Actions, Observations
+from tracking_env.spaces import ObservationFormat
 from training.extra import require_training_extra
 
 if TYPE_CHECKING:
@@ -55,11 +62,12 @@ class UntrustedModelError(ValueError):
     """A model file that only loads by unpickling (running code from it) was not marked as trusted."""
 
 
-class LearnedPolicy(Policy):
+class LearnedPolicy:
     """An SB3 actor-critic policy acting for every agent of a tracking env (parameter sharing).
 
     Args:
-        env: the env to act in; its observation and action spaces must be the policy's.
+        env: the env to act in; its observations (in any format) must carry the policy's (the same
+            grid and action set) and its action spaces must be the policy's.
         policy: the trained SB3 policy (``model.policy`` of a PPO / MaskablePPO).
         deterministic: take the most probable (legal) action instead of sampling.
         seed: seed of the sampling generator (used when ``deterministic`` is False).
@@ -70,6 +78,8 @@ class LearnedPolicy(Policy):
     """
 
     name = "learned"
+    #: It acts on its observations alone, so the evaluation may batch its episodes.
+    observation_only = True
 
     def __init__(
         self,
@@ -82,8 +92,8 @@ class LearnedPolicy(Policy):
         require_training_extra()
         from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
 
-        super().__init__(env)
-        check_spaces(policy, env)
+        self.env = env
+        self._to_model = check_spaces(policy, env)
         self.policy = policy
         self.deterministic = deterministic
         self.masked = isinstance(policy, MaskableActorCriticPolicy)
@@ -157,7 +167,8 @@ class LearnedPolicy(Policy):
         import torch
 
         agents = [agent for agent in self.env.possible_agents if agent in observations]
-        batch = {key: np.stack([observations[a][key] for a in agents]) for key in observations[agents[0]]}
+        inputs = [self._to_model[a](observations[a]) for a in agents]
+        batch = {key: np.stack([obs[key] for obs in inputs]) for key in inputs[0]}
         masks = batch[MASK_KEY].astype(bool)
         policy = self.policy
         with torch.no_grad():
@@ -208,19 +219,55 @@ def _threads(num_threads: int | None) -> None:
         torch.set_num_threads(num_threads)
 
 
-def check_spaces(policy: Any, env: UrbanTrackingEnv) -> None:
-    """Raise ``ValueError`` unless every agent of ``env`` has the policy's observation and action space."""
+def check_spaces(policy: Any, env: UrbanTrackingEnv) -> dict[str, Callable[[Any], dict[str, np.ndarray]]]:
+    """Per agent of ``env``, the function that turns its observation into the policy's input.
+
+    The policy's observation space must be the agent's own, or the agent's ``"dict"`` space or its
+    ``"image"`` variant when the env gives another format (its observation is then decoded with
+    ``env.dict_observation`` and, for an image model, encoded as the image format does): every
+    conversion is exact. A model of the float map does not act on the ``"image"`` format's
+    rounded maps.
+
+    Raises:
+        ValueError: an agent whose observations or actions are not the policy's.
+    """
+    converters = {}
     for agent in env.possible_agents:
         observation_space = env.observation_space(agent)
-        if policy.observation_space != observation_space:
+        dict_space = getattr(env, "dict_observation_spaces", {}).get(agent, observation_space)
+        image = ObservationFormat("image", dict_space) if isinstance(dict_space, spaces.Dict) else None
+        if policy.observation_space == observation_space:
+            converters[agent] = _unchanged
+        elif policy.observation_space == dict_space:
+            if getattr(env, "observation_format", None) == "image":
+                raise ValueError(
+                    "the model was trained on the float map (observation='dict') and the env gives the "
+                    "image format's maps rounded to 1/255: build the env with observation='flat' or 'dict'"
+                )
+            converters[agent] = functools.partial(env.dict_observation, agent)
+        elif image is not None and policy.observation_space == image.space:
+            converters[agent] = _as_image(image, functools.partial(env.dict_observation, agent))
+        else:
             raise ValueError(
                 f"the model was trained on observations {_describe(policy.observation_space)} but agent "
-                f"{agent!r} observes {_describe(observation_space)} (a different grid size or action set?)"
+                f"{agent!r} observes {_describe(dict_space)} (a different grid size or action set?)"
             )
         if policy.action_space != env.action_space(agent):
             raise ValueError(
                 f"the model acts in {policy.action_space} but agent {agent!r} acts in {env.action_space(agent)}"
             )
+    return converters
+
+
+def _unchanged(observation: Any) -> Any:
+    return observation
+
+
+def _as_image(
+    image: ObservationFormat, decode: Callable[[Any], dict[str, np.ndarray]]
+) -> Callable[[Any], dict[str, np.ndarray]]:
+    """The image format's observation of an observation that ``decode`` takes to the dict format."""
+    return lambda observation: image.encode(decode(observation))
 
 
 def _describe(space: spaces.Space) -> str:

@@ -182,7 +182,7 @@ def evaluate_network(
     from tracking_env.env import UrbanTrackingEnv
     from training.rllib_policy import RLlibLearnedPolicy
 
-    env = UrbanTrackingEnv(config=config)
+    env = UrbanTrackingEnv(config=config, observation="dict")
     was_training = net.training
     net.eval()
     policy = RLlibLearnedPolicy(env, net, deterministic=True)
@@ -336,7 +336,7 @@ def train_rllib(args: argparse.Namespace, argv: Sequence[str], configs: Sequence
             probe = configs[0]
             from tracking_env.env import UrbanTrackingEnv
 
-            env = UrbanTrackingEnv(config=probe)
+            env = UrbanTrackingEnv(config=probe, observation="dict")
             first = env.possible_agents[0]
             spaces = {
                 "observation_space": describe_space(env.observation_space(first)),

@@ -80,7 +80,7 @@ class RLlibTrackingEnv(MultiAgentEnv):
         # Env runners are numbered from 1 (0 is the local one, which samples only when there are none).
         per_runner = int(env_config.get("envs_per_runner", 1))
         chosen = configs[(max(0, worker - 1) * per_runner + vector) % len(configs)]
-        self.env = UrbanTrackingEnv(config=chosen)
+        self.env = UrbanTrackingEnv(config=chosen, observation="dict")
         self.agents = self.possible_agents = list(self.env.possible_agents)
         first = self.possible_agents[0]
         space = regrouped_space(self.env.observation_space(first))

@@ -15,13 +15,14 @@ checkpoint directory are, and refuses a bare Ray checkpoint without them.
 from __future__ import annotations
 
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from baselines.policies import Actions, Observations, Policy
 from tracking_env.env import UrbanTrackingEnv
+from tracking_env.policies import Actions, Observations
 
 #: The file naming a Ray RLlib checkpoint directory (written by ``Algorithm.save_to_path``).
 RAY_CHECKPOINT_MARKER = "rllib_checkpoint.json"
@@ -78,11 +79,12 @@ def find_model_dir(path: Path) -> Path | None:
     return None
 
 
-class RLlibLearnedPolicy(Policy):
+class RLlibLearnedPolicy:
     """The RLlib backend's shared network acting for every agent of a tracking env.
 
     Args:
-        env: the env to act in; its observation and action spaces must fit the network.
+        env: the env to act in; its observations (any format: they are read as the ``"dict"``
+            format's, exactly) and action spaces must fit the network.
         net: the network (:class:`training.rllib_net.MaskedActorCritic`).
         deterministic: take the most probable legal action instead of sampling.
         seed: seed of the sampling generator.
@@ -93,6 +95,8 @@ class RLlibLearnedPolicy(Policy):
     """
 
     name = "learned"
+    #: It acts on its observations alone, so the evaluation may batch its episodes.
+    observation_only = True
 
     def __init__(
         self,
@@ -102,9 +106,20 @@ class RLlibLearnedPolicy(Policy):
         seed: int | None = None,
         settings: dict[str, Any] | None = None,
     ) -> None:
-        super().__init__(env)
+        self.env = env
+        spaces = getattr(env, "dict_observation_spaces", None)
+        observation_format = getattr(env, "observation_format", "dict")
+        if observation_format == "image":
+            raise ValueError(
+                "the model was trained on the float map and the env gives the image format's maps rounded "
+                "to 1/255: build the env with observation='flat' or 'dict'"
+            )
+        #: ``(agent, observation) -> the "dict" format's observation``.
+        self._decode: Callable[[str, Any], Any] = (
+            _unchanged if observation_format == "dict" else env.dict_observation
+        )
         for agent in env.possible_agents:
-            space = env.observation_space(agent)
+            space = env.observation_space(agent) if spaces is None else spaces[agent]
             shapes = (list(space["map"].shape), space["vector"].shape[0], env.action_space(agent).n)
             if shapes != (net.map_shape, net.n_vector, net.n_actions):
                 raise ValueError(
@@ -177,13 +192,13 @@ class RLlibLearnedPolicy(Policy):
         import torch
 
         agents = [agent for agent in self.env.possible_agents if agent in observations]
+        inputs = [self._decode(a, observations[a]) for a in agents]
         batch = {
             "observations": {
-                key: torch.as_tensor(np.stack([observations[a][key] for a in agents]))
-                for key in ("map", "vector")
+                key: torch.as_tensor(np.stack([obs[key] for obs in inputs])) for key in ("map", "vector")
             },
             "action_mask": torch.as_tensor(
-                np.stack([observations[a]["action_mask"] for a in agents]).astype(np.float32)
+                np.stack([obs["action_mask"] for obs in inputs]).astype(np.float32)
             ),
         }
         with torch.no_grad():
@@ -200,6 +215,10 @@ class RLlibLearnedPolicy(Policy):
             choice = np.argmax(p) if self.deterministic else self.rng.choice(len(p), p=p / p.sum())
             actions[agent] = int(choice)
         return actions
+
+
+def _unchanged(agent: str, observation: Any) -> Any:
+    return observation
 
 
 def load_trusted_ray_checkpoint(path: Path) -> Any:

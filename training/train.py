@@ -296,7 +296,8 @@ def make_vec_env(
     from training.vec_env import MultiAgentVecEnv
 
     factories = [
-        functools.partial(UrbanTrackingEnv, config=configs[k % len(configs)]) for k in range(n_copies)
+        functools.partial(UrbanTrackingEnv, config=configs[k % len(configs)], observation="dict")
+        for k in range(n_copies)
     ]
     return MultiAgentVecEnv(factories, subprocess=subprocess, start_method=start_method)
 

@@ -261,7 +261,10 @@ def _shared_space(env: ParallelEnv) -> spaces.Dict:
                 "ugv.connectivity=4)"
             )
     if not isinstance(first, spaces.Dict):
-        raise ValueError(f"expected a Dict observation space, got {first}")
+        raise ValueError(
+            f"the SB3 slots take a Dict observation space, got {first}: build the tracking env with "
+            'observation="dict" (or "image"); its default, "flat", is one Box for the MARL libraries'
+        )
     return first
 
 

@@ -49,6 +49,7 @@ Sequences = dict[str, tuple[int, ...]]
 def small_env(n_uav: int, n_ugv: int) -> UrbanTrackingEnv:
     """A 21 x 21 cell city of 2 x 2 blocks (4 buildings 40 m high), reset once."""
     env = tracking_env.parallel_env(
+        observation="dict",
         scenario=None,
         grid={"rows": 21, "cols": 21},
         city={"blocks_per_side": 2},

@@ -11,7 +11,7 @@ import pytest
 from gymnasium import spaces
 
 import tracking_env
-from tracking_env.spaces import OBSERVATION_FORMATS
+from tracking_env.spaces import DEFAULT_OBSERVATION, OBSERVATION_FORMATS
 
 INFO_KEYS = {
     "time_s": float,
@@ -50,7 +50,7 @@ def test_infos_are_numbers_and_arrays_matching_the_step_events() -> None:
     """The per-vehicle arrays hold the step's events in possible_agents order, the mask is the
     observation's, and first_detection_s is +inf until the first step with a drawn detection, then
     that step's time (found here by scanning ``detected``, independently of the env's counter)."""
-    env = tracking_env.parallel_env(scenario="fig6", n_uav=2, n_ugv=1)
+    env = tracking_env.parallel_env(observation="dict", scenario="fig6", n_uav=2, n_ugv=1)
     rng = np.random.default_rng(0)
     observations, infos = env.reset(seed=2)
     first_seen = math.inf
@@ -96,7 +96,7 @@ def test_a_blocked_ugv_reports_it_in_its_own_info_only() -> None:
 def test_formats_carry_the_dict_observation(name: str) -> None:
     """Two envs on the same seed and actions: the "flat" Box unflattens to the "dict" observation
     exactly; the "image" map is round(255 · map) in uint8 and the rest is unchanged."""
-    plain = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2)
+    plain = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2, observation="dict")
     other = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2, observation=name)
     rng = np.random.default_rng(1)
     expected, _ = plain.reset(seed=3)
@@ -134,6 +134,46 @@ def test_flat_layout_by_hand() -> None:
     assert np.flatnonzero(own).tolist() == [cell]
     vector = flat[5 + 8 * 2401 :]
     assert vector.shape == (11,) and vector[6] == 0.0 and vector[7] == 1.0  # is_uav, is_ugv
+
+
+def test_the_default_is_the_flat_box_and_dict_observation_gives_the_parts_back() -> None:
+    """``parallel_env()`` and ``env()`` give the "flat" Box by default (the vector env keeps its
+    "dict" arrays); ``dict_observation`` turns a flat observation into the "dict" env's, bit for
+    bit and with its dtypes, an image one into map / 255 (which rounds back to the same uint8), and
+    refuses an observation of another format."""
+    flat = tracking_env.parallel_env(scenario="fig12", n_uav=1, n_ugv=1)
+    assert flat.observation_format == "flat" and DEFAULT_OBSERVATION == "flat"
+    box = flat.observation_space("uav_0")
+    assert isinstance(box, spaces.Box) and box.shape == (19224,) and box.dtype == np.float32
+    # Bounds part by part: the mask and the map in [0, 1], the vector in [-4, 4].
+    assert (box.low[: 5 + 8 * 2401] == 0).all() and (box.high[: 5 + 8 * 2401] == 1).all()
+    assert (box.low[-11:] == -4).all() and (box.high[-11:] == 4).all()
+    aec = tracking_env.env(scenario="fig12", n_uav=1, n_ugv=1)
+    assert aec.observation_space("ugv_0").shape == (19224,)
+    assert tracking_env.vector_env(num_envs=1).observation_format == "dict"
+    plain = tracking_env.parallel_env(scenario="fig12", n_uav=1, n_ugv=1, observation="dict")
+    image = tracking_env.parallel_env(scenario="fig12", n_uav=1, n_ugv=1, observation="image")
+    got, _ = flat.reset(seed=5)
+    want, _ = plain.reset(seed=5)
+    pictures, _ = image.reset(seed=5)
+    for agent in plain.possible_agents:
+        back = flat.dict_observation(agent, got[agent])
+        assert back.keys() == want[agent].keys()
+        for key, value in want[agent].items():
+            assert back[key].dtype == value.dtype
+            np.testing.assert_array_equal(back[key], value)
+        decoded = image.dict_observation(agent, pictures[agent])
+        np.testing.assert_array_equal(decoded["map"], pictures[agent]["map"].astype(np.float32) / 255)
+        np.testing.assert_array_equal(np.rint(decoded["map"] * np.float32(255)), pictures[agent]["map"])
+        assert plain.dict_observation(agent, want[agent]) is want[agent]
+    with pytest.raises(ValueError, match=r"a flat observation has shape \(19224,\), got \(3,\)"):
+        flat.dict_observation("uav_0", np.zeros(3, np.float32))
+    with pytest.raises(
+        ValueError, match=r"a 'dict' observation is a dict of \['action_mask', 'map', 'vector'\]"
+    ):
+        plain.dict_observation("uav_0", got["uav_0"])
+    with pytest.raises(ValueError, match=r"unknown agent 'uav_9'"):
+        flat.dict_observation("uav_9", got["uav_0"])
 
 
 def test_unknown_observation_format_is_refused() -> None:

@@ -40,7 +40,7 @@ def test_seed_checkers_pass(observation: str) -> None:
 
 def test_a_random_episode_runs_to_its_end() -> None:
     """A 20 s episode is 10 steps: every agent is truncated together on the 10th."""
-    env = tracking_env.parallel_env(scenario="fig9", max_cycles=10)
+    env = tracking_env.parallel_env(observation="dict", scenario="fig9", max_cycles=10)
     observations, _ = env.reset(seed=0)
     rng = np.random.default_rng(0)
     steps = 0

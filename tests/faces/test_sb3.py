@@ -44,7 +44,7 @@ def test_multi_input_policy_reads_the_image_map_with_nature_cnn() -> None:
     model.learn(32)
     image.close()
 
-    plain = MultiAgentVecEnv([lambda: tracking_env.parallel_env()])
+    plain = MultiAgentVecEnv([lambda: tracking_env.parallel_env(observation="dict")])
     flat_model = PPO("MultiInputPolicy", plain, n_steps=16, batch_size=16, device="cpu", seed=0)
     assert isinstance(flat_model.policy.features_extractor.extractors["map"], torch.nn.Flatten)
     first = flat_model.policy.mlp_extractor.policy_net[0]
@@ -79,7 +79,9 @@ def test_image_copies_give_the_parallel_envs_uint8_maps(batched: bool) -> None:
 def test_maskable_ppo_never_samples_a_masked_action() -> None:
     """MaskablePPO trains a few rollouts on two copies of a 2 UAV + 2 UGV team; its masked
     predictions from the vec env's masks are always legal for the UGVs."""
-    make = lambda: tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2, max_cycles=20)  # noqa: E731
+    make = lambda: tracking_env.parallel_env(
+        observation="dict", scenario="fig12", n_uav=2, n_ugv=2, max_cycles=20
+    )  # noqa: E731
     venv = MultiAgentVecEnv([make, make])
     model = MaskablePPO("MultiInputPolicy", venv, n_steps=16, batch_size=64, n_epochs=1, device="cpu", seed=0)
     model.learn(2 * 16 * venv.num_envs)

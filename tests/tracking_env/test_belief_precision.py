@@ -114,7 +114,7 @@ def test_a_float32_episode_is_the_float64_one_up_to_the_beliefs_rounding(kwargs)
     """Detections depend on the poses and the target only, so under the same actions the two
     episodes move, detect and reward alike, and only the belief and what is read from it round."""
     envs = [
-        tracking_env.parallel_env(**kwargs, belief={"precision": p}, duration_s=300.0)
+        tracking_env.parallel_env(observation="dict", **kwargs, belief={"precision": p}, duration_s=300.0)
         for p in ("float64", "float32")
     ]
     observations = [env.reset(seed=4)[0] for env in envs]

@@ -28,7 +28,7 @@ def case_config(name: str, sweep_value: float | None):
 
 def run_checked_episodes(config, seeds: range, max_cycles: int | None = None) -> tuple[int, int]:
     """Random legal actions; asserts the support invariant at every step. Returns (steps, detections)."""
-    env = tracking_env.parallel_env(config=config, max_cycles=max_cycles)
+    env = tracking_env.parallel_env(observation="dict", config=config, max_cycles=max_cycles)
     steps = detections = 0
     for seed in seeds:
         observations, infos = env.reset(seed=seed)

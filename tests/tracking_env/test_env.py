@@ -102,7 +102,7 @@ def _random_actions(env: Any, observations: dict, rng: np.random.Generator) -> d
 
 
 def test_observations_stay_in_their_space_and_the_belief_sums_to_one() -> None:
-    env = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2)
+    env = tracking_env.parallel_env(observation="dict", scenario="fig12", n_uav=2, n_ugv=2)
     rng = np.random.default_rng(0)
     space = env.observation_space("uav_0")
     for episode in range(2):
@@ -170,7 +170,7 @@ def _check_against_numpy(env: Any, observations: dict, step: int, predicted: np.
 
 @pytest.mark.parametrize(("n_uav", "n_ugv"), [(3, 1), (1, 0), (0, 1)])
 def test_observations_and_rewards_equal_a_plain_numpy_recomputation(n_uav: int, n_ugv: int) -> None:
-    env = tracking_env.parallel_env(scenario="fig12", n_uav=n_uav, n_ugv=n_ugv)
+    env = tracking_env.parallel_env(observation="dict", scenario="fig12", n_uav=n_uav, n_ugv=n_ugv)
     observations, _ = env.reset(seed=4)
     world = env.world
     # At reset the prior is sensed without a prediction.
@@ -191,7 +191,7 @@ def test_observations_and_rewards_equal_a_plain_numpy_recomputation(n_uav: int, 
 
 
 def _rollout(seed: int, steps: int, **kwargs: Any) -> list:
-    env = tracking_env.parallel_env(**kwargs)
+    env = tracking_env.parallel_env(observation="dict", **kwargs)
     observations, infos = env.reset(seed=seed)
     rng = np.random.default_rng(seed)
     trace = [(observations, infos)]
@@ -263,7 +263,7 @@ def test_same_seed_gives_the_same_episode_across_processes() -> None:
 
 
 def test_step_events_are_consistent_with_infos() -> None:
-    env = tracking_env.parallel_env(scenario="fig9")
+    env = tracking_env.parallel_env(observation="dict", scenario="fig9")
     observations, _ = env.reset(seed=1)
     rng = np.random.default_rng(1)
     for _ in range(100):
@@ -366,7 +366,7 @@ def test_unknown_agent_names_and_bad_arguments_are_refused() -> None:
 
 
 def test_blocked_ugv_move_keeps_it_in_place_and_is_masked() -> None:
-    env = tracking_env.parallel_env(n_uav=0, ugv={"motion": "free"})
+    env = tracking_env.parallel_env(observation="dict", n_uav=0, ugv={"motion": "free"})
     # On the east-west street at north 0, between blocks: north and south are walls 8 m away.
     observations, _ = env.reset(seed=0, options={"starts": {"ugv_0": (0.0, 18.75)}})
     assert observations["ugv_0"]["action_mask"].tolist() == [1, 0, 1, 0, 1]
@@ -379,7 +379,9 @@ def test_blocked_ugv_move_keeps_it_in_place_and_is_masked() -> None:
 
 
 def test_other_roll_sets_change_the_uav_action_space_only() -> None:
-    env = tracking_env.parallel_env(uav={"roll_angles_deg": (-30.0, -10.0, 0.0, 10.0, 20.0, 30.0, 40.0)})
+    env = tracking_env.parallel_env(
+        observation="dict", uav={"roll_angles_deg": (-30.0, -10.0, 0.0, 10.0, 20.0, 30.0, 40.0)}
+    )
     assert env.action_space("uav_0").n == 7 and env.action_space("ugv_0").n == 5
     observations, _ = env.reset(seed=0)
     assert observations["ugv_0"]["action_mask"].shape == (5,)
@@ -396,7 +398,7 @@ def test_a_config_object_and_its_dict_are_accepted() -> None:
 
 
 def test_detection_reward_option_pays_one_per_detection() -> None:
-    env = tracking_env.parallel_env(scenario="fig9", reward="detection")
+    env = tracking_env.parallel_env(observation="dict", scenario="fig9", reward="detection")
     observations, _ = env.reset(seed=2)
     rng = np.random.default_rng(2)
     for _ in range(100):
@@ -438,7 +440,7 @@ def test_starts_that_are_not_numbers_fail_naming_agent_and_value(pose: Any) -> N
 
 
 def test_starts_on_the_far_edge_are_refused_and_the_near_edge_is_seen() -> None:
-    env = tracking_env.parallel_env()
+    env = tracking_env.parallel_env(observation="dict")
     for pose in ((122.5, 0.0), (0.0, 122.5, 90.0), (-122.6, 0.0)):
         with pytest.raises(
             ValueError,

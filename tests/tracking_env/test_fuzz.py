@@ -142,7 +142,7 @@ def test_random_configs_and_actions_fail_clearly_or_run_cleanly(mutations: list,
     try:
         for path, value in mutations:
             config = config.with_path(path, value)
-        env = tracking_env.parallel_env(config=config)
+        env = tracking_env.parallel_env(observation="dict", config=config)
     except Exception as err:
         _assert_clear(err)
         event(f"refused: {type(err).__name__}")
@@ -194,7 +194,7 @@ def test_a_config_either_refuses_a_value_or_round_trips_it(value: Any, path: str
 
 @pytest.mark.parametrize("make", [tracking_env.env])
 def test_the_aec_env_survives_random_bad_actions(make: Any) -> None:
-    aec = make(config=BASE.replace(n_uav=2, n_ugv=2))
+    aec = make(config=BASE.replace(n_uav=2, n_ugv=2), observation="dict")
     aec.reset(seed=1)
     rng = np.random.default_rng(0)
     bad = ["x", -1, 99, 1.5, None, np.array([0, 1])]

@@ -159,7 +159,7 @@ def test_a_vehicle_outside_the_view_is_drawn_at_its_edge() -> None:
 
 
 def test_frame_changes_where_the_target_moves() -> None:
-    env = tracking_env.parallel_env(render_mode="rgb_array")
+    env = tracking_env.parallel_env(observation="dict", render_mode="rgb_array")
     observations, _ = env.reset(seed=0)
     renderer = Renderer(env.world, "rgb_array")
     before = env.render()
@@ -177,8 +177,8 @@ def test_frame_changes_where_the_target_moves() -> None:
 
 
 def test_rendering_does_not_change_the_simulation() -> None:
-    rendered = tracking_env.parallel_env(render_mode="rgb_array")
-    plain = tracking_env.parallel_env()
+    rendered = tracking_env.parallel_env(observation="dict", render_mode="rgb_array")
+    plain = tracking_env.parallel_env(observation="dict")
     obs_a, _ = rendered.reset(seed=3)
     obs_b, _ = plain.reset(seed=3)
     rng = np.random.default_rng(0)
@@ -201,7 +201,7 @@ def test_rendering_does_not_change_the_simulation() -> None:
 def test_trails_cover_the_episode_when_rendering_only_at_its_end() -> None:
     # A frame drawn once after 20 steps equals the one of an env that drew every step, and its
     # trails differ from a renderer that only saw the last state.
-    every, once = (tracking_env.parallel_env(render_mode="rgb_array") for _ in range(2))
+    every, once = (tracking_env.parallel_env(observation="dict", render_mode="rgb_array") for _ in range(2))
     obs, _ = every.reset(seed=5)
     once.reset(seed=5)
     rng = np.random.default_rng(5)
@@ -217,7 +217,7 @@ def test_trails_cover_the_episode_when_rendering_only_at_its_end() -> None:
 
 
 def test_human_mode_runs_headless_and_closes_twice() -> None:
-    env = tracking_env.parallel_env(render_mode="human", render={"fps": 240})
+    env = tracking_env.parallel_env(observation="dict", render_mode="human", render={"fps": 240})
     observations, _ = env.reset(seed=0)
     for _ in range(3):
         observations, *_ = env.step(first_valid_actions(observations))
@@ -266,15 +266,17 @@ def test_save_video_writes_an_mp4_with_imageio_ffmpeg(tmp_path) -> None:
 
 
 def test_record_episode_saves_every_frame(tmp_path) -> None:
-    env = tracking_env.parallel_env(render_mode="rgb_array")
+    env = tracking_env.parallel_env(observation="dict", render_mode="rgb_array")
     n = record_episode(env, first_valid_actions, tmp_path / "episode.gif", max_steps=4, seed=0)
     assert n == 5  # the reset frame and one per step
     back = iio.imread(tmp_path / "episode.gif", index=None)
     assert back.shape[:3] == (5, SIZE, SIZE)
-    short = tracking_env.parallel_env(render_mode="rgb_array", max_cycles=3)
+    short = tracking_env.parallel_env(observation="dict", render_mode="rgb_array", max_cycles=3)
     assert record_episode(short, first_valid_actions, tmp_path / "short.gif") == 4  # ends by truncation
     with pytest.raises(ValueError, match="rgb_array"):
-        record_episode(tracking_env.parallel_env(), first_valid_actions, tmp_path / "none.gif")
+        record_episode(
+            tracking_env.parallel_env(observation="dict"), first_valid_actions, tmp_path / "none.gif"
+        )
 
 
 def test_a_map_without_buildings_renders() -> None:
@@ -324,7 +326,9 @@ def test_height_ramp_tops_at_the_tallest_building_rounded_up_to_10_m() -> None:
 
 @pytest.mark.parametrize("size", [640, 480, 360])
 def test_header_key_shows_the_symbols_below_the_status_text(size: int) -> None:
-    env = tracking_env.parallel_env(render_mode="rgb_array", n_uav=0, render={"size_px": size})
+    env = tracking_env.parallel_env(
+        observation="dict", render_mode="rgb_array", n_uav=0, render={"size_px": size}
+    )
     observations, _ = env.reset(seed=0)
     renderer = Renderer(env.world, "rgb_array")
     before = env.render()
@@ -368,7 +372,7 @@ def test_gif_frames_share_one_palette(tmp_path) -> None:
 
 
 def test_record_episode_keeps_every_kth_step_and_the_last(tmp_path) -> None:
-    env = tracking_env.parallel_env(render_mode="rgb_array", render={"size_px": 160})
+    env = tracking_env.parallel_env(observation="dict", render_mode="rgb_array", render={"size_px": 160})
     # 5 steps, every 2nd: the reset, steps 2 and 4, and the last step 5.
     assert record_episode(env, first_valid_actions, tmp_path / "a.gif", max_steps=5, frame_step=2) == 4
     # 6 steps, every 3rd: the reset, steps 3 and 6 (the last).

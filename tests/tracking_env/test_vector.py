@@ -84,7 +84,9 @@ def test_each_world_is_the_single_env_seeded_s_plus_b(kwargs: dict[str, Any], nu
     cycles = 6
     seed = 11
     venv = tracking_env.vector_env(num_envs=num_envs, max_cycles=cycles, **kwargs)
-    singles = [tracking_env.parallel_env(max_cycles=cycles, **kwargs) for _ in range(num_envs)]
+    singles = [
+        tracking_env.parallel_env(observation="dict", max_cycles=cycles, **kwargs) for _ in range(num_envs)
+    ]
     agents = venv.possible_agents
     n_actions = venv._n_actions
     v_obs, v_info = venv.reset(seed=seed)

@@ -686,7 +686,7 @@ def test_the_default_world_moves_its_road_ugv_in_the_fused_kernel(monkeypatch: p
     for name in ("advance", "advance_batch", "step", "legal_moves", "action_mask"):
         monkeypatch.setattr(RoadUGVDynamics, name, python_step)
     monkeypatch.setattr(World, "_advance_by_kind", python_step)
-    env = tracking_env.parallel_env()
+    env = tracking_env.parallel_env(observation="dict")
     observations, _ = env.reset(seed=3)
     rng = np.random.default_rng(3)
     start = env.world_state.vehicles[1].copy()

@@ -48,7 +48,7 @@ def test_bad_pairs_name_the_setting_and_its_range(pairs, message):
 
 
 def test_the_extractor_itself_refuses_a_view_its_convolutions_cannot_read():
-    space = UrbanTrackingEnv().observation_space("uav_0")
+    space = UrbanTrackingEnv(observation="dict").observation_space("uav_0")
     with pytest.raises(ValueError, match="view_px=5 must be an integer in"):
         TrackingExtractor(space, view_px=5)
     with pytest.raises(ValueError, match="cnn_dim=True"):

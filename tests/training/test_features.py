@@ -68,7 +68,7 @@ def test_views_follow_the_agent_position() -> None:
 
 
 def test_extractor_output_and_the_ignored_time_entry() -> None:
-    env = tracking_env.parallel_env(scenario="fig9")
+    env = tracking_env.parallel_env(observation="dict", scenario="fig9")
     obs, _ = env.reset(seed=0)
     space = env.observation_space("uav_0")
     extractor = TrackingExtractor(space)

@@ -50,7 +50,7 @@ def test_a_recording_replays_to_the_same_observations_and_returns(dataset):
     assert {len(a) for a in arrays.values()} == {80}
     # Replay episode 0 (member 0, seed 3) independently, stepping the recorded actions.
     config = heldout_configs("heldout:cities", SHORT)[0]
-    env = UrbanTrackingEnv(config=config)
+    env = UrbanTrackingEnv(observation="dict", config=config)
     observations, _ = env.reset(seed=3)
     planner = AuctionPlanner(env)
     rewards, k = [], 0
@@ -85,7 +85,7 @@ def test_clone_fits_the_auction_and_saves_a_loadable_model(dataset, tmp_path):
     assert settings["algorithm"] == "maskable_ppo" and settings["training"]["data"]["samples"] == 80
     # accuracy() agrees with the deterministic LearnedPolicy's actions on the same observations.
     arrays, _ = load_dataset(dataset)
-    env = UrbanTrackingEnv(config=make_config("fig9"))
+    env = UrbanTrackingEnv(observation="dict", config=make_config("fig9"))
     learned = LearnedPolicy(env, policy, deterministic=True)
     hits = 0
     for k in range(0, 80, 2):
@@ -237,7 +237,7 @@ def test_dagger_recording_follows_the_model_and_labels_with_the_auction(cloned, 
     assert info["acted_by"] == f"learned:{cloned}" and info["expert_share"] == 0.0 and info["threads"] == 2
     arrays, _ = load_dataset(out)
     # Replay independently: the auction labels every state, the model's actions move the team.
-    env = UrbanTrackingEnv(config=heldout_configs("heldout:cities", SHORT)[0])
+    env = UrbanTrackingEnv(observation="dict", config=heldout_configs("heldout:cities", SHORT)[0])
     observations, _ = env.reset(seed=3)
     planner = AuctionPlanner(env)
     learner = LearnedPolicy(env, load_policy(cloned)[0], deterministic=True)

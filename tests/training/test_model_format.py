@@ -83,12 +83,63 @@ def test_a_saved_policy_loads_back_with_identical_weights_and_probabilities(
     extractor = sum(v.numel() for k, v in original.items() if k.startswith("features_extractor."))
     total = sum(v.numel() for v in original.values())
     assert len(weights) < 4 * (total - 2 * extractor) + 10_000
-    env = tracking_env.parallel_env(config=CONFIG)
+    env = tracking_env.parallel_env(observation="dict", config=CONFIG)
     before = LearnedPolicy(env, model.policy)
     after = LearnedPolicy.load(tmp_path, env)
     for obs in observations_of(env, range(2)):
         np.testing.assert_array_equal(before.probabilities(obs)[1], after.probabilities(obs)[1])
     assert after.masked == (algo == "maskable_ppo")
+
+
+def _format_observations(name: str, seeds: range) -> list[dict]:
+    """Observations of ``observations_of`` (the "dict" env's random legal actions) in format ``name``:
+    the env of that format replays the same seeds and actions."""
+    plain = tracking_env.parallel_env(observation="dict", config=CONFIG)
+    other = tracking_env.parallel_env(observation=name, config=CONFIG)
+    rng = np.random.default_rng(0)
+    seen = []
+    for seed in seeds:
+        obs, _ = plain.reset(seed=seed)
+        theirs, _ = other.reset(seed=seed)
+        for _ in range(5):
+            seen.append(theirs)
+            actions = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in obs.items()}
+            obs, theirs = plain.step(actions)[0], other.step(actions)[0]
+    return seen
+
+
+def test_a_model_acts_the_same_on_every_observation_format() -> None:
+    """A model of the float map gives, bit for bit, the same action probabilities on the default
+    "flat" env (each Box read back as the dict) as on the "dict" env it was trained on, and refuses
+    the "image" env's rounded maps; a model of the image map acts the same on all three formats."""
+    from sb3_contrib import MaskablePPO
+
+    policy = fresh_model("maskable_ppo").policy
+    by_format = {}
+    for name in ("dict", "flat"):
+        env = tracking_env.parallel_env(observation=name, config=CONFIG)
+        learned = LearnedPolicy(env, policy)
+        by_format[name] = [learned.probabilities(obs)[1] for obs in _format_observations(name, range(2))]
+    np.testing.assert_array_equal(np.array(by_format["flat"]), np.array(by_format["dict"]))
+    with pytest.raises(
+        ValueError, match=r"trained on the float map .* build the env with observation='flat'"
+    ):
+        LearnedPolicy(tracking_env.parallel_env(observation="image", config=CONFIG), policy)
+
+    from training import MultiAgentVecEnv
+
+    images = MultiAgentVecEnv([lambda: tracking_env.parallel_env(observation="image", config=CONFIG)])
+    image_policy = MaskablePPO(
+        "MultiInputPolicy", images, n_steps=16, batch_size=16, seed=0, device="cpu"
+    ).policy
+    images.close()
+    by_format = {}
+    for name in ("image", "dict", "flat"):
+        env = tracking_env.parallel_env(observation=name, config=CONFIG)
+        learned = LearnedPolicy(env, image_policy)
+        by_format[name] = [learned.probabilities(obs)[1] for obs in _format_observations(name, range(1))]
+    for name in ("dict", "flat"):
+        np.testing.assert_array_equal(np.array(by_format[name]), np.array(by_format["image"]))
 
 
 def test_the_same_weights_always_give_the_same_file(tmp_path: Path) -> None:
@@ -252,15 +303,17 @@ def test_spaces_round_trip_through_their_description() -> None:
 
 def test_policy_specs_and_their_options(tmp_path: Path) -> None:
     save_policy(fresh_model("ppo").policy, tmp_path)
-    env = tracking_env.parallel_env(config=CONFIG)
+    env = tracking_env.parallel_env(observation="dict", config=CONFIG)
     policy = make_policy(f"learned:{tmp_path}", env, deterministic=False)
     assert isinstance(policy, LearnedPolicy) and not policy.deterministic
     with pytest.raises(ValueError, match="trust comes from the spec's prefix"):
         make_policy(f"learned:{tmp_path}", env, trust=True)
     with pytest.raises(ValueError, match="bad options"):
         make_policy(f"learned:{tmp_path}", env, horizon=3)
-    with pytest.raises(ValueError, match="not a learned-policy spec"):
+    with pytest.raises(ValueError, match=r"policy='learned:': learned needs an argument, learned:ARGUMENT"):
         make_policy("learned:", env)
+    with pytest.raises(ValueError, match=r"policy='learned': learned needs an argument"):
+        make_policy("learned", env)
 
 
 def test_the_evaluation_cli_refuses_a_crafted_zip_unless_trusted(tmp_path: Path) -> None:

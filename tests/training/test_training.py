@@ -111,7 +111,11 @@ def test_equal_seeds_give_identical_weights(algo: str) -> None:
 
 def mid_block_env() -> tracking_env.UrbanTrackingEnv:
     return tracking_env.parallel_env(
-        config=CONFIG, ugv_starts=(MID_BLOCK_UGV,), uav_starts=((0.0, 0.0, 0.0),), ugv={"motion": "free"}
+        observation="dict",
+        config=CONFIG,
+        ugv_starts=(MID_BLOCK_UGV,),
+        uav_starts=((0.0, 0.0, 0.0),),
+        ugv={"motion": "free"},
     )
 
 

@@ -21,7 +21,9 @@ MID_BLOCK_MASK = [1, 0, 1, 0, 1]
 
 
 def make_env(max_cycles: int = 4, **kwargs: Any) -> tracking_env.UrbanTrackingEnv:
-    return tracking_env.parallel_env(scenario=kwargs.pop("scenario", "fig9"), max_cycles=max_cycles, **kwargs)
+    return tracking_env.parallel_env(
+        observation="dict", scenario=kwargs.pop("scenario", "fig9"), max_cycles=max_cycles, **kwargs
+    )
 
 
 def vec(n_copies: int = 2, subprocess: bool = False, **kwargs: Any) -> MultiAgentVecEnv:
