@@ -1,5 +1,6 @@
-"""AgileRL: MADDPG on the env as a PettingZoo parallel env (its ``PzDummyVecEnv``), the action
-masks read from infos, a replay buffer and a few learning steps, as its off-policy loop does."""
+"""AgileRL 2.58: its MADDPG tutorial's loop and its IPPO docs' training loop, as docs/libraries.md
+gives them, on the default env (in the ``.venv-agilerl`` of ``.ci/run``: AgileRL pins
+``pettingzoo<1.27``)."""
 
 from __future__ import annotations
 
@@ -8,67 +9,7 @@ import pytest
 
 pytest.importorskip("agilerl")
 
-import torch
-from agilerl.algorithms import MADDPG
-from agilerl.components.data import MultiAgentTransition, transition_to_tensordict
-from agilerl.components.replay_buffer import ReplayBuffer
-from agilerl.vector import PzDummyVecEnv
-
 import tracking_env
-
-STEPS = 24
-BATCH = 8
-
-
-def test_maddpg_keeps_to_the_info_masks_and_learns() -> None:
-    """24 steps of 12-step episodes (two whole episodes) of 1 UAV + 2 UGVs: every action MADDPG picks is
-    legal under the mask its info carried, those masks equal the flat observation's first 5
-    entries (except right after the autoreset, where ``PzDummyVecEnv`` pairs the new episode's
-    observation with the last step's info), and ``learn`` on replayed batches gives finite losses."""
-    torch.manual_seed(0)
-    base = tracking_env.parallel_env(scenario="fig12", n_uav=1, n_ugv=2, max_cycles=12, observation="flat")
-    env = PzDummyVecEnv(base)
-    agent_ids = base.possible_agents
-    agent = MADDPG(
-        observation_spaces=[base.observation_space(a) for a in agent_ids],
-        action_spaces=[base.action_space(a) for a in agent_ids],
-        agent_ids=agent_ids,
-        net_config={"encoder_config": {"hidden_size": [32]}, "head_config": {"hidden_size": [32]}},
-        batch_size=BATCH,
-        learn_step=4,
-        device="cpu",
-    )
-    memory = ReplayBuffer(max_size=1000)
-    obs, info = env.reset(seed=0)
-    masked_seen = 0
-    losses = []
-    just_reset = False
-    for step in range(STEPS):
-        action, raw_action = agent.get_action(obs=obs, infos=info)
-        for a in agent_ids:
-            mask = np.asarray(info[a]["action_mask"]).reshape(-1)
-            if not just_reset:
-                np.testing.assert_array_equal(mask, np.asarray(obs[a]).reshape(-1)[:5])
-            chosen = int(np.asarray(action[a]).reshape(-1)[0])
-            assert mask[chosen] == 1, (a, chosen, mask)
-            masked_seen += int((mask == 0).any())
-        next_obs, reward, termination, truncation, info = env.step(action)
-        just_reset = bool(np.asarray(truncation[agent_ids[0]]).any())
-        assert just_reset == (step % 12 == 11)
-        transition = transition_to_tensordict(
-            MultiAgentTransition(
-                obs=obs, action=raw_action, reward=reward, next_obs=next_obs, done=termination
-            )
-        )
-        transition.batch_size = torch.Size([1])
-        memory.add(transition)
-        if step % 4 == 0 and len(memory) >= BATCH:
-            losses.append(agent.learn(memory.sample(BATCH)))
-        obs = next_obs
-    assert masked_seen > 0, "the UGVs met at least one masked move"
-    assert len(losses) == 4  # steps 8, 12, 16, 20
-    values = np.array([_numbers(loss) for loss in losses], dtype=float)
-    assert values.size and np.isfinite(values).all()
 
 
 def _numbers(loss: object) -> list[float]:
@@ -78,3 +19,59 @@ def _numbers(loss: object) -> list[float]:
     if isinstance(loss, (tuple, list)):
         return [x for value in loss for x in _numbers(value)]
     return [float(loss)]
+
+
+def test_the_maddpg_tutorial_loop_learns_and_keeps_to_the_info_masks(recipe, one_torch_thread) -> None:
+    """100 transitions of 1 UAV + 2 UGVs (two evolution steps of 25 steps of 2 vectorized envs) fill
+    the buffer and train; then, on fresh episodes, every action the trained MADDPG picks from the infos' masks is
+    legal, while some UGV moves are masked."""
+    namespace = recipe("MADDPG")
+    agent = namespace["population"].agents[0]
+    assert agent.steps == 100 and len(namespace["memory"]) == 100
+    env = tracking_env.parallel_env(scenario="fig12", n_uav=1, n_ugv=2, max_cycles=20)
+    observations, infos = env.reset(seed=3)
+    agent.set_training_mode(False)
+    masked = 0
+    while env.agents:
+        actions, _ = agent.get_action(obs=observations, infos=infos)
+        chosen = {a: int(np.asarray(actions[a]).reshape(-1)[0]) for a in env.agents}
+        for a, action in chosen.items():
+            assert infos[a]["action_mask"][action] == 1, (a, action, infos[a]["action_mask"])
+            masked += int(not infos[a]["action_mask"].all())
+        observations, _, _, _, infos = env.step(chosen)
+    assert masked > 0, "the UGVs met masked moves"
+
+
+def test_the_ippo_docs_loop_learns_without_infos(recipe, one_torch_thread) -> None:
+    """IPPO's loop (``get_action`` without infos) collects 32 env steps and learns twice, with
+    finite losses; one network per group (``uav``, ``ugv``)."""
+    namespace = recipe("IPPO")
+    agent, losses = namespace["agent"], namespace["losses"]
+    assert agent.steps == 32 and len(losses) == 2
+    values = np.array([x for loss in losses for x in _numbers(loss)])
+    assert values.size and np.isfinite(values).all()
+    assert set(agent.shared_agent_ids) == {"uav", "ugv"}
+
+
+def test_ippo_fails_on_any_masks_in_its_vectorized_envs() -> None:
+    """The reason for the one changed line: with the infos, IPPO 2.58 fails in its mask check on
+    the arrays its vectorized env stacks (the docs' own call, ``get_action(obs=obs, infos=info)``)."""
+    from agilerl.algorithms import IPPO
+    from agilerl.vector.pz_async_vec_env import AsyncPettingZooVecEnv
+
+    env = AsyncPettingZooVecEnv([lambda: tracking_env.parallel_env(max_cycles=5) for _ in range(2)])
+    obs, info = env.reset()
+    assert np.asarray(info["ugv_0"]["action_mask"]).shape == (2, 5)
+    agent = IPPO(
+        observation_spaces=[env.single_observation_space(a) for a in env.agents],
+        action_spaces=[env.single_action_space(a) for a in env.agents],
+        agent_ids=list(env.agents),
+        device="cpu",
+    )
+    try:
+        with pytest.raises(
+            ValueError, match="truth value of an array with more than one element is ambiguous"
+        ):
+            agent.get_action(obs=obs, infos=info)
+    finally:
+        env.close()

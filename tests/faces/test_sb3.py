@@ -81,7 +81,7 @@ def test_maskable_ppo_never_samples_a_masked_action() -> None:
     predictions from the vec env's masks are always legal for the UGVs."""
     make = lambda: tracking_env.parallel_env(
         observation="dict", scenario="fig12", n_uav=2, n_ugv=2, max_cycles=20
-    )  # noqa: E731
+    )
     venv = MultiAgentVecEnv([make, make])
     model = MaskablePPO("MultiInputPolicy", venv, n_steps=16, batch_size=64, n_epochs=1, device="cpu", seed=0)
     model.learn(2 * 16 * venv.num_envs)

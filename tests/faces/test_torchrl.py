@@ -1,11 +1,10 @@
-"""TorchRL: ``PettingZooWrapper(env=..., use_mask=True)`` takes the env as it is, a random rollout
-keeps to the action masks, and the multi-agent PPO recipe of docs/libraries.md trains."""
+"""TorchRL: ``PettingZooWrapper(env=...)`` takes the default env as it is, with or without
+``use_mask=True``, a random rollout keeps to the action masks, and the rollout and multi-agent PPO
+recipes of docs/libraries.md run as written."""
 
 from __future__ import annotations
 
 import math
-import re
-from pathlib import Path
 
 import pytest
 
@@ -19,12 +18,17 @@ from torchrl.envs.utils import check_env_specs
 import tracking_env
 
 
-def test_wrapper_specs_and_a_masked_random_rollout() -> None:
+@pytest.mark.parametrize("use_mask", [True, False])
+def test_wrapper_specs_and_a_masked_random_rollout(use_mask: bool) -> None:
     """Agents grouped by kind, infos as tensors, and every random action legal: the rollout's
-    masks are the first 5 entries of each flat observation (the mask leads the flat layout)."""
-    base = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2, observation="flat")
-    env = PettingZooWrapper(env=base, use_mask=True)
+    masks (taken from the infos, with or without ``use_mask``) are the first 5 entries of each
+    flat observation (the mask leads the flat layout)."""
+    base = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2)
+    env = PettingZooWrapper(env=base, use_mask=use_mask)
     assert env.group_map == {"uav": ["uav_0", "uav_1"], "ugv": ["ugv_0", "ugv_1"]}
+    # use_mask adds each group's mask of live agents; the action mask comes from the infos either way.
+    assert (("uav", "mask") in env.observation_spec.keys(True)) == use_mask
+    assert ("ugv", "action_mask") in env.observation_spec.keys(True)
     check_env_specs(env)
     # Seeded (the env through set_seed, the random actions through torch): this episode starts
     # out of sight and first detects the target at 14 s. Unseeded, some rollouts never see it.
@@ -54,19 +58,20 @@ def test_wrapper_specs_and_a_masked_random_rollout() -> None:
     assert math.inf in first and seen < math.inf, "the rollout starts before the first detection and sees it"
 
 
-def _ppo_recipe_blocks() -> list[str]:
-    """The Python blocks of docs/libraries.md's "Multi-agent PPO" subsection, in order."""
-    text = (Path(__file__).resolve().parents[2] / "docs" / "libraries.md").read_text(encoding="utf-8")
-    start = text.index("### Multi-agent PPO\n")
-    section = text[start : text.index("\n## ", start)]
-    return re.findall(r"```python\n(.*?)```", section, flags=re.DOTALL)
+def test_the_documented_rollout_keeps_to_the_masks(recipe) -> None:
+    """The rollout block of docs/libraries.md: 30 steps, +inf before the first detection."""
+    rollout = recipe("Rollout")["rollout"]
+    assert rollout.batch_size == torch.Size([30])
+    mask, action = rollout["ugv", "action_mask"], rollout["ugv", "action"]
+    assert mask.gather(-1, action.unsqueeze(-1)).all()
+    assert rollout["next", "uav", "info", "first_detection_s"].shape == (30, 2)
 
 
-def test_the_documented_multi_agent_ppo_recipe_trains() -> None:
+def test_the_documented_multi_agent_ppo_recipe_trains(recipe_blocks_of) -> None:
     """The recipe of docs/libraries.md, run as written: every loss term finite, every group's actor
     and critic parameters moved by the updates, the advantages kept per group, and every action
     sampled by the trained policy legal under its mask while some UGV moves were masked."""
-    build, train = _ppo_recipe_blocks()
+    build, train = recipe_blocks_of("Multi-agent PPO")
     namespace: dict = {}
     exec(compile(build, "docs/libraries.md (PPO, build)", "exec"), namespace)
     losses = namespace["losses"]
