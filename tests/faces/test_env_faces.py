@@ -108,6 +108,10 @@ def test_formats_carry_the_dict_observation(name: str) -> None:
             assert space.contains(got[agent])
             if name == "flat":
                 assert space.shape == (5 + 8 * 49 * 49 + 11,) and space.dtype == np.float32
+                # Bit for bit gymnasium's flatten of the Dict, and its unflatten gives the Dict back.
+                flattened = spaces.flatten(other.dict_observation_spaces[agent], expected[agent])
+                assert got[agent].dtype == flattened.dtype
+                np.testing.assert_array_equal(got[agent], flattened)
                 back = spaces.unflatten(other.dict_observation_spaces[agent], got[agent])
                 for key in ("map", "vector", "action_mask"):
                     np.testing.assert_array_equal(back[key], expected[agent][key])

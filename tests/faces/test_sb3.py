@@ -3,6 +3,8 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 
@@ -79,8 +81,8 @@ def test_image_copies_give_the_parallel_envs_uint8_maps(batched: bool) -> None:
 def test_maskable_ppo_never_samples_a_masked_action() -> None:
     """MaskablePPO trains a few rollouts on two copies of a 2 UAV + 2 UGV team; its masked
     predictions from the vec env's masks are always legal for the UGVs."""
-    make = lambda: tracking_env.parallel_env(
-        observation="dict", scenario="fig12", n_uav=2, n_ugv=2, max_cycles=20
+    make = functools.partial(
+        tracking_env.parallel_env, observation="dict", scenario="fig12", n_uav=2, n_ugv=2, max_cycles=20
     )
     venv = MultiAgentVecEnv([make, make])
     model = MaskablePPO("MultiInputPolicy", venv, n_steps=16, batch_size=64, n_epochs=1, device="cpu", seed=0)
