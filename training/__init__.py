@@ -4,7 +4,7 @@
   slot per agent (parameter sharing), with seeding, time-limit truncation flags, automatic
   resets, action masks and optional subprocess stepping.
 - :class:`TrackingExtractor`: the agent-centred CNN + MLP feature extractor.
-- :class:`LearnedPolicy`: a saved model as a :class:`baselines.policies.Policy`, so that
+- :class:`LearnedPolicy`: a saved model as a :class:`tracking_env.policies.Policy`, so that
   ``python -m baselines.evaluate --policy learned:PATH`` runs it next to the planners.
 - :mod:`training.model_format`: the saved-model format (JSON settings + safetensors weights),
   which loads without unpickling anything.

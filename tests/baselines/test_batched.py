@@ -12,7 +12,7 @@ import pytest
 import tracking_env
 from baselines.batched import can_batch, run_episodes
 from baselines.evaluate import main, run_episode
-from baselines.policies import AuctionPlanner, RandomPolicy
+from baselines.policies import AuctionPlanner, RandomPolicy, make_policy
 from tracking_env.config import make_config
 
 MODEL = Path(__file__).resolve().parents[2] / "training" / "models" / "mppo_mixed_dagger_ppo"
@@ -44,6 +44,25 @@ def test_random_episodes_on_batched_worlds_are_the_single_envs(
     _assert_same(records, expected)
     if capture:
         assert len({len(r.joint_pd) for r in records}) > 1, "some world should end early"
+
+
+@pytest.mark.parametrize("spec", ["random", "learned"])
+def test_the_default_format_gives_the_dict_formats_episodes(spec: str) -> None:
+    """Our observation-only policies read any format: on the flat default they play, one at a time
+    and batched, exactly the episodes they play on the "dict" format (the evaluation's numbers do
+    not depend on the format)."""
+    if spec == "learned":
+        pytest.importorskip("torch")
+        spec = f"learned:{MODEL}"
+    config = make_config("fig12", n_uav=2, n_ugv=1, duration_s=40.0)
+    seeds = [3, 4, 5]
+    plain = tracking_env.parallel_env(config=config, observation="dict")
+    expected = [run_episode(plain, make_policy(spec, plain), seed) for seed in seeds]
+    flat = tracking_env.parallel_env(config=config)
+    assert flat.observation_format == "flat"
+    _assert_same([run_episode(flat, make_policy(spec, flat), seed) for seed in seeds], expected)
+    venv = tracking_env.vector_env(num_envs=len(seeds), config=config, observation="flat")
+    _assert_same(run_episodes(venv, make_policy(spec, flat), seeds), expected)
 
 
 def test_planners_and_mismatched_seeds_are_refused() -> None:

@@ -265,3 +265,12 @@ def test_copies_of_two_configs_form_two_batches() -> None:
     copies = MultiAgentVecEnv([fig9, fig12, fig9], batched=False)
     assert [group.copies for group in batched._worlds] == [[0, 2], [1]]
     assert same(rollout(batched, 4, 9), rollout(copies, 4, 9))
+
+
+def test_the_default_flat_box_is_refused_with_the_format_to_give() -> None:
+    """The slots need a Dict (their masks are its ``action_mask``): the default Box is refused with
+    the argument to pass."""
+    with pytest.raises(
+        ValueError, match=r'the SB3 slots take a Dict observation space, got Box.*observation="dict"'
+    ):
+        MultiAgentVecEnv([lambda: tracking_env.parallel_env(max_cycles=4)])
