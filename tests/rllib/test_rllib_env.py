@@ -31,7 +31,7 @@ def test_observations_are_regrouped_into_observations_and_a_float_mask() -> None
 
 def test_steps_give_the_env_s_observations_rewards_and_end() -> None:
     adapter = RLlibTrackingEnv({"configs": [CONFIG]})
-    env = tracking_env.parallel_env(config=CONFIG)
+    env = tracking_env.parallel_env(config=CONFIG, observation="dict")
     ours, _ = adapter.reset(seed=7)
     theirs, _ = env.reset(seed=7)
     actions = [{"uav_0": 4, "ugv_0": 0}, {"uav_0": 0, "ugv_0": 1}, {"uav_0": 2, "ugv_0": 2}]
