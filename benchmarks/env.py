@@ -5,7 +5,7 @@ PettingZoo), mpe2's simple_spread (``pip install -e .[bench]``) and DSSE's drone
 DSSE 1.1.9 pins matplotlib 3.8.4 and pulls pygame, which would replace our pygame-ce, so it is
 not in the extra: ``python -m benchmarks --install-dsse`` puts it where this script finds it
 (or ``pip install --no-deps --target DIR DSSE==1.1.9`` and DIR on PYTHONPATH). Uniform random
-legal actions (our observation's action mask; a peer's action space's own ``sample``), parallel
+legal actions (our action mask, from the infos; a peer's action space's own ``sample``), parallel
 API, episodes reset as they end (MPE's simple_spread is ``simple_spread_v4`` from mpe2 1.2,
 ``simple_spread_v3`` before; either is taken). Each figure is the median of ``repeats`` runs of
 ``steps`` steps after a warm-up run, and every environment is measured the same way in the same

@@ -80,7 +80,7 @@ class ParallelCase:
     def __init__(self, make: Callable[[], Any], seed: int = 0, render: bool = False) -> None:
         self.env = make()
         self.render = render
-        self.observations, _ = self.env.reset(seed=seed)
+        self.observations, self.infos = self.env.reset(seed=seed)
         self.rng = np.random.default_rng(seed)
         self.spaces = {agent: self.env.action_space(agent) for agent in self.env.possible_agents}
         for k, space in enumerate(self.spaces.values()):
@@ -88,10 +88,13 @@ class ParallelCase:
         self.done = False
 
     def _action(self, agent: str) -> Any:
-        observation = self.observations.get(agent)
-        if isinstance(observation, dict) and "action_mask" in observation:
-            legal = np.flatnonzero(observation["action_mask"])
-            return int(legal[self.rng.integers(legal.size)])
+        """A uniform legal action: from the mask of a Dict observation or of the info (where the
+        default flat Box keeps it), else the action space's own ``sample``."""
+        observation, info = self.observations.get(agent), self.infos.get(agent)
+        for source in (observation, info):
+            if isinstance(source, dict) and "action_mask" in source:
+                legal = np.flatnonzero(source["action_mask"])
+                return int(legal[self.rng.integers(legal.size)])
         return self.spaces[agent].sample()
 
     def advance(self, n: int) -> tuple[float, int, int]:
@@ -100,10 +103,10 @@ class ParallelCase:
         start = time.perf_counter()
         for _ in range(n):
             if self.done or not env.agents:
-                self.observations, _ = env.reset()
+                self.observations, self.infos = env.reset()
                 ended += 1
             actions = {agent: self._action(agent) for agent in env.agents}
-            self.observations, _, terminations, truncations, _ = env.step(actions)
+            self.observations, _, terminations, truncations, self.infos = env.step(actions)
             self.done = any(terminations.values()) or any(truncations.values())
             if self.render:
                 env.render()

@@ -241,3 +241,18 @@ def test_the_documented_commands_parse() -> None:
     assert len(commands) >= 3
     for words in commands:
         parse(words[3:])
+
+
+def test_the_parallel_case_keeps_to_the_masks_of_the_default_env() -> None:
+    """Our default observation is a Box: the random actions take the mask from the infos, so no UGV
+    move is ever refused (``blocked``), while a free UGV meets walls in these 60 steps."""
+    import tracking_env
+
+    case = rates.ParallelCase(lambda: tracking_env.parallel_env(n_uav=1, n_ugv=2, ugv={"motion": "free"}))
+    masked = 0
+    for _ in range(60):
+        masked += sum(int(not info["action_mask"].all()) for info in case.infos.values())
+        case.advance(1)
+        assert not any(info["blocked"] for info in case.infos.values())
+    assert masked > 0
+    case.close()
