@@ -174,7 +174,7 @@ def record(
                 observations, _ = source.reset(seed=seed if episode == 0 else None)
                 env, map_seeds = source.env, [*map_seeds, source.map_seed]
             else:
-                env = UrbanTrackingEnv(config=members[episode % len(members)])
+                env = UrbanTrackingEnv(config=members[episode % len(members)], observation="dict")
                 observations, _ = env.reset(seed=seed + episode)
             planner = AuctionPlanner(env, horizon=horizon)
             driver = None if learner is None else learner(env)
@@ -229,11 +229,12 @@ def _check_act_with(spec: str) -> Path:
     Raises:
         ValueError: another spec, or DIR without a ``policy.json`` (naming what is there).
     """
-    from baselines.policies import is_learned_spec
+    from tracking_env.policies import PolicySpec
 
-    if not is_learned_spec(spec) or spec.startswith("learned+trust:"):
+    parsed = PolicySpec.parse(spec)
+    if parsed.name != "learned" or not parsed.argument:
         raise ValueError(f"--act-with {spec!r}: expected learned:DIR, a model directory of ours")
-    directory = Path(spec.split(":", 1)[1])
+    directory = Path(parsed.argument)
     if not (directory / "policy.json").is_file():
         found = (
             "nothing"
