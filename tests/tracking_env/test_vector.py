@@ -281,7 +281,9 @@ def test_reset_worlds_starts_each_named_world_on_its_next_seeded_episode(worlds:
     # fig12: random starts of the vehicles and the target, so every episode's start differs.
     cycles, seed = 5, 30
     venv = tracking_env.vector_env(num_envs=4, scenario="fig12", max_cycles=cycles)
-    singles = [tracking_env.parallel_env(scenario="fig12", max_cycles=cycles) for _ in range(4)]
+    singles = [
+        tracking_env.parallel_env(scenario="fig12", max_cycles=cycles, observation="dict") for _ in range(4)
+    ]
     agents = venv.possible_agents
     obs, _ = venv.reset(seed=seed)
     for b, env in enumerate(singles):

@@ -44,7 +44,7 @@ def sb3_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
 
 @pytest.fixture(scope="module")
 def rllib_model(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    env = tracking_env.parallel_env(config=CONFIG)
+    env = tracking_env.parallel_env(config=CONFIG, observation="dict")
     agent = env.possible_agents[0]
     space = env.observation_space(agent)
     net = MaskedActorCritic(space["map"].shape, space["vector"].shape[0], env.action_space(agent).n)
