@@ -17,11 +17,13 @@ the manifest ``.tracking_env_results.json`` that marks the directory as ours.
 Every option and every group's config is checked, and ``--out`` with it, before the first
 episode; the kernels and line-of-sight tables are then prepared once in this process. ``--out``
 may be missing, empty or a results directory of ours (replaced); anything else is refused unless
-``--overwrite`` moves it aside (see :mod:`baselines.outputs`). The files appear together at the
-end, by renames: an interrupted run (Ctrl-C, SIGTERM) leaves the previous results as they were.
-Policies: the names of :data:`baselines.policies.POLICIES`, ``learned:PATH`` for a model
-saved by ``python -m training.train``, or ``auction+value:DIR`` for the auction with a leaf value
-fitted by ``python -m training.value``.
+``--overwrite`` moves it aside, and so is an ``--out`` another run is writing (see
+:mod:`baselines.outputs`). The files appear together at the end, by renames: an interrupted run
+(Ctrl-C, SIGTERM) or a full disk leaves the previous results as they were, and says so in one line.
+Policies: the names registered through the entry points of :mod:`tracking_env.policies` (our
+planners, ``learned:PATH`` for a model saved by ``python -m training.train``, and any installed
+package's), each built for an env of the default observation format (what
+``tracking_env.parallel_env()`` gives).
 """
 
 from __future__ import annotations
@@ -44,22 +46,16 @@ from tqdm import tqdm
 
 from baselines.batched import can_batch, run_episodes
 from baselines.metrics import DEFAULT_WINDOW_S, EpisodeRecord, episode_metrics, summarize
-from baselines.outputs import ResultsDir, ResultsDirError
+from baselines.outputs import ResultsDir, run_command
 from baselines.planning import TIE_BREAKS
-from baselines.policies import (
-    LEAF_VALUE_PREFIX,
-    POLICIES,
-    PlannerOptions,
-    Policy,
-    is_leaf_value_spec,
-    is_learned_spec,
-    make_policy,
-)
+from baselines.policies import PlannerOptions
 from baselines.provenance import portable_value
-from baselines.runners import BACKENDS, Terminated, require_ray, run_jobs, run_jobs_ray, sigterm_as_interrupt
+from baselines.runners import BACKENDS, require_ray, run_jobs, run_jobs_ray
+from baselines.signals import exit_quietly_on_signals
 from tracking_env.config import SCENARIOS, Config, make_config, sweep_point
 from tracking_env.distributions import HELDOUT, heldout_configs
 from tracking_env.env import UrbanTrackingEnv
+from tracking_env.policies import Policy, check_spec, make_policy, spec_names
 from tracking_env.vector import VectorTrackingEnv
 
 
@@ -74,10 +70,9 @@ class Group:
 
 
 def build_policy(spec: str, env: UrbanTrackingEnv, planner: PlannerOptions | None = None) -> Policy:
-    """A policy from a CLI name: a :data:`POLICIES` name, ``learned:PATH`` or ``learned+trust:PATH``;
-    planners take the ``planner`` options (default: their own)."""
-    if is_learned_spec(spec):
-        return make_policy(spec, env)
+    """A policy from a CLI spec (a registered name or ``NAME:ARGUMENT``, see
+    :mod:`tracking_env.policies`); the ``planner`` options (default: each planner's own) go to the
+    policies whose factories take them."""
     return make_policy(spec, env, **(planner or PlannerOptions()).for_policy(spec))
 
 
@@ -134,10 +129,12 @@ def _run_job(
     then the batch's share; otherwise one after another."""
     group, seeds, planner = job
     env, policy = _worker_env(group, planner)
-    if len(seeds) > 1 and can_batch(policy):
+    if len(seeds) > 1 and _batchable(env, policy):
         key = (group.config, len(seeds))
         if key not in _WORKER_VENVS:
-            _WORKER_VENVS[key] = VectorTrackingEnv(num_envs=len(seeds), config=group.config)
+            _WORKER_VENVS[key] = VectorTrackingEnv(
+                num_envs=len(seeds), config=group.config, observation=env.observation_format
+            )
         start = time.perf_counter()
         records = run_episodes(_WORKER_VENVS[key], policy, seeds)
         share = (time.perf_counter() - start) / len(seeds)
@@ -148,6 +145,14 @@ def _run_job(
         record = run_episode(env, policy, seed)
         results.append((group, seed, record, time.perf_counter() - start))
     return results
+
+
+def _batchable(env: UrbanTrackingEnv, policy: Policy) -> bool:
+    """Whether ``policy`` may play several episodes at once on the worlds of a vector env of
+    ``env``'s format: it acts on observations alone, and the vector env takes the format (a
+    "flat" one needs every agent to have one action count)."""
+    counts = {env.action_space(agent).n for agent in env.possible_agents}
+    return can_batch(policy) and (env.observation_format != "flat" or len(counts) == 1)
 
 
 def warm_up(groups: Sequence[Group], seed: int, planner: PlannerOptions | None = None) -> None:
@@ -253,15 +258,16 @@ def evaluate(
     (never more than there are episodes), or as Ray tasks with ``backend="ray"``
     (:func:`baselines.runners.run_jobs_ray`); results in seed order either way.
 
-    The episodes of ``random`` and ``learned:`` policies, which act on observations alone, run
-    ``batch_worlds`` at a time on the worlds of one vector env (:mod:`baselines.batched`; fewer
-    when that would leave workers idle), with the same records as one at a time; the planners
-    play one episode per job.
+    The episodes of policies that act on observations alone (``observation_only``: ``random``,
+    ``learned:``) run ``batch_worlds`` at a time on the worlds of one vector env
+    (:mod:`baselines.batched`; fewer when that would leave workers idle), with the same records
+    as one at a time; the planners play one episode per job. Each group's env and policy are
+    built in this process first (:func:`warm_up` does it once), to see which policy is which.
     """
     jobs = []
     for group in groups:
         n = episodes if episodes is not None else _default_episodes(group.scenario)
-        batchable = group.policy == "random" or is_learned_spec(group.policy)
+        batchable = _batchable(*_worker_env(group, planner))
         size = max(1, min(batch_worlds, math.ceil(n / max(1, workers)))) if batchable else 1
         jobs.extend(
             (group, tuple(range(seed + k, seed + min(n, k + size))), planner) for k in range(0, n, size)
@@ -355,15 +361,12 @@ def write_outputs(
     renames (see :mod:`baselines.outputs`); return the summary.
 
     Raises:
-        ResultsDirError: ``out`` holds something not ours (without ``overwrite``) or cannot be written.
+        baselines.outputs.ResultsDirError: ``out`` holds something not ours (without ``overwrite``),
+            another run is writing it, or it cannot be written.
     """
-    results_dir = ResultsDir.prepare(out, overwrite)
-    try:
+    with ResultsDir.prepare(out, overwrite) as results_dir:
         summary = write_results(results, results_dir.staging, gif, planner, window_s)
         results_dir.commit()
-    except BaseException:
-        results_dir.discard()
-        raise
     return summary
 
 
@@ -440,6 +443,11 @@ def parse_overrides(items: Sequence[str]) -> dict[str, Any]:
             overrides[path] = json.loads(text)
         except json.JSONDecodeError:
             overrides[path] = text
+        except ValueError:  # a number of more digits than Python converts
+            raise ValueError(
+                f"--set {path}={text[:12]}… ({len(text):,} characters): a number of more digits than are "
+                f"read (at most {sys.get_int_max_str_digits():,}); {path} takes a value in its range"
+            ) from None
     return overrides
 
 
@@ -450,11 +458,13 @@ def scenario_config(name: str, overrides: dict[str, Any]) -> Config:
 
 _EPILOG = """\
 --out may be missing (created), an empty directory, or a results directory of ours (recognised by
-its manifest .tracking_env_results.json, and replaced). Anything else (a file, a directory with
-other files) is refused before the first episode, unless --overwrite is given: it is then moved
-aside whole, at the end of the run, to OUT.old-<UTC time> beside it; nothing is deleted. The new
-results are staged in a hidden sibling and swapped in by renames; Ctrl-C or SIGTERM stops the run
-(exit 130 or 143) and leaves OUT as it was. Exit 2: a bad option, config or --out."""
+its manifest .tracking_env_results.json, nothing in it changed or added, and replaced). Anything
+else (a file, a directory with other files) is refused before the first episode, unless
+--overwrite is given: it is then moved aside whole, at the end of the run, to OUT.old-<UTC time>
+beside it; nothing is deleted. One run at a time writes OUT: a second is refused, naming the
+first. The new results are staged in a hidden sibling and swapped in by renames; Ctrl-C or SIGTERM
+stops the run (exit 130 or 143) and a full disk (exit 1) leaves OUT as it was, each in one line.
+Exit 2: a bad option, config or --out."""
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -476,8 +486,10 @@ def _parser() -> argparse.ArgumentParser:
         "--policy",
         nargs="+",
         default=["auction"],
-        help=f"one or more of {sorted(POLICIES)}, learned:PATH, learned+trust:PATH or {LEAF_VALUE_PREFIX}DIR "
-        "(the auction with a learned leaf value) (default: auction)",
+        help="one or more of the registered policies, "
+        + ", ".join(spec_names())
+        + " (learned:PATH: a model saved by python -m training.train; any installed package adds its own "
+        "under the entry-point group tracking_env.policies) (default: auction)",
     )
     parser.add_argument(
         "--episodes",
@@ -581,11 +593,7 @@ def _groups_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace)
                 f"unknown scenario(s) {unknown}: expected some of {sorted(SCENARIOS)} or {sorted(HELDOUT)}"
             )
         for spec in args.policy:
-            if spec not in POLICIES and not is_learned_spec(spec) and not is_leaf_value_spec(spec):
-                raise ValueError(
-                    f"policy={spec!r} is not known: expected one of {sorted(POLICIES)}, learned:PATH, "
-                    f"learned+trust:PATH or {LEAF_VALUE_PREFIX}DIR"
-                )
+            check_spec(spec)
         if args.episodes is not None and args.episodes < 1:
             raise ValueError(f"--episodes={args.episodes} must be at least 1")
         if args.seed < 0:
@@ -603,7 +611,7 @@ def _groups_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace)
         if args.backend == "ray":
             require_ray()
         overrides = parse_overrides(args.overrides)
-    except ValueError as err:
+    except (ValueError, ImportError) as err:  # ImportError: a registered policy that does not import
         parser.error(str(err))
     try:
         groups = make_groups(args.scenario, args.policy, overrides, args.sweep)
@@ -647,69 +655,43 @@ def _prepare(
 
 
 def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print) -> int:
-    """The CLI; returns the exit code (0, 1 when the results could not be swapped in, 130 on
-    Ctrl-C, 143 on SIGTERM; bad options exit 2 through ``parser.error``)."""
+    """The CLI; returns the exit code (0; 1 when the disk filled or the results could not be
+    swapped in; 130 on Ctrl-C, 143 on SIGTERM; bad options, a refused ``--out`` or one that
+    another run is writing exit 2 through ``parser.error``). Every early end says one line
+    (:func:`baselines.outputs.run_command`)."""
     parser = _parser()
     args = parser.parse_args(argv)
     groups = _groups_from_args(parser, args)
     command = ["python", "-m", "baselines.evaluate", *(sys.argv[1:] if argv is None else argv)]
-    with sigterm_as_interrupt():
-        try:
-            results_dir = ResultsDir.prepare(args.out, args.overwrite, command)
-        except ResultsDirError as err:
-            parser.error(str(err))
-        except KeyboardInterrupt as interrupt:
-            print(f"stopped before the first episode: {args.out} is as it was", file=sys.stderr)
-            return 143 if isinstance(interrupt, Terminated) else 130
+
+    def work(results_dir: ResultsDir) -> list[str]:
         for note in results_dir.notes:
             print(note, file=sys.stderr)
-        try:
-            start = time.perf_counter()
-            _prepare(parser, groups, args, results_dir)
-            prepared = time.perf_counter()
-            planner = _planner_options(args)
-            results = evaluate(
-                groups,
-                args.episodes,
-                args.seed,
-                args.workers,
-                planner,
-                not args.quiet,
-                args.backend,
-                args.batch_worlds,
-            )
-            summary = write_results(results, results_dir.staging, args.gif, planner, args.window_s)
-            try:
-                notes = results_dir.commit()
-            except (ResultsDirError, OSError) as err:
-                if not results_dir.staging.exists():
-                    raise
-                kept = results_dir.keep_aside()
-                print(f"could not replace {args.out} ({err}); the results are in {kept}", file=sys.stderr)
-                return 1
-        except KeyboardInterrupt as interrupt:
-            swapped = not results_dir.staging.exists()
-            results_dir.discard()
-            cause = "SIGTERM" if isinstance(interrupt, Terminated) else "an interrupt"
-            where = (
-                f"the new results are in {args.out}"
-                if swapped
-                else f"no results written, {args.out} is as it was"
-            )
-            print(f"stopped by {cause}: {where}", file=sys.stderr)
-            return 143 if isinstance(interrupt, Terminated) else 130
-        except BaseException:
-            results_dir.discard()
-            raise
-    for note in notes:
-        print(note, file=sys.stderr)
-    echo(results_table(summary))
-    echo(
-        f"{len(results)} episodes in {time.perf_counter() - prepared:.1f} s "
-        f"(after {prepared - start:.1f} s preparing); results in {args.out}/"
-    )
-    return 0
+        start = time.perf_counter()
+        _prepare(parser, groups, args, results_dir)
+        prepared = time.perf_counter()
+        planner = _planner_options(args)
+        results = evaluate(
+            groups,
+            args.episodes,
+            args.seed,
+            args.workers,
+            planner,
+            not args.quiet,
+            args.backend,
+            args.batch_worlds,
+        )
+        summary = write_results(results, results_dir.staging, args.gif, planner, args.window_s)
+        return [
+            results_table(summary),
+            f"{len(results)} episodes in {time.perf_counter() - prepared:.1f} s "
+            f"(after {prepared - start:.1f} s preparing); results in {args.out}/",
+        ]
+
+    return run_command(parser, args.out, args.overwrite, command, work, echo=echo)
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    code = main()
+    exit_quietly_on_signals("the evaluation had ended")
+    raise SystemExit(code)

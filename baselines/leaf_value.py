@@ -37,7 +37,8 @@ leaf of a round goes through the network in one batched call.
 **Models.** A model is anything with ``bind(world, horizon) -> scorer``, the scorer having
 :meth:`LeafScorer.values`; :class:`LeafValue` is the learned one, a small network over the
 features (:mod:`training.value_model`, loaded from a model folder of safetensors weights and
-JSON settings that never unpickles: :func:`load_leaf_value`).
+JSON settings that never unpickles: :func:`training.leaf_policy.load_leaf_value`; the
+``auction+value:DIR`` policy of the registry is :func:`training.leaf_policy.auction_with_leaf_value`).
 """
 
 from __future__ import annotations
@@ -46,7 +47,6 @@ import itertools
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import Any, Protocol
 
 import numpy as np
@@ -458,22 +458,3 @@ class BoundLeafValue:
         values = self.weight * np.asarray(self.predict(features), dtype=np.float64)
         bounds = np.cumsum([0, *(len(r) for r in rows)])
         return [values[lo:hi] for lo, hi in itertools.pairwise(bounds.tolist())]
-
-
-def load_leaf_value(
-    directory: str | Path, weight: float = 1.0, num_threads: int | None = 1
-) -> LeafValueModel:
-    """The learned leaf value saved in ``directory`` (``value.json`` and ``value.safetensors``,
-    read without unpickling anything; needs the ``training`` extra), its term scaled by ``weight``,
-    on ``num_threads`` torch threads (:meth:`training.value_model.LeafValue.load`).
-
-    Raises:
-        FileNotFoundError: no model there; ValueError: a malformed or refused model folder, or
-            the ``training`` extra missing (:class:`training.extra.TrainingExtraMissingError`).
-    """
-    from training.extra import require_training_extra
-
-    require_training_extra("a learned leaf value")
-    from training.value_model import LeafValue
-
-    return LeafValue.load(directory, weight=weight, num_threads=num_threads)

@@ -60,14 +60,19 @@ from typing import Any
 import numpy as np
 
 from baselines.leaf_value import Featurizer, LeafFeatures, ValueTarget, leaf_rows
+from baselines.outputs import ResultsDir, run_command, staged
 from baselines.provenance import portable_command, portable_path
-from training.run_dir import StagedRun, check_out
 
 #: The arrays of a dataset directory, by file stem.
 ARRAYS = ("mass", "leaves", "leaf_step", "episode", "rewards", "offsets", "free")
 DATASET_FILE = "dataset.json"
 #: What a dataset's record says it is.
 DATASET_KIND = "tracking-env leaf values"
+
+
+def _command(argv: Sequence[str]) -> list[str]:
+    """The command line an output records."""
+    return ["python", "-m", "training.value", *argv]
 
 
 def record(
@@ -84,6 +89,8 @@ def record(
     argv: Sequence[str] = (),
     progress: bool = True,
     overrides: dict[str, Any] | None = None,
+    overwrite: bool = False,
+    results: ResultsDir | None = None,
 ) -> dict[str, Any]:
     """Record ``episodes`` episodes of the auction's leaves into ``out`` (see the module).
 
@@ -95,18 +102,17 @@ def record(
     Returns:
         The dataset record (also ``out/dataset.json``).
     """
-    from baselines.leaf_value import load_leaf_value
     from baselines.policies import AuctionPlanner
     from tracking_env.distributions import distribution as get_distribution
     from tracking_env.distributions import heldout_configs
     from tracking_env.env import UrbanTrackingEnv
     from training.distributions import DistributionEnv
+    from training.leaf_policy import load_leaf_value
 
     if (distribution is None) == (heldout is None):
         raise ValueError("give exactly one of --distribution and --heldout")
     if episodes < 1:
         raise ValueError(f"episodes={episodes} must be at least 1")
-    check_out(out)
     model = None if leaf_value is None else load_leaf_value(leaf_value)
     features = LeafFeatures(block_cells=block_cells)
     if distribution is not None:
@@ -119,8 +125,7 @@ def record(
     grid_shape: tuple[int, ...] | None = None
     cell_size_m = 0.0
     start = time.perf_counter()
-    run = StagedRun(out)
-    with run as staging:
+    with staged(out, overwrite, _command(argv), results) as staging:
         for episode in range(episodes):
             if distribution is not None:
                 observations, _ = source.reset(seed=seed if episode == 0 else None)
@@ -152,7 +157,7 @@ def record(
         np.save(staging / "free.npy", np.stack(columns["free"]), allow_pickle=False)
         info = {
             "kind": DATASET_KIND,
-            "command": "python -m training.value " + shlex.join(portable_command(argv)),
+            "command": shlex.join(portable_command(_command(argv))),
             "planner": "auction" if leaf_value is None else f"auction+value:{portable_path(leaf_value)}",
             "horizon": horizon,
             "block_cells": block_cells,
@@ -168,7 +173,6 @@ def record(
             "seconds": time.perf_counter() - start,
         }
         (staging / DATASET_FILE).write_text(json.dumps(info, indent=2))
-        run.commit()
     return info
 
 
@@ -427,8 +431,12 @@ def fit(
     init_from: Path | None = None,
     argv: Sequence[str] = (),
     progress: bool = True,
+    leaf_weight: float = 1.0,
+    overwrite: bool = False,
+    results: ResultsDir | None = None,
 ) -> dict[str, Any]:
-    """Fit a leaf value to recorded datasets (see the module) and save it in ``out``.
+    """Fit a leaf value to recorded datasets (see the module) and save it in ``out``, with
+    ``leaf_weight`` the factor a planner gives its term by default.
 
     ``init_from``: a leaf-value folder whose settings and weights the fit starts from (its
     features' normalization kept); ``features`` and ``hidden`` are then taken from it.
@@ -443,14 +451,17 @@ def fit(
 
     from training.value_model import LeafValue, ValueSettings
 
-    check_out(out)
     started_from = None
     if init_from is not None:
         model = LeafValue.load(init_from, num_threads=threads)
-        model = LeafValue(ValueSettings(model.settings.features, target, model.settings.hidden), model.net)
+        model = LeafValue(
+            ValueSettings(model.settings.features, target, model.settings.hidden), model.net, leaf_weight
+        )
         started_from = {"directory": portable_path(init_from), "sha256": _weights_sha(init_from)}
     else:
-        model = LeafValue(ValueSettings(features or LeafFeatures(), target, tuple(hidden)))
+        model = LeafValue(
+            ValueSettings(features or LeafFeatures(), target, tuple(hidden)), weight=leaf_weight
+        )
     torch.set_num_threads(threads)
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
@@ -466,8 +477,7 @@ def fit(
     optimizer = torch.optim.Adam(model.net.parameters(), lr=learning_rate)
     y = torch.from_numpy(joined.targets)
     history = []
-    run = StagedRun(out)
-    with run as staging:
+    with staged(out, overwrite, _command(argv), results) as staging:
         for epoch in range(1, epochs + 1):
             model.net.train()
             order = rng.permutation(train_idx)
@@ -498,7 +508,7 @@ def fit(
             if progress:
                 print(" ".join(f"{k} {v:.4g}" for k, v in row.items()), file=sys.stderr)
         training = {
-            "command": "python -m training.value " + shlex.join(portable_command(argv)),
+            "command": shlex.join(portable_command(_command(argv))),
             "method": "regression of the team's detection reward after the leaves of recorded rollouts",
             "seed": seed,
             "data": [
@@ -531,7 +541,6 @@ def fit(
         lines = [",".join(header)] + [",".join(str(row.get(h, "")) for h in header) for row in history]
         (staging / "history.csv").write_text("\n".join(lines) + "\n")
         learning_curve(history, staging / "learning_curve.png")
-        run.commit()
     return training
 
 
@@ -621,7 +630,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="side of the mass blocks, 1-16 cells (default: %(default)s)",
     )
     rec.add_argument("--leaf-value", type=Path, help="a leaf-value folder the recorded auction plans with")
-    rec.add_argument("--out", type=Path, required=True, help="a new or empty directory")
+    rec.add_argument("--out", type=Path, required=True, help="a new or empty directory, or a dataset of ours")
+    rec.add_argument("--overwrite", action="store_true", help="move whatever else is at --out aside")
     rec.add_argument("--quiet", action="store_true", help="no per-episode lines")
     fit_parser = commands.add_parser("fit", help="fit a leaf value to recorded datasets")
     fit_parser.add_argument(
@@ -655,13 +665,21 @@ def build_parser() -> argparse.ArgumentParser:
         "--val-fraction", type=float, default=0.1, help="episodes held out, in [0, 1) (default: %(default)s)"
     )
     fit_parser.add_argument("--init-from", type=Path, help="a leaf-value folder the fit starts from")
+    fit_parser.add_argument(
+        "--leaf-weight",
+        type=float,
+        default=1.0,
+        help="the factor of the leaf term in the tree's score that planners use by default, "
+        "finite >= 0 (default: %(default)s)",
+    )
     fit_parser.add_argument("--seed", type=int, default=0, help="seed, >= 0 (default: %(default)s)")
     fit_parser.add_argument(
         "--threads", type=int, default=1, help="torch threads, >= 1 (default: %(default)s)"
     )
     fit_parser.add_argument(
-        "--out", type=Path, required=True, help="a new or empty directory: the model folder"
+        "--out", type=Path, required=True, help="a new or empty directory, or a model folder of ours"
     )
+    fit_parser.add_argument("--overwrite", action="store_true", help="move whatever else is at --out aside")
     fit_parser.add_argument("--quiet", action="store_true", help="no per-epoch lines")
     cmp = commands.add_parser("compare", help="policies on the same episodes, with their decision times")
     where = cmp.add_mutually_exclusive_group(required=True)
@@ -705,6 +723,8 @@ def _check_args(args: argparse.Namespace) -> None:
             raise ValueError(f"--gamma={args.gamma} must be in (0, 1]")
         if not 0.0 < args.learning_rate < math.inf:
             raise ValueError(f"--learning-rate={args.learning_rate} must be a finite number > 0")
+        if not 0.0 <= args.leaf_weight < math.inf:
+            raise ValueError(f"--leaf-weight={args.leaf_weight} must be a finite number >= 0")
         if not 0.0 <= args.val_fraction < 1.0:
             raise ValueError(f"--val-fraction={args.val_fraction} must be in [0, 1)")
     elif args.command == "compare":
@@ -722,13 +742,11 @@ def _check_args(args: argparse.Namespace) -> None:
             raise ValueError(f"--distribution {args.distribution!r}: expected one of {sorted(DISTRIBUTIONS)}")
         if args.heldout is not None and args.heldout not in HELDOUT:
             raise ValueError(f"--heldout {args.heldout!r}: expected one of {sorted(HELDOUT)}")
-    if args.command == "compare":
-        return
-    check_out(args.out)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """The CLI; 2 on a bad option."""
+    """The CLI. Exit codes: 0; 2 on a bad option or a refused ``--out``; 1 when the disk filled or
+    the output could not be swapped in; 130 on Ctrl-C and 143 on SIGTERM (one line each)."""
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
@@ -736,46 +754,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         _check_args(args)
     except ValueError as err:
         parser.error(str(err))
-    if args.command == "record":
-        info = record(
-            args.episodes,
-            args.seed,
-            args.out,
-            args.distribution,
-            args.heldout,
-            args.n_uav,
-            args.n_ugv,
-            args.horizon,
-            args.block_cells,
-            args.leaf_value,
-            argv,
-            not args.quiet,
-        )
-        print(
-            f"recorded {info['samples']:,} leaves ({info['episodes']} episodes) in {info['seconds']:.0f} s into {args.out}/"
-        )
-    elif args.command == "fit":
-        done = fit(
-            args.data,
-            args.out,
-            ValueTarget(args.steps, args.gamma),
-            LeafFeatures(),
-            tuple(args.hidden),
-            args.epochs,
-            args.batch_size,
-            args.learning_rate,
-            args.val_fraction,
-            args.seed,
-            args.threads,
-            args.init_from,
-            argv,
-            not args.quiet,
-        )
-        last = done["history"][-1]
-        print(
-            f"fitted in {done['seconds']['total']:.0f} s: R² train {last['train_r2']:.3f}, validation {last.get('val_r2', float('nan')):.3f}; model in {args.out}/"
-        )
-    elif args.command == "compare":
+    if args.command in ("record", "fit"):
+
+        def work(results: ResultsDir) -> list[str]:
+            try:
+                return [(_record if args.command == "record" else _fit)(args, argv, results)]
+            except (ValueError, FileNotFoundError) as err:  # a model or dataset that does not fit
+                parser.error(str(err))
+
+        what = "dataset" if args.command == "record" else "model"
+        return run_command(parser, args.out, args.overwrite, _command(argv), work, what)
+    if args.command == "compare":
         from training.value_compare import compare, table, write_rows
 
         rows, cpu, wall = compare(
@@ -792,6 +781,53 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.out is not None:
             args.out.write_text(json.dumps(figures, indent=2))
     return 0
+
+
+def _record(args: argparse.Namespace, argv: Sequence[str], results: ResultsDir) -> str:
+    """``record`` as the command line says, into ``results``; the line to print."""
+    info = record(
+        args.episodes,
+        args.seed,
+        args.out,
+        args.distribution,
+        args.heldout,
+        args.n_uav,
+        args.n_ugv,
+        args.horizon,
+        args.block_cells,
+        args.leaf_value,
+        argv,
+        not args.quiet,
+        results=results,
+    )
+    return f"recorded {info['samples']:,} leaves ({info['episodes']} episodes) in {info['seconds']:.0f} s into {args.out}/"
+
+
+def _fit(args: argparse.Namespace, argv: Sequence[str], results: ResultsDir) -> str:
+    """``fit`` as the command line says, into ``results``; the line to print."""
+    done = fit(
+        args.data,
+        args.out,
+        ValueTarget(args.steps, args.gamma),
+        LeafFeatures(),
+        tuple(args.hidden),
+        args.epochs,
+        args.batch_size,
+        args.learning_rate,
+        args.val_fraction,
+        args.seed,
+        args.threads,
+        args.init_from,
+        argv,
+        not args.quiet,
+        args.leaf_weight,
+        results=results,
+    )
+    last = done["history"][-1]
+    return (
+        f"fitted in {done['seconds']['total']:.0f} s: R² train {last['train_r2']:.3f}, validation "
+        f"{last.get('val_r2', float('nan')):.3f}; model in {args.out}/"
+    )
 
 
 if __name__ == "__main__":

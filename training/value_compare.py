@@ -23,15 +23,15 @@ import numpy as np
 
 from baselines.evaluate import run_episode
 from baselines.metrics import confidence_interval, episode_metrics, restricted_first_detection_s
-from baselines.policies import Actions, Observations, PlannerOptions, Policy, make_policy
+from baselines.policies import Actions, BasePolicy, Observations, PlannerOptions, Policy, make_policy
 from tracking_env.env import UrbanTrackingEnv
 
 
-class TimedPolicy(Policy):
+class TimedPolicy(BasePolicy):
     """A policy whose every ``act`` call is timed: :attr:`cpu_s` and :attr:`wall_s` (s)."""
 
     def __init__(self, policy: Policy) -> None:
-        super().__init__(policy.env)
+        super().__init__(getattr(policy, "env", None))
         self.policy = policy
         self.cpu_s: list[float] = []
         self.wall_s: list[float] = []
@@ -64,8 +64,6 @@ def parse_spec(spec: str) -> tuple[str, int | None]:
 def build(spec: str, env: UrbanTrackingEnv) -> Policy:
     """The policy of a spec (see :func:`parse_spec`) on ``env``."""
     name, horizon = parse_spec(spec)
-    if name.startswith("learned"):
-        return make_policy(name, env)
     return make_policy(name, env, **PlannerOptions(horizon).for_policy(name))
 
 

@@ -31,6 +31,7 @@ before it builds anything, and binds to a world (:meth:`LeafValue.bind`) for a p
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -45,16 +46,14 @@ from baselines.leaf_value import BoundLeafValue, Featurizer, LeafFeatures, Value
 from tracking_env.world import World
 from training.extra import library_versions
 from training.model_format import ModelFormatError, sha256
+from training.model_limits import MAX_LAYERS, MAX_WIDTH
+from training.weights_file import build_on_meta, check_weights, fill, read_settings_json, read_weights
 
 FORMAT = "tracking-env-leaf-value"
 FORMAT_VERSION = 1
 SETTINGS_FILE, WEIGHTS_FILE = "value.json", "value.safetensors"
-#: Largest hidden width and number of hidden layers a model may name.
-MAX_WIDTH, MAX_LAYERS = 1024, 8
 #: The features the coefficients of the mass features depend on: those of the round, not the leaf.
 CONTEXT = ("total_mass", "concentration", "steps_left", "is_uav", "has_teammate")
-#: Largest settings file read (bytes).
-MAX_SETTINGS_BYTES = 1 << 22
 
 
 class ValueNet(nn.Module):
@@ -240,8 +239,9 @@ class LeafValue:
 
     # ------------------------------------------------------------------ files
     def save(self, directory: str | Path, training: dict[str, Any] | None = None) -> Path:
-        """Write ``value.json`` and ``value.safetensors`` into ``directory`` (created; each file
-        written beside and renamed over)."""
+        """Write ``value.json`` (with :attr:`weight` as the ``leaf_weight`` a planner uses by
+        default) and ``value.safetensors`` into ``directory`` (created; each file written beside
+        and renamed over)."""
         directory = Path(directory)
         directory.mkdir(parents=True, exist_ok=True)
         partial = directory / f".{WEIGHTS_FILE}.partial"
@@ -255,6 +255,7 @@ class LeafValue:
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
             **self.settings.to_json(),
+            "leaf_weight": self.weight,
             "weights": {"file": WEIGHTS_FILE, "sha256": sha256(directory / WEIGHTS_FILE)},
             "versions": library_versions(),
             "training": training or {},
@@ -265,28 +266,33 @@ class LeafValue:
         return directory
 
     @classmethod
-    def load(cls, directory: str | Path, weight: float = 1.0, num_threads: int | None = 1) -> LeafValue:
-        """The model saved in ``directory`` (see the module docstring); nothing is unpickled.
-        ``num_threads``: torch intra-op threads of this process (``torch.set_num_threads``; None
-        leaves it alone; one is the fastest for one round's batch of leaves).
+    def load(
+        cls, directory: str | Path, weight: float | None = None, num_threads: int | None = 1
+    ) -> LeafValue:
+        """The model saved in ``directory`` (see the module docstring), read as the policies'
+        model folders are (:mod:`training.weights_file`): ``value.json`` a regular file within
+        :data:`training.model_limits.MAX_SETTINGS_BYTES` of bounded JSON depth, its widths within
+        the caps; ``value.safetensors`` within its cap, with the SHA-256 the settings record,
+        every tensor's dtype and shape checked against the network the settings describe (built
+        on torch's meta device, its parameters counted) before it is built and filled. Nothing
+        is unpickled. ``weight``: the leaf term's factor (None: the folder's ``leaf_weight``, 1
+        when it has none). ``num_threads``: torch intra-op threads of this process
+        (``torch.set_num_threads``; None leaves it alone; one is the fastest for one round's
+        batch of leaves).
 
         Raises:
-            FileNotFoundError: no ``value.json`` there.
-            ModelFormatError: another format or version, a malformed field, weights whose
-                SHA-256 or tensors do not match the settings.
+            FileNotFoundError: no ``value.json`` or ``value.safetensors`` there.
+            ModelFormatError: another format or version, a malformed or oversized field or file,
+                weights whose SHA-256 or tensors do not match the settings.
         """
         directory = Path(directory)
         path = directory / SETTINGS_FILE
-        if not path.is_file():
-            raise FileNotFoundError(f"no {SETTINGS_FILE} in {directory}: not a leaf-value model folder")
-        if path.stat().st_size > MAX_SETTINGS_BYTES:
-            raise ModelFormatError(
-                f"{path} is larger than {MAX_SETTINGS_BYTES} bytes: not a leaf-value model"
-            )
         try:
-            data = json.loads(path.read_text(encoding="utf-8"))
-        except (UnicodeDecodeError, json.JSONDecodeError) as err:
-            raise ModelFormatError(f"{path} is not valid JSON: {err}") from err
+            data = read_settings_json(path, ModelFormatError)
+        except FileNotFoundError:
+            raise FileNotFoundError(
+                f"no {SETTINGS_FILE} in {directory}: not a leaf-value model folder"
+            ) from None
         if not isinstance(data, dict) or data.get("format") != FORMAT:
             raise ModelFormatError(f"{path}: 'format' must be {FORMAT!r}; this is not a leaf-value model")
         if data.get("format_version") != FORMAT_VERSION:
@@ -301,23 +307,19 @@ class LeafValue:
             or not isinstance(weights.get("sha256"), str)
         ):
             raise ModelFormatError(f"{path}: 'weights' must name {WEIGHTS_FILE!r} and give its sha256")
+        if weight is None:
+            weight = data.get("leaf_weight", 1.0)
+            if (
+                isinstance(weight, bool)
+                or not isinstance(weight, (int, float))
+                or not 0.0 <= weight < math.inf
+            ):
+                raise ModelFormatError(f"{path}: leaf_weight {weight!r:.50} must be a finite number >= 0")
         file = directory / WEIGHTS_FILE
-        if not file.is_file():
-            raise ModelFormatError(f"{directory}: {WEIGHTS_FILE} is missing")
-        if sha256(file) != weights["sha256"]:
-            raise ModelFormatError(
-                f"{file}: its SHA-256 is not the one {SETTINGS_FILE} records (a changed or damaged file)"
-            )
+        raw = read_weights(file, weights["sha256"], path, ModelFormatError)
+        check_weights(raw, build_on_meta(settings.network), file, path, ModelFormatError)
         net = settings.network()
-        expected = {name: tuple(t.shape) for name, t in net.state_dict().items()}
-        try:
-            tensors = safetensors.torch.load_file(str(file))
-        except Exception as err:  # safetensors raises its own error types for a damaged header
-            raise ModelFormatError(f"{file} is not a safetensors file: {err}") from err
-        found = {name: tuple(t.shape) for name, t in tensors.items()}
-        if found != expected:
-            raise ModelFormatError(f"{file}: tensors {found} do not match the settings' network {expected}")
-        net.load_state_dict({name: t.float() for name, t in tensors.items()})
+        fill(net, raw, file, ModelFormatError)
         if num_threads is not None:
             torch.set_num_threads(num_threads)
         record = {k: v for k, v in data.items() if k in ("versions", "training")}

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import json
+import os
 import pickle
 from pathlib import Path
 from typing import Any
@@ -13,10 +14,11 @@ import pytest
 import torch
 
 from baselines.evaluate import main as evaluate_main
-from baselines.leaf_value import LeafFeatures, ValueTarget, load_leaf_value
+from baselines.leaf_value import LeafFeatures, ValueTarget
 from baselines.policies import AuctionPlanner, make_policy
 from tracking_env.distributions import heldout_configs
 from tracking_env.env import UrbanTrackingEnv
+from training.leaf_policy import load_leaf_value
 from training.model_format import ModelFormatError
 from training.value import check, fit, load_dataset, main, record, targets
 from training.value_compare import TimedPolicy, compare, parse_spec
@@ -44,6 +46,7 @@ def model(leaves: Path, tmp_path_factory: pytest.TempPathFactory) -> Path:
         epochs=3,
         val_fraction=0.5,
         progress=False,
+        leaf_weight=0.75,
     )
     return out
 
@@ -114,7 +117,13 @@ def test_the_fitted_model_folder_loads_without_pickle_and_predicts_as_fitted(
     model: Path, leaves: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     names = sorted(p.name for p in model.iterdir())
-    assert names == ["history.csv", "learning_curve.png", "value.json", "value.safetensors"]
+    assert names == [
+        ".tracking_env_results.json",
+        "history.csv",
+        "learning_curve.png",
+        "value.json",
+        "value.safetensors",
+    ]
     settings = json.loads((model / "value.json").read_text())
     assert settings["target"] == {"steps": 5, "gamma": 0.9, "reward": "joint_pd"}
     assert settings["training"]["seed"] == 0 and settings["training"]["command"].startswith(
@@ -147,13 +156,19 @@ def test_a_changed_or_malformed_model_folder_is_refused(model: Path, tmp_path: P
     weights = bytearray((copy / "value.safetensors").read_bytes())
     weights[-1] ^= 1
     (copy / "value.safetensors").write_bytes(bytes(weights))
-    with pytest.raises(ModelFormatError, match="SHA-256"):
+    with pytest.raises(ModelFormatError, match="does not match the sha256"):
         LeafValue.load(copy)
     settings = json.loads((model / "value.json").read_text())
     for change, message in [
         ({"format": "other"}, "'format' must be"),
         ({"format_version": 9}, "format_version 9"),
-        ({"hidden": [8, 8]}, "do not match"),
+        (
+            {"hidden": [8, 8]},
+            r"tensor 'body.2.bias' is F32 of shape \[4\], the settings imply F32 of shape \[8\]",
+        ),
+        ({"hidden": [9]}, r"the settings imply F32 of shape \[9"),
+        ({"hidden": [4096] * 16}, "more than the 100,000,000 a model may have"),
+        ({"leaf_weight": -1}, "leaf_weight -1"),
         ({"target": {"steps": 0, "gamma": 1.0, "reward": "joint_pd"}}, "steps=0"),
     ]:
         (copy / "value.safetensors").write_bytes((model / "value.safetensors").read_bytes())
@@ -164,6 +179,23 @@ def test_a_changed_or_malformed_model_folder_is_refused(model: Path, tmp_path: P
         LeafValue.load(tmp_path / "nothing")
 
 
+def test_a_model_folder_is_read_within_bounds(model: Path, tmp_path: Path) -> None:
+    """The shared readers of the policies' model folders: a FIFO is not opened for reading
+    (it would block), an oversized or deeply nested settings file is refused unread."""
+    copy = tmp_path / "m"
+    copy.mkdir()
+    (copy / "value.json").write_bytes((model / "value.json").read_bytes())
+    os.mkfifo(copy / "value.safetensors")
+    with pytest.raises(ModelFormatError, match="not a regular file"):
+        LeafValue.load(copy)
+    (copy / "value.json").write_text(" " * (4 << 20) + "{}")
+    with pytest.raises(ModelFormatError, match="more than the"):
+        LeafValue.load(copy)
+    (copy / "value.json").write_text("[" * 100 + "]" * 100)
+    with pytest.raises(ModelFormatError, match="deep"):
+        LeafValue.load(copy)
+
+
 def test_the_leaf_value_spec_builds_the_auction_with_the_model(model: Path) -> None:
     env = UrbanTrackingEnv(config=heldout_configs("heldout:cities", SHORT)[0])
     env.reset(seed=0)
@@ -172,11 +204,15 @@ def test_the_leaf_value_spec_builds_the_auction_with_the_model(model: Path) -> N
     assert planner.leaf_scorer.target == ValueTarget(5, 0.9)
     with pytest.raises(ValueError, match="bad options"):
         make_policy(f"auction+value:{model}", env, depth=2)
-    with pytest.raises(ValueError, match="not an option"):
+    with pytest.raises(ValueError, match="bad options"):
         make_policy(f"auction+value:{model}", env, leaf_value=None)
-    with pytest.raises(ValueError, match="expected auction\\+value:DIR"):
+    with pytest.raises(ValueError, match="needs an argument"):
         make_policy("auction+value:", env)
+    assert make_policy(f"auction+value:{model}", env, leaf_weight=0.25).leaf_scorer.weight == 0.25
     assert load_leaf_value(model, weight=0.5).weight == 0.5
+    assert (
+        load_leaf_value(model).weight == 0.75 == json.loads((model / "value.json").read_text())["leaf_weight"]
+    )
 
 
 def test_the_evaluation_runs_the_leaf_value_spec(model: Path, tmp_path: Path) -> None:
