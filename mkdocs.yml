@@ -33,6 +33,7 @@ nav:
   - The paper's figures: figures.md
   - Learned policies:
       - Training and the comparison: learned.md
+      - Learned leaf values for the planners: leaf-values.md
       - Experiment log: experiment-log.md
   - Libraries:
       - SB3, TorchRL, AgileRL, PettingZoo: libraries.md

@@ -20,7 +20,7 @@ import pytest
 from markdown_examples import PAGES, ROOT, blocks
 
 from baselines import evaluate
-from training import imitation, train
+from training import imitation, train, value
 
 SHELL = {"bash", "sh", "shell", "console"}
 
@@ -37,6 +37,7 @@ PROGRAMS: dict[str, Callable[[list[str]], object]] = {
     "baselines.evaluate": _check_evaluate,
     "training.train": lambda argv: train.build_parser().parse_args(argv),
     "training.imitation": lambda argv: imitation.build_parser().parse_args(argv),
+    "training.value": lambda argv: value.build_parser().parse_args(argv),
 }
 
 

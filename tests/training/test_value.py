@@ -268,6 +268,31 @@ def test_bad_options_are_refused_by_name(
     assert exit_info.value.code == 2 and message in capsys.readouterr().err
 
 
+def test_the_fit_command_writes_by_the_output_rules(
+    leaves: Path, tmp_path: Path, capsys: pytest.CaptureFixture
+) -> None:
+    """A folder holding a user's file is refused whole (exit 2, the file kept); a new one gets the
+    model, with the leaf weight the command gives and the command line it ran."""
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "notes.txt").write_text("mine")
+    argv = ["fit", "--data", str(leaves), "--steps", "4", "--epochs", "1", "--hidden", "4", "--quiet"]
+    with pytest.raises(SystemExit) as exit_info:
+        main([*argv, "--out", str(foreign)])
+    assert exit_info.value.code == 2 and (foreign / "notes.txt").read_text() == "mine"
+    assert sorted(p.name for p in foreign.iterdir()) == ["notes.txt"]
+    capsys.readouterr()
+    out = tmp_path / "model"
+    assert main([*argv, "--leaf-weight", "0.4", "--out", str(out)]) == 0
+    assert "fitted in" in capsys.readouterr().out
+    settings = json.loads((out / "value.json").read_text())
+    assert settings["leaf_weight"] == 0.4 and "--leaf-weight 0.4" in settings["training"]["command"]
+    assert load_leaf_value(out).weight == 0.4
+    with pytest.raises(SystemExit):
+        main([*argv, "--leaf-weight", "-1", "--out", str(tmp_path / "other")])
+    assert "--leaf-weight=-1.0" in capsys.readouterr().err
+
+
 def test_settings_round_trip_and_bad_widths_are_refused() -> None:
     settings = ValueSettings(LeafFeatures(), ValueTarget(20, 0.95), (16, 4))
     assert ValueSettings.from_json(settings.to_json(), "here") == settings
