@@ -311,22 +311,31 @@ class Featurizer:
         coarse_mass(plane, self.settings.block_cells, out)
         return out
 
-    def maps(self, mass: np.ndarray) -> np.ndarray:
-        """(S, 3, Re, Ce) float64 the blurs of the (Rc, Cc) coarse ``mass`` and their derivatives."""
+    def maps(self, mass: np.ndarray, derivatives: bool = True) -> np.ndarray:
+        """(S, 3, Re, Ce) float64 the blurs of the (Rc, Cc) coarse ``mass`` and their derivatives
+        (left 0 when not ``derivatives``: the blurs alone cost a third)."""
         g_rows, d_rows = self._rows
         g_cols, d_cols = self._cols
         along_cols = np.matmul(mass[None], g_cols.transpose(0, 2, 1))
-        along_cols_d = np.matmul(mass[None], d_cols.transpose(0, 2, 1))
-        maps = np.empty((len(g_rows), 3, g_rows.shape[1], g_cols.shape[1]))
+        shape = (len(g_rows), 3, g_rows.shape[1], g_cols.shape[1])
+        maps = np.empty(shape) if derivatives else np.zeros(shape)
         np.matmul(g_rows, along_cols, out=maps[:, 0])
-        np.matmul(d_rows, along_cols, out=maps[:, 1])
-        np.matmul(g_rows, along_cols_d, out=maps[:, 2])
+        if derivatives:
+            along_cols_d = np.matmul(mass[None], d_cols.transpose(0, 2, 1))
+            np.matmul(d_rows, along_cols, out=maps[:, 1])
+            np.matmul(g_rows, along_cols_d, out=maps[:, 2])
         return maps
 
     def features(
-        self, mass: np.ndarray, steps_left: float, leaves: np.ndarray, teammates: np.ndarray
+        self,
+        mass: np.ndarray,
+        steps_left: float,
+        leaves: np.ndarray,
+        teammates: np.ndarray,
+        derivatives: bool = True,
     ) -> np.ndarray:
-        """(L, F) float32 the features of L leaves against one coarse mass.
+        """(L, F) float32 the features of L leaves against one coarse mass (the ``ahead@s`` and
+        ``slope@s`` columns 0 when not ``derivatives``, for a model that reads neither).
 
         Args:
             mass: (Rc, Cc) float64 coarse mass of the leaf weights (:meth:`coarse`).
@@ -338,7 +347,7 @@ class Featurizer:
         concentration = float((mass**2).sum() / total**2) if total > 0.0 else 0.0
         out = np.empty((len(leaves), self.settings.size), dtype=np.float32)
         leaf_features(
-            self.maps(mass),
+            self.maps(mass, derivatives),
             self.coverage,
             self.origin,
             float(self.settings.block_cells * self.grid.cell_size_m),
@@ -431,6 +440,8 @@ class BoundLeafValue:
         episode_steps: the episode's length in env steps.
         predict: (L, F) float32 features -> (L,) float64 values (one batched call).
         weight: the leaf term's factor in the tree's score.
+        derivatives: whether ``predict`` reads the ``ahead@s`` and ``slope@s`` features (when
+            not, they are left 0 and their blurs' derivatives not computed).
     """
 
     featurizer: Featurizer
@@ -439,6 +450,7 @@ class BoundLeafValue:
     episode_steps: int
     predict: Callable[[np.ndarray], np.ndarray]
     weight: float = 1.0
+    derivatives: bool = True
 
     def steps_left(self, step: int) -> float:
         """The steps left after a leaf of a decision at ``step``, over H, capped at 1."""
@@ -454,7 +466,9 @@ class BoundLeafValue:
     ) -> list[np.ndarray]:
         mass = self.featurizer.coarse(plane)
         rows = [leaf_rows(kind, states) for kind, states in requests]
-        features = self.featurizer.features(mass, self.steps_left(step), np.concatenate(rows), teammates)
+        features = self.featurizer.features(
+            mass, self.steps_left(step), np.concatenate(rows), teammates, self.derivatives
+        )
         values = self.weight * np.asarray(self.predict(features), dtype=np.float64)
         bounds = np.cumsum([0, *(len(r) for r in rows)])
         return [values[lo:hi] for lo, hi in itertools.pairwise(bounds.tolist())]

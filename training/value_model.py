@@ -234,7 +234,13 @@ class LeafValue:
         """The value on ``world`` for a tree of depth ``horizon``."""
         steps = round(world.config.duration_s / world.config.dt_s)
         return BoundLeafValue(
-            self.featurizer(world), self.settings.target, horizon, steps, self.predict, self.weight
+            self.featurizer(world),
+            self.settings.target,
+            horizon,
+            steps,
+            self.predict,
+            self.weight,
+            derivatives=False,  # the network reads the mass and the context only
         )
 
     # ------------------------------------------------------------------ files

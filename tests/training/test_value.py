@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import pickle
@@ -331,3 +332,23 @@ def test_a_leaf_is_worth_its_mass_features_weighted_by_coefficients_of_the_round
     moved = features.copy()
     moved[:, other] = rng.random((6, len(other)))
     np.testing.assert_array_equal(loaded.predict(moved), loaded.predict(features))
+
+
+def test_the_bound_model_skips_the_derivatives_it_does_not_read_bit_for_bit(model: Path) -> None:
+    env = UrbanTrackingEnv(config=heldout_configs("heldout:cities", SHORT)[1])
+    env.reset(seed=2)
+    planner = AuctionPlanner(env, leaf_value=LeafValue.load(model))
+    bound = planner.leaf_scorer
+    assert bound is not None and bound.derivatives is False
+    knowledge = env.team_knowledge()
+    trees = planner.model.trees(knowledge)
+    plane = planner.model.predicted_beliefs(knowledge)[-1]
+    requests = [
+        (kind, trees[a].states[-1]) for a, kind in zip(knowledge.agents, knowledge.kinds, strict=True)
+    ]
+    teammates = np.array([[10.0, -20.0]])
+    fast = bound.values(plane, 3, requests, teammates)
+    full = dataclasses.replace(bound, derivatives=True).values(plane, 3, requests, teammates)
+    for a, b in zip(fast, full, strict=True):
+        np.testing.assert_array_equal(a, b)
+    assert all(len(v) == 125 for v in fast) and any(v.max() > 0 for v in fast)
