@@ -81,6 +81,7 @@ from tracking_env.config import FLOAT32_LEAST_FLOOR, Config
 from tracking_env.filter_kernels import (
     FAST_MATH,
     N_DIRECTIONS,
+    lane_sum,
     move_offsets,
     normalize,
     padded_layout,
@@ -131,11 +132,9 @@ def _update_batch(
         lik = likelihood[b if likelihood.shape[0] > 1 else 0].ravel()
         x = belief[b].ravel()
         o = out[b].ravel()
-        total = x.dtype.type(0.0)
+        total = 0.0
         for d in range(N_DIRECTIONS):
-            plane = x[d * n_cells : (d + 1) * n_cells]
-            for k in range(n_cells):
-                total += lik[k] * plane[k]
+            total += lane_sum(x[d * n_cells : (d + 1) * n_cells], lik)
         recovered[b] = not (total > 0.0 and total < math.inf)
         if not recovered[b]:
             for d in range(N_DIRECTIONS):
@@ -146,9 +145,7 @@ def _update_batch(
             normalize(o, o[:0], total, floor, free, no_marginal)
             continue
         n_recovered += 1
-        total = x.dtype.type(0.0)
-        for k in range(x.size):
-            total += x[k]
+        total = lane_sum(x, x[:0])
         if to_prediction and total > 0.0 and total < math.inf:
             o[:] = x
             normalize(o, o[:0], total, floor, free, no_marginal)

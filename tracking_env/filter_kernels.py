@@ -26,11 +26,16 @@ index costs a wrap-around test) and the kernels are compiled ``noalias`` (:func:
 every array they write a separate argument: the compiler then turns each loop into full-width
 vector instructions with no branch and no run-time overlap test.
 
-Sums run with fast math that may reorder them (so that they vectorize); NaN and infinity tests
-stay valid (no ``nnan``/``ninf``), and fused multiply-adds are not formed (``contract`` is left
-out: numba formed them differently when it compiled a kernel in-process and in the object code it
-caches, which gave different beliefs from the same seed). A kernel's result depends only on its
-inputs and the compiled code, never on the batch size, the thread count or the scratch used.
+Rounding is fixed by the source, never by the compiler: no fast-math flag that changes a value
+(``reassoc``, ``arcp``, ``afn``, ``contract``) is given, only ``nsz`` (the sign of a zero is free,
+no value is). The compiler vectorizes across cells, which keeps every cell's own order of
+operations; the long sums (the totals, the mass the floor adds) run in :data:`LANES` fixed
+partial sums combined in a fixed order (:func:`lane_sum`), which the compiler also vectorizes.
+Reordering flags had made a result depend on how numba happened to compile a kernel: in-process
+it inlines one kernel into another and vectorizes the whole, while a kernel loaded from its
+on-disk cache is called as it was compiled alone, and the same seed gave beliefs a unit in the
+last place apart, depending on the state of the cache. A kernel's result depends only on its
+inputs, never on the cache, the batch size, the thread count or the scratch used.
 """
 
 from __future__ import annotations
@@ -41,8 +46,10 @@ from tracking_env._jit import jit
 
 #: Number of compass directions, the first axis of a belief.
 N_DIRECTIONS: int = 8
-#: Reorderable sums without the no-NaN and no-infinity assumptions (see the module docstring).
-FAST_MATH = {"nsz", "arcp", "afn", "reassoc"}
+#: The one fast-math flag the kernels use: zeros of either sign are alike (see the module docstring).
+FAST_MATH = {"nsz"}
+#: Partial sums of :func:`lane_sum`: full vectors of float64 on AVX-512, two of AVX2.
+LANES: int = 8
 # The compass moves as (d_row, d_col) in the order of tracking_env.grid.DIRECTIONS, and the gate
 # plane of each (0: no column change, 1: a move east, 2: a move west).
 _DR = (1, 1, 0, -1, -1, -1, 0, 1)
@@ -80,14 +87,15 @@ def _scale_and_floor(
     floor: float,
     free: np.ndarray,
     marginal: np.ndarray,
-) -> float:
+    lifted: np.ndarray,
+) -> None:
     """``x_d *= likelihood * scale`` for the 8 planes ``x0 .. x7`` (cells,), then the floor (see
     :func:`normalize`); writes the result's marginal (float64) into ``marginal`` (cells,) unless
-    it is empty and returns the mass the floor added. An empty ``likelihood`` stands for ones."""
+    it is empty, and the mass the floor added to each cell into ``lifted`` (cells,) float64. An
+    empty ``likelihood`` stands for ones."""
     zero = x0.dtype.type(0.0)
     least = x0.dtype.type(floor)
     factor = x0.dtype.type(scale)
-    added = zero
     weighted = likelihood.size > 0
     with_marginal = marginal.size > 0
     for k in range(free.size):
@@ -118,7 +126,9 @@ def _scale_and_floor(
         x5[t] = v5 + l5
         x6[t] = v6 + l6
         x7[t] = v7 + l7
-        added += l0 + l1 + l2 + l3 + l4 + l5 + l6 + l7
+        lifted[t] = (
+            float(l0) + float(l1) + float(l2) + float(l3) + float(l4) + float(l5) + float(l6) + float(l7)
+        )
         if with_marginal:
             marginal[t] = (
                 float(x0[t])
@@ -130,7 +140,6 @@ def _scale_and_floor(
                 + float(x6[t])
                 + float(x7[t])
             )
-    return added
 
 
 @jit
@@ -385,15 +394,35 @@ def _move(
 
 
 @jit(fastmath=FAST_MATH, error_model="numpy")
-def _weighted_total(marginal: np.ndarray, likelihood: np.ndarray) -> float:
-    """``sum marginal * likelihood`` (float64; an empty ``likelihood`` stands for ones)."""
-    total = 0.0
-    if likelihood.size == 0:
-        for k in range(marginal.size):
-            total += marginal[k]
-        return total
-    for k in range(marginal.size):
-        total += marginal[k] * likelihood[k]
+def lane_sum(x: np.ndarray, weights: np.ndarray) -> float:
+    """``sum x * weights`` (float64) of the 1-D ``x`` (an empty ``weights`` stands for ones), in a
+    fixed order: :data:`LANES` partial sums, entry ``k`` into sum ``k % LANES``, then added as
+    ``((s0 + s1) + (s2 + s3)) + ((s4 + s5) + (s6 + s7))``, the rest of ``x`` last."""
+    s0 = s1 = s2 = s3 = s4 = s5 = s6 = s7 = 0.0
+    n = x.size - x.size % LANES
+    weighted = weights.size > 0
+    for k in range(0, n, LANES):
+        if weighted:
+            s0 += float(x[k]) * float(weights[k])
+            s1 += float(x[k + 1]) * float(weights[k + 1])
+            s2 += float(x[k + 2]) * float(weights[k + 2])
+            s3 += float(x[k + 3]) * float(weights[k + 3])
+            s4 += float(x[k + 4]) * float(weights[k + 4])
+            s5 += float(x[k + 5]) * float(weights[k + 5])
+            s6 += float(x[k + 6]) * float(weights[k + 6])
+            s7 += float(x[k + 7]) * float(weights[k + 7])
+        else:
+            s0 += float(x[k])
+            s1 += float(x[k + 1])
+            s2 += float(x[k + 2])
+            s3 += float(x[k + 3])
+            s4 += float(x[k + 4])
+            s5 += float(x[k + 5])
+            s6 += float(x[k + 6])
+            s7 += float(x[k + 7])
+    total = ((s0 + s1) + (s2 + s3)) + ((s4 + s5) + (s6 + s7))
+    for k in range(n, x.size):
+        total += float(x[k]) * float(weights[k]) if weighted else float(x[k])
     return total
 
 
@@ -429,7 +458,9 @@ def normalize(
     (n_cells,) float64 receives the sum over directions of the result, or is empty for none.
     """
     cells = free.size
-    added = _scale_and_floor(*_views(x, 0, cells, cells), likelihood, 1.0 / total, floor, free, marginal)
+    lifted = np.empty(cells)
+    _scale_and_floor(*_views(x, 0, cells, cells), likelihood, 1.0 / total, floor, free, marginal, lifted)
+    added = lane_sum(lifted, lifted[:0])
     one = x.dtype.type(1.0)
     if not added > 0.0:
         return
@@ -529,4 +560,4 @@ def predict_into(
                 marginal[t] += kept_mass
             else:
                 dst[stay[i]] += kept_mass
-    return _weighted_total(marginal, marginal[:0]), _weighted_total(marginal, likelihood)
+    return lane_sum(marginal, marginal[:0]), lane_sum(marginal, likelihood)

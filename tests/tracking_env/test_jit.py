@@ -140,37 +140,55 @@ def test_corrupt_kernel_cache_files_are_recompiled_and_replaced(numba_dir: tuple
     assert "unreadable" not in again["stderr"]
 
 
-# Runs every belief kernel on the paper's map and reports digests of the results and whether
-# the kernels came from the cache.
+# Runs every belief kernel on the paper's map, on a spread belief and on a peaked one whose
+# tails the floor lifts, and an episode of the env, and reports digests of the results and
+# whether the kernels came from the cache.
 BELIEF_KERNELS = """
 import hashlib, json, numpy as np
+import tracking_env
 from tracking_env import belief
 from tracking_env.city import build_city
 from tracking_env.config import make_config
 config = make_config("fig9")
 filt = belief.BeliefFilter.from_config(config, build_city(config))
 rng = np.random.default_rng(0)
-b = rng.random(filt.shape) * filt.free[None]
-b /= b.sum()
-likelihood = rng.random(filt.shape[1:])
 digest = lambda x: hashlib.sha256(np.ascontiguousarray(x).tobytes()).hexdigest()
-print(json.dumps({"predict": digest(filt.predict(b, 2)), "many": digest(filt.predict_many(b, 3)),
-                  "update": digest(filt.update(b, likelihood)[0]),
-                  "predict_update": digest(filt.predict_update(b, likelihood)[0]),
-                  "hits": sum(belief._predict_update_worlds.stats.cache_hits.values())}))
+out = {}
+for name, power in (("spread", 1), ("peaked", 60)):
+    b = rng.random(filt.shape) ** power * filt.free[None]
+    b /= b.sum()
+    likelihood = rng.random(filt.shape[1:])
+    out.update({f"{name} predict": digest(filt.predict(b, 2)), f"{name} many": digest(filt.predict_many(b, 3)),
+                f"{name} update": digest(filt.update(b, likelihood)[0]),
+                f"{name} predict_update": digest(filt.predict_update(b, likelihood)[0])})
+env = tracking_env.parallel_env(scenario="fig6", duration_s=40)
+env.reset(seed=1)
+rewards, beliefs = [], []
+while env.agents:
+    _, reward, _, _, _ = env.step({a: 2 if a.startswith("uav") else 0 for a in env.agents})
+    rewards.append(list(reward.values()))
+    beliefs.append(digest(env.team_knowledge().belief))
+out["episode"] = [digest(np.array(rewards)), digest(np.array(beliefs))]
+print(json.dumps({**out, "hits": sum(belief._predict_update_worlds.stats.cache_hits.values())}))
 """
 
 
 def test_cold_compiled_and_cached_kernels_compute_the_same_numbers(tmp_path: Path) -> None:
-    # Fused multiply-adds formed when numba compiles in-process and not in the object code it
-    # caches (or the other way round) gave different beliefs, and so different episodes, in a
-    # process that compiled the kernels and one that loaded them.
+    # Fused multiply-adds, and sums the compiler was free to reorder, came out differently when
+    # numba compiled the kernels in-process (inlining one into another) and when it loaded each
+    # from its cache: the same seed gave different beliefs, a unit in the last place apart, and so
+    # different episodes, in a process that compiled the kernels and one that loaded them. A
+    # cache holding only some of them (the filter's inner kernels, not the step's) is the third case.
     env = _clean_env(NUMBA_CACHE_DIR=str(tmp_path / "numba"))
     cold = _run(BELIEF_KERNELS, env)
     warm = _run(BELIEF_KERNELS, env)
-    assert (cold.pop("hits"), warm.pop("hits")) == (0, 1)
-    cold.pop("stderr"), warm.pop("stderr")
-    assert cold == warm
+    for entry in (tmp_path / "numba").rglob("belief.*"):
+        entry.unlink()
+    mixed = _run(BELIEF_KERNELS, env)
+    assert (cold.pop("hits"), warm.pop("hits"), mixed.pop("hits")) == (0, 1, 0)
+    for run in (cold, warm, mixed):
+        run.pop("stderr")
+    assert cold == warm == mixed
 
 
 class _Payload:
