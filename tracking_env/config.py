@@ -499,7 +499,17 @@ FLOAT32_LEAST_FLOOR = 1e-30
 
 @dataclass(frozen=True)
 class BeliefConfig(_Section):
-    """The second-order occupancy-grid filter over (direction, cell)."""
+    """The second-order occupancy-grid filter over (direction, cell).
+
+    ``miss_update`` says what the update (paper Eq. 2, the product of the vehicles'
+    likelihoods) takes from a vehicle that detects nothing. ``"negative"`` (the default):
+    its miss likelihood 1 - P_D, so the cells its camera would have seen the target in lose
+    mass ("negative information"). ``"predict_only"``, the paper's words ("if a measurement
+    is not received at every time step, then the probability of the target location is
+    updated using Eq. (1)"): only received measurements update the belief, so a step in which
+    no vehicle detects keeps the prediction, and a step with detections multiplies the hit
+    likelihoods P_D · P(ẑ | x) of the vehicles that detected and nothing from the others.
+    """
 
     _name: ClassVar[str] = "belief."
     p_continue: float = _num(0.9, 0.0, 1.0, "P_c: probability the target keeps its direction")
@@ -517,6 +527,12 @@ class BeliefConfig(_Section):
     )
     prior_uniform_share: float = _num(
         0.01, 0.0, 1.0, "share of a point prior spread uniformly over the free cells (full support)"
+    )
+    miss_update: str = _choice(
+        "negative",
+        ("negative", "predict_only"),
+        "what a vehicle that detects nothing contributes: its miss likelihood 1 - P_D (negative "
+        "information) or nothing (the paper's words: a step with no measurement uses the prediction alone)",
     )
     recovery: str = _choice(
         "prediction",

@@ -15,7 +15,10 @@ world b of a batch is bit for bit the same world stepped alone.
 One step, in order: every vehicle applies its action for ``dt_s``; the target moves; every
 camera senses (P_D at the true target cell, a drawn detection, the "observed" flag); the
 belief is predicted by the motion model and updated with the product of the vehicles'
-likelihoods. The detections depend only on the poses and the target, not on the belief, so
+likelihoods (``belief.miss_update="negative"``, the default: a vehicle that detects nothing
+contributes its miss likelihood 1 - P_D; ``"predict_only"``: only the vehicles that detect
+contribute, their hit likelihoods, so a step without a detection keeps the prediction). The
+detections depend only on the poses and the target, not on the belief, so
 they are drawn before the filter runs its prediction and update in one pass
 (:meth:`~tracking_env.belief.BeliefFilter.predict_update`). The team reward is the joint
 probability of detection under the predicted belief (paper Eqs. 10-11), computed from the
@@ -670,7 +673,8 @@ class World:
         In order: the cameras' P_D windows and each one's P_D at the target's cell
         (:func:`_detect_at_target`); the detections, drawn in vehicle order from each world's
         own sensing stream (they depend on the poses and the target only); the likelihood of
-        the measurements (:func:`_miss_likelihood`, then the hits'); the filter's prediction and
+        the measurements (:func:`_miss_likelihood`, then the hits'; with
+        ``belief.miss_update="predict_only"`` ones, then the hits alone); the filter's prediction and
         update (:func:`~tracking_env.belief.predict_update_batch`); each vehicle's and the
         team's probability of detection under the prediction (:func:`_expected_detection`).
         """
@@ -703,10 +707,14 @@ class World:
         if np.count_nonzero(detected):
             first = np.where((first < 0) & detected.any(axis=1), batch.step, first)
         likelihood = np.empty((size, *self.city.grid.shape), dtype=self.belief.dtype)
-        over_worlds(_miss_likelihood, size, corners, self.window_sizes, windows, likelihood)
+        negative = self.config.belief.miss_update == "negative"
+        if negative:
+            over_worlds(_miss_likelihood, size, corners, self.window_sizes, windows, likelihood)
+        else:
+            likelihood.fill(1.0)
         if np.count_nonzero(detected):
             for b in np.flatnonzero(detected.any(axis=1)).tolist():
-                likelihood[b] = self._hit_likelihood(corners[b], windows[b], reports[b])
+                likelihood[b] = self._hit_likelihood(corners[b], windows[b], reports[b], negative)
         if predict:
             posterior, predicted, marginal, recovered = predict_update_batch(
                 self.belief, batch.belief, likelihood
@@ -784,14 +792,21 @@ class World:
         return tuple(reports), detected
 
     def _hit_likelihood(
-        self, corners: np.ndarray, windows: np.ndarray, reports: Sequence[tuple[int, int] | None]
+        self,
+        corners: np.ndarray,
+        windows: np.ndarray,
+        reports: Sequence[tuple[int, int] | None],
+        misses: bool = True,
     ) -> np.ndarray:
-        """(rows, cols) Π_i of each vehicle's likelihood: 1 - P_D for a miss, P_D · P(ẑ | x) for
-        a hit, from the vehicles' (N, 2) window ``corners`` and (N, S, S) ``windows``."""
+        """(rows, cols) Π_i of each vehicle's likelihood: P_D · P(ẑ | x) for a hit and, when
+        ``misses``, 1 - P_D for a miss (else a miss contributes 1), from the vehicles' (N, 2)
+        window ``corners`` and (N, S, S) ``windows``."""
         likelihood = np.ones(self.city.grid.shape)
         for i, (kind, report) in enumerate(zip(self.kinds, reports, strict=True)):
             size = self.window_sizes[i]
             window = (int(corners[i, 0]), int(corners[i, 1]), windows[i, :size, :size])
+            if report is None and not misses:
+                continue
             if report is None:
                 r0, c0, miss = self.sensors.miss_likelihood(window)
                 pair = window_slices(likelihood.shape, r0, c0, miss.shape)
