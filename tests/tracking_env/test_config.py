@@ -39,6 +39,9 @@ def test_defaults_are_the_papers_numbers() -> None:
     # 6 m/s * 2 s / 5 m = 2.4 cell moves per step.
     assert cfg.belief_moves_per_step == pytest.approx(2.4)
     assert cfg.agent_names == ("uav_0", "ugv_0")
+    # Negative information on a miss, and exact UAV reports: our readings, not the paper's words.
+    assert cfg.belief.miss_update == "negative"
+    assert cfg.sensor.uav_report_noise_cells == 0.0
 
 
 def test_scenarios_differ_where_the_paper_says() -> None:
@@ -62,6 +65,11 @@ def test_scenarios_differ_where_the_paper_says() -> None:
         ({"n_uav": 1.5}, "n_uav=1.5 is not allowed: expected an integer in [0, 8]"),
         ({"belief": {"p_continue": 1.2}}, "belief.p_continue=1.2 is not allowed"),
         ({"target": {"motion": "teleport"}}, "target.motion='teleport' is not allowed: expected one of"),
+        (
+            {"belief": {"miss_update": "ignore"}},
+            "belief.miss_update='ignore' is not allowed: expected one of ['negative', 'predict_only']",
+        ),
+        ({"belief": {"miss_update": None}}, "belief.miss_update=None is not allowed"),
         ({"n_uav": 0, "n_ugv": 0}, "at least one vehicle"),
         ({"dt_s": 7.0}, "duration_s=300.0 is not allowed: expected a whole multiple of dt_s (7.0)"),
         ({"uav": {"roll_angles_deg": (0.0, 95.0)}}, "uav.roll_angles_deg"),

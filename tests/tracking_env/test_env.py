@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
 from collections.abc import Callable
@@ -22,6 +23,8 @@ from pettingzoo.test import (
 )
 
 import tracking_env
+from baselines.policies import AuctionPlanner
+from tracking_env.belief import BeliefFilter
 from tracking_env.city import EXAMPLE_GEOJSON, MapError
 
 CONFIGS: dict[str, dict[str, Any]] = {
@@ -188,6 +191,102 @@ def test_observations_and_rewards_equal_a_plain_numpy_recomputation(n_uav: int, 
         assert env.last_events.joint_pd == pytest.approx(joint, rel=lift, abs=lift)
         saw_expected |= bool(env.last_events.expected_pd.max() > 1e-3)
     assert saw_expected  # the reward comparisons were not all of zeros
+
+
+def _moves_between_free(free: np.ndarray) -> np.ndarray:
+    """(8, R, C) bool: compass move d (N, NE, E, SE, S, SW, W, NW; rows north) joins two free cells."""
+    rows, cols = free.shape
+    padded = np.zeros((rows + 2, cols + 2), dtype=bool)
+    padded[1:-1, 1:-1] = free
+    moves = [(1, 0), (1, 1), (0, 1), (-1, 1), (-1, 0), (-1, -1), (0, -1), (1, -1)]
+    return np.stack([free & padded[1 + dr : 1 + dr + rows, 1 + dc : 1 + dc + cols] for dr, dc in moves])
+
+
+def _report_law(report: int, n: int, std: float) -> np.ndarray:
+    """(n,) P(report | true index t) for every t: a report is round(t + std N(0, 1)) clipped to
+    [0, n - 1], so it is the normal mass between report ± 0.5, an edge cell taking its tail."""
+    if std == 0.0:
+        return (np.arange(n) == report).astype(float)
+    lower = -math.inf if report == 0 else report - 0.5
+    upper = math.inf if report == n - 1 else report + 0.5
+    cdf = np.vectorize(lambda x, t: 0.5 * (1.0 + math.erf((x - t) / (std * math.sqrt(2.0)))))
+    return cdf(upper, np.arange(n)) - cdf(lower, np.arange(n))
+
+
+def _reference_likelihood(env: Any, negative: bool) -> np.ndarray:
+    """The likelihood of the last step's measurements, from its P_D maps and reports: the product
+    of P_D · P(ẑ | x) over the vehicles that detected and, with negative information, of 1 - P_D
+    over the others."""
+    events, world = env.last_events, env.world
+    rows, cols = world.city.grid.shape
+    likelihood = np.ones((rows, cols))
+    for i, (kind, report, pd) in enumerate(zip(world.kinds, events.reports, events.pd_maps, strict=True)):
+        assert (report is not None) == bool(events.detected[i])
+        if report is None:
+            likelihood *= (1.0 - pd) if negative else 1.0
+            continue
+        std = env.config.sensor.uav_report_noise_cells if kind == "uav" else 0.0
+        likelihood *= pd * np.outer(_report_law(report[0], rows, std), _report_law(report[1], cols, std))
+    return likelihood
+
+
+@pytest.mark.parametrize("miss_update", ["negative", "predict_only"])
+def test_the_posterior_equals_a_plain_numpy_bayes_update_of_the_prediction(miss_update: str) -> None:
+    # Three UAVs with noisy reports and two UGVs start around the target and the auction planner
+    # keeps them on it, so that steps with several hits, and hits beside misses of cameras that
+    # see the same cells, are frequent (counted below). The
+    # prediction comes from a filter of the same motion model without a floor (tested against
+    # the move-by-move reference in test_belief.py); the likelihood, Bayes' rule and the floor
+    # are recomputed here from their definitions.
+    kwargs: dict[str, Any] = {
+        "scenario": "fig9",
+        "n_uav": 3,
+        "n_ugv": 2,
+        "sensor": {"uav_report_noise_cells": 1.5},
+        "belief": {"miss_update": miss_update},
+    }
+    env = tracking_env.parallel_env(**kwargs)
+    planner = AuctionPlanner(env)
+    config, world = env.config, env.world
+    free = world.belief.free
+    unfloored = BeliefFilter(
+        _moves_between_free(free),
+        config.belief.p_continue,
+        config.belief_moves_per_step,
+        0.0,
+        free=free,
+        turn_split=config.belief.turn_split,
+    )
+    floor = config.belief.floor
+    starts = {"uav_0": (75.0, 60.0, 180.0), "uav_1": (60.0, 75.0, 180.0), "uav_2": (90.0, 75.0, 90.0)}
+    starts |= {"ugv_0": (75.0, 70.0), "ugv_1": (65.0, 75.0)}
+    counts = {"hits": 0, "several_hits": 0, "hit_beside_a_seeing_miss": 0, "no_hit": 0}
+    for seed in range(2):
+        observations, _ = env.reset(seed=seed, options={"starts": starts})
+        planner.reset(seed)
+        for _ in range(30):
+            before = env.world_state.belief
+            observations, *_ = env.step(planner.act(observations))
+            events = env.last_events
+            likelihood = _reference_likelihood(env, miss_update == "negative")
+            posterior = likelihood[None] * unfloored.predict(before)
+            posterior /= posterior.sum()
+            posterior = np.where((posterior < floor) & free[None], floor, posterior)
+            posterior /= posterior.sum()
+            np.testing.assert_allclose(env.world_state.belief, posterior, rtol=1e-9, atol=1e-15)
+            hits = np.flatnonzero(events.detected)
+            counts["hits"] += len(hits) > 0
+            counts["several_hits"] += len(hits) > 1
+            counts["no_hit"] += len(hits) == 0
+            if len(hits) and miss_update == "negative":
+                # The posterior without the misses' factors (the hits' likelihoods alone) must be
+                # told apart from the true one by far more than the tolerance above.
+                hits_alone = _reference_likelihood(env, negative=False) * unfloored.predict(before)
+                shift = float(np.abs(hits_alone / hits_alone.sum() - posterior).max())
+                counts["hit_beside_a_seeing_miss"] += shift > 1e-3
+    assert counts["hits"] >= 20 and counts["several_hits"] >= 5 and counts["no_hit"] >= 3, counts
+    if miss_update == "negative":
+        assert counts["hit_beside_a_seeing_miss"] >= 10, counts
 
 
 def _rollout(seed: int, steps: int, **kwargs: Any) -> list:
