@@ -5,6 +5,7 @@ Usage::
     python -m baselines.figures fig3 --out docs/results/figures/fig3
     python -m baselines.figures run --scenario fig6 --seed 0 --out docs/results/figures/fig6
     python -m baselines.figures starts --episodes 100 --out docs/results/figures/fig6-starts
+    python -m baselines.figures tree --scenario fig6 --seed 0 --out docs/results/figures/fig4-5
 
 ``fig3`` plots P_D(x_i, x_T) of a UAV and a UGV camera for a target held at the origin as the
 sensor position x_i moves in 1 m steps (paper Fig. 3), beside a target in mid-street.
@@ -14,6 +15,10 @@ belief, buildings, paths and target at chosen times), ``trajectories.png`` (Figs
 ``starts`` runs the fig6 setup from random vehicle starts (fig9's starts, 300 s) over seeds
 ``seed .. seed+n-1`` and writes ``first_detection.png`` (histogram and ECDF) and
 ``first_detection.json`` (median, quartiles, censored count, every seed's time).
+``tree`` plays one episode of the auction planner for ``--step`` steps (default 0: the first
+decision) and draws the planner's look-ahead tree of every vehicle there
+(Figs. 4/5, :mod:`baselines.tree_figure`): ``tree.png`` and ``tree.json`` (every legal leaf's
+actions and return J, the chosen path, the bids).
 Files are written into ``--out`` (created if needed); other files there are left alone.
 The figures read only public pieces: the world's sensor model and city, ``env.world_state``,
 the env's infos, and the planner's ``plan()`` and ``joint_return()``.
@@ -135,7 +140,7 @@ def fig3_plot(
             image = ax.pcolormesh(
                 east, north, pd, cmap=cmap, vmin=0.0, vmax=world.sensors.p_max, shading="nearest"
             )
-            _draw_buildings(ax, world.city, fill=False)
+            draw_buildings(ax, world.city, fill=False)
             ax.plot(target[1], target[0], "wx", ms=9, mew=2)
             ax.set_xlim(east[0], east[-1])
             ax.set_ylim(north[0], north[-1])
@@ -320,7 +325,7 @@ def snapshots_plot(
             norm=LogNorm(BELIEF_FLOOR, 1.0),
             interpolation="nearest",
         )
-        _draw_buildings(ax, world.city, fill=True)
+        draw_buildings(ax, world.city, fill=True)
         ax.plot(
             trace.target[max(0, k - 10) : k + 1, 1], trace.target[max(0, k - 10) : k + 1, 0], "w:", lw=1.2
         )
@@ -372,7 +377,7 @@ def snapshots_plot(
 def trajectories_plot(trace: RunTrace, world: World, path: Path) -> None:
     """Figs. 7/11: the whole trajectories of the target and every vehicle over the run."""
     fig, ax = plt.subplots(figsize=TRAJECTORY_SIZE, dpi=DPI)
-    _draw_buildings(ax, world.city, fill=True)
+    draw_buildings(ax, world.city, fill=True)
     ax.plot(trace.target[:, 1], trace.target[:, 0], color="k", lw=2.2, alpha=0.6, label="target")
     for i, agent in enumerate(trace.agents):
         ax.plot(
@@ -571,7 +576,7 @@ def first_detection_plot(
 
 
 # ---------------------------------------------------------------------- helpers
-def _draw_buildings(ax: plt.Axes, city: City, fill: bool) -> None:
+def draw_buildings(ax: plt.Axes, city: City, fill: bool) -> None:
     """Building footprints: filled green (as the paper draws them) or outlined in white."""
     for building in city.buildings:
         for polygon in getattr(building.footprint, "geoms", [building.footprint]):
@@ -626,13 +631,23 @@ def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print)
     starts.add_argument("--duration", type=float, default=300.0, help="episode length (s), fig6's")
     starts.add_argument("--workers", type=int, default=1, help="worker processes")
     starts.add_argument("--single-run", type=float, default=None, help="fixed-start run's T_s to mark (s)")
-    for sub in (fig3, run, starts):
+    tree = commands.add_parser("tree", help="the auction's look-ahead trees at one decision (Figs. 4-5)")
+    tree.add_argument("--scenario", default="fig6", help="scenario of the episode")
+    tree.add_argument("--seed", type=int, default=0, help="episode seed")
+    tree.add_argument(
+        "--step",
+        type=int,
+        default=0,
+        help="the decision after this many steps (0: the first)",
+    )
+    tree.add_argument("--horizon", type=int, default=3, help="planner look-ahead steps")
+    for sub in (fig3, run, starts, tree):
         sub.add_argument("--out", type=Path, required=True, help="output directory (other files kept)")
     args = parser.parse_args(argv)
     try:
         if getattr(args, "scenario", "fig6") not in SCENARIOS:
             raise ValueError(f"unknown scenario {args.scenario!r}: expected one of {sorted(SCENARIOS)}")
-        if args.command == "run" and args.horizon < 1:
+        if args.command in ("run", "tree") and args.horizon < 1:
             raise ValueError(f"--horizon={args.horizon} must be at least 1")
         if args.command == "starts":
             if args.episodes < 1:
@@ -642,6 +657,12 @@ def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print)
             config = random_start_config(args.duration)
         if args.command == "run" and args.duration is not None:
             make_config(args.scenario, duration_s=args.duration)
+        if args.command == "tree":
+            steps = make_config(args.scenario).max_steps
+            if not 0 <= args.step < steps:
+                raise ValueError(
+                    f"--step={args.step} must lie in [0, {steps - 1}] (the scenario's decisions)"
+                )
         args.out.mkdir(parents=True, exist_ok=True)
     except (ValueError, ConfigError, OSError) as err:
         parser.error(str(err))
@@ -668,6 +689,23 @@ def main(argv: Sequence[str] | None = None, echo: Callable[[str], None] = print)
         )
         echo(f"{args.scenario} seed {args.seed}: first detection {trace.first_detection_s} s; mean J {means}")
         echo(f"wrote snapshots.png, trajectories.png, cost.png, cost.json in {args.out}/")
+    elif args.command == "tree":
+        from baselines.tree_figure import check_decision, tree_decision, tree_plot, tree_summary
+
+        decision, world = tree_decision(
+            make_config(args.scenario), args.seed, args.step, args.scenario, args.horizon
+        )
+        problems = check_decision(decision)
+        if problems:
+            raise RuntimeError(f"the trees disagree with the auction's decision: {problems}")
+        tree_plot(decision, world, args.out / "tree.png")
+        _write_json(args.out / "tree.json", tree_summary(decision))
+        for vehicle in decision.trees:
+            echo(
+                f"{vehicle.agent}: round {vehicle.round + 1}, {int(vehicle.legal.sum())} legal leaves, "
+                f"chosen {[vehicle.actions[a] for a in vehicle.sequence(vehicle.chosen)]}, J {vehicle.bid:.4f}"
+            )
+        echo(f"t = {decision.time_s:g} s; wrote tree.png, tree.json in {args.out}/")
     else:
         seeds = list(range(args.seed, args.seed + args.episodes))
         times = first_detection_times(config, seeds, args.workers, progress=True)

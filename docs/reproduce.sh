@@ -10,6 +10,10 @@ run() { python -m baselines.evaluate --workers 2 --quiet "$@"; }
 figures() { python -m baselines.figures "$@"; }
 # Fig. 3: P_D around a target at the origin, from the sensor model alone.
 figures fig3 --out "$out/figures/fig3"
+# Figs. 4-5: the auction planner's own look-ahead trees (every leaf's J, the chosen paths) at two
+# decisions of the fig6 run: the first (searching from the prior) and the one at 12 s.
+figures tree --scenario fig6 --seed 0 --step 0 --out "$out/figures/fig4-5/t0"
+figures tree --scenario fig6 --seed 0 --step 6 --out "$out/figures/fig4-5/t12"
 # Figs. 6-8 and 10-11: the single runs (summary, GIF), then their snapshots, trajectories and cost J.
 run --scenario fig6 --policy auction --out "$out/fig6"
 figures run --scenario fig6 --seed 0 --out "$out/figures/fig6"
