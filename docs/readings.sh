@@ -36,9 +36,9 @@ part() {
     # Today's defaults on the same seeds, the reference of every comparison.
     defaults) variant defaults ;;
     # The belief update on a step without a detection: the paper's prediction alone.
-    predict_only)
-      variant predict_only --set belief.miss_update=predict_only
-      run predict_only/fig13 --scenario fig13 --set belief.miss_update=predict_only ;;
+    predict_only) variant predict_only --set belief.miss_update=predict_only ;;
+    # The same over the whole height sweep of Fig. 13.
+    predict_only_sweep) run predict_only/fig13 --scenario fig13 --set belief.miss_update=predict_only ;;
     # UAV reports with Gaussian cell noise (std in cells, per axis).
     noise1) variant noise1 --set sensor.uav_report_noise_cells=1 ;;
     noise2) variant noise2 --set sensor.uav_report_noise_cells=2 ;;
@@ -67,7 +67,7 @@ part() {
     *) echo "unknown part $1" >&2; exit 2 ;;
   esac
 }
-PARTS=(defaults predict_only noise1 noise2 ugv_free_4mps no_reverse no_floor two_moves stale_plan sigma_m2
+PARTS=(defaults predict_only predict_only_sweep noise1 noise2 ugv_free_4mps no_reverse no_floor two_moves stale_plan sigma_m2
   fixed_starts visibility)
 for name in "${@:-${PARTS[@]}}"; do
   part "$name"

@@ -24,7 +24,7 @@ from tracking_env.config import Config
 from tracking_env.roads import road_graph
 from tracking_env.sensors import SensorModel
 
-BUILDING_HEIGHTS_M = (20.0, 40.0, 100.0)
+BUILDING_HEIGHTS_M = (20.0, 40.0, 60.0, 80.0, 100.0)
 TARGET_HEIGHTS_M = (0.0, 1.5)
 UGV_CAMERA_HEIGHTS_M = (0.5, 2.0)
 

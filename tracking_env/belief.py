@@ -28,7 +28,9 @@ behind the target every step, which loses it within seconds of a detection.
 
 Update (paper Eq. 2, read as the product of independent likelihoods): the posterior is
 ``L(cell) * predicted`` normalized to sum 1, with ``L`` a ``(rows, cols)`` likelihood (the
-product over sensors) shared by the 8 directions.
+product over sensors) shared by the 8 directions. Which sensors' likelihoods enter ``L`` is the
+world's choice (``belief.miss_update``: every vehicle's, a miss contributing 1 - P_D, or only the
+vehicles' that detected; see :class:`~tracking_env.config.BeliefConfig`).
 
 Floor and support: after every prediction (once per env step, after all its sub-steps) and
 every update, every entry of a free cell below ``floor`` (1e-12 by default) is lifted to
