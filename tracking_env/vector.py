@@ -13,9 +13,10 @@ from typing import Any, ClassVar
 import numpy as np
 from gymnasium import spaces
 
+from tracking_env.buffers import Recycler
 from tracking_env.env import UrbanTrackingEnv, _parse_starts
 from tracking_env.observations import MAP_CHANNELS, VECTOR_FIELDS, ObservationBuilder
-from tracking_env.world import Batch, BatchEvents, Streams, merge
+from tracking_env.world import Batch, BatchEvents, Streams, merge, overwrite
 
 #: The largest share of the machine's physical memory a vector env may plan to use.
 MEMORY_SHARE = 0.8
@@ -29,7 +30,9 @@ class VectorTrackingEnv:
     ``vector_env(num_envs=B, scenario="fig6", config=None, max_cycles=None, copy=True,
     observation="dict", **overrides)``: the keyword arguments of
     :func:`tracking_env.parallel_env` (scenarios, ``config``, ``max_cycles``, ``observation``, any
-    config override) and ``num_envs`` >= 1. ``render_mode`` must be None. With ``copy=False`` the
+    config override) and ``num_envs`` >= 1. The observation format defaults to "dict" here (the
+    parts as separate batched arrays, what array code reads), where the parallel env's default is
+    "flat" (one Box, what the MARL libraries' PettingZoo wrappers read); either face gives any format. ``render_mode`` must be None. With ``copy=False`` the
     ``map`` and ``vector`` observations of the "dict" format are written into the same arrays
     every step (Gymnasium's ``copy`` flag): faster, but a kept observation changes at the next
     step.
@@ -43,7 +46,8 @@ class VectorTrackingEnv:
     action count; shorter action sets are padded with 0). "image": the same with ``map`` uint8,
     round(255 v). "flat": one float32 ``Box`` (B, N, A + 8 rows cols + 11), each agent's row the
     parallel env's flat observation (mask, map, vector; it needs every agent to have the same
-    action count). World b's agent i is, bit for bit, what the parallel env gives in that format.
+    action count). World b's agent i is, bit for bit, what the parallel env gives in that format
+    (``parallel_env(observation=...)`` of the same name).
     ``action_space`` is ``MultiDiscrete`` of shape (B, N).
 
     ## reset(seed=None, options=None) -> (observations, infos)
@@ -79,8 +83,9 @@ class VectorTrackingEnv:
     truncations False. The new episode draws from the world's own seed stream: after
     ``reset(seed=s)``, world b's second episode is that of ``parallel_env()`` after
     ``reset(seed=s + b)`` and a second ``reset()`` without a seed. A long run never stops.
-    ``reset_worlds(indices)`` resets worlds at once instead (for callers that reset in the same
-    step, as stable-baselines3 does).
+    ``reset_worlds(worlds)`` resets worlds at once instead (for callers that reset in the same
+    step, as stable-baselines3 does): ``worlds`` integer indices in [0, B), or a boolean mask
+    of length B (Gymnasium's convention), nothing else.
 
     ## Errors
 
@@ -148,6 +153,9 @@ class VectorTrackingEnv:
         self._events: BatchEvents | None = None
         self._ended = np.zeros(num_envs, dtype=bool)
         self._maps = np.empty((num_envs, n, len(MAP_CHANNELS), *grid.shape), dtype=np.float32)
+        # The arrays a step returns, handed out again once nobody holds them (see
+        # tracking_env.buffers): the beliefs, marginals and, with copy=True, observation maps.
+        self._recycler = Recycler()
         self._vectors = np.empty((num_envs, n, len(VECTOR_FIELDS)), dtype=np.float32)
         single.close()
 
@@ -219,17 +227,26 @@ class VectorTrackingEnv:
                 raise ValueError(f"seed of world {b} is {s!r}: expected None or an integer >= 0")
         return [None if s is None else int(s) for s in seeds]
 
-    def reset_worlds(self, indices: Sequence[int]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
-        """Reset the worlds ``indices`` now, from their own seed streams (what the autoreset does
-        at the next step), and return the observations and infos of every world.
+    def reset_worlds(
+        self, worlds: Sequence[int] | Sequence[bool] | np.ndarray
+    ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+        """Reset the named worlds now, from their own seed streams (what the autoreset does at the
+        next step), and return the observations and infos of every world.
 
         For callers that reset at once, as stable-baselines3's vector envs do.
+
+        Args:
+            worlds: integer indices in [0, B) (repeats allowed), or a boolean mask of length B
+                (Gymnasium's convention), as a sequence or a one-dimensional array.
+
+        Raises:
+            ValueError: anything else (floats, strings, a mask of another length, a mix of
+                booleans and integers, a scalar), naming the value; nothing is reset.
+            IndexError: an index outside [0, B), naming it.
         """
         if self._batch is None:
             raise RuntimeError("call reset() before reset_worlds()")
-        done = np.unique(np.asarray(indices, dtype=np.int64))
-        if done.size and (done[0] < 0 or done[-1] >= self.num_envs):
-            raise IndexError(f"world indices {done.tolist()} out of range: there are {self.num_envs} worlds")
+        done = _world_indices(worlds, self.num_envs)
         for b in done.tolist():
             self._streams[b] = Streams.from_seed(self._roots[b].spawn(1)[0])
         fresh = self.world.reset_batch([self._streams[b] for b in done.tolist()])
@@ -282,13 +299,17 @@ class VectorTrackingEnv:
             actions = np.asarray(actions)
         checked = self.world.check_actions(actions, self.num_envs)
         ended = self._ended
-        if not ended.any():
-            assert self._events is not None
-            batch, events = self.world.step_batch(
-                self._batch, checked, self._streams, self._events.action_masks, checked=True
-            )
-        else:
-            batch, events = self._step_and_reset(checked, ended)
+        assert self._events is not None
+        batch, events = self.world.step_batch(
+            self._batch,
+            checked,
+            self._streams,
+            self._events.action_masks,
+            checked=True,
+            empty=self._recycler.empty,
+        )
+        if ended.any():
+            batch, events = self._reset_ended(batch, events, ended)
         self._batch, self._events = batch, events
         if self.config.reward == "joint_pd":
             reward = events.joint_pd
@@ -306,38 +327,31 @@ class VectorTrackingEnv:
         truncations = np.repeat(truncated[:, None], n, axis=1)
         return self._observations(), rewards, terminations, truncations, self._infos()
 
-    def _step_and_reset(self, actions: np.ndarray, ended: np.ndarray) -> tuple[Batch, BatchEvents]:
-        """Step the live worlds and reset the ended ones from their own seed streams."""
-        assert self._batch is not None
-        live = np.flatnonzero(~ended)
+    def _reset_ended(self, batch: Batch, events: BatchEvents, ended: np.ndarray) -> tuple[Batch, BatchEvents]:
+        """The step's ``batch`` and ``events`` with the worlds whose episode had ended replaced by
+        new episodes, from the worlds' own seed streams. (Those worlds were stepped on with the
+        others, their step thrown away: cheaper than splitting the batch, and their streams are
+        replaced.)"""
+        assert self._batch is not None and self._events is not None
         done = np.flatnonzero(ended)
         for b in done.tolist():
             self._streams[b] = Streams.from_seed(self._roots[b].spawn(1)[0])
         fresh = self.world.reset_batch([self._streams[b] for b in done.tolist()])
-        parts = [(done, *fresh)]
-        if live.size:
-            assert self._events is not None
-            stepped = self.world.step_batch(
-                self._batch.take(live),
-                actions[live],
-                [self._streams[b] for b in live.tolist()],
-                self._events.action_masks[live],
-                checked=True,
-            )
-            parts.append((live, *stepped))
-        return merge(self.num_envs, parts)
+        return overwrite(batch, events, done, fresh, (self._batch, self._events))
 
     # ------------------------------------------------------------------ views
     def _observations(self) -> dict[str, np.ndarray]:
         batch, events = self._batch, self._events
         assert batch is not None and events is not None
         positions = np.ascontiguousarray(batch.vehicles[:, :, :2])
+        shape = (self.num_envs, len(self.possible_agents), len(MAP_CHANNELS), *self.world.city.grid.shape)
         maps = self._observe.maps(
             events.marginal,
             events.pd_corners,
             events.pd_windows,
             positions,
-            None if self.copy else self._maps,
+            self._recycler.empty(shape, np.float32) if self.copy else self._maps,
+            in_place=not self.copy,
         )
         vectors = self._observe.vectors(
             batch.vehicles, batch.step, events.detected, None if self.copy else self._vectors
@@ -396,6 +410,30 @@ class VectorTrackingEnv:
 
     def close(self) -> None:
         """Nothing to release (kept for the vector env API)."""
+
+
+def _world_indices(worlds: Any, num_envs: int) -> np.ndarray:
+    """The sorted distinct world indices (K,) int64 named by ``worlds``: integer indices in
+    [0, ``num_envs``) or a boolean mask of length ``num_envs`` (see
+    :meth:`VectorTrackingEnv.reset_worlds`, which documents the errors)."""
+    expected = f"expected integer indices in [0, {num_envs - 1}] or a boolean mask of length {num_envs}"
+    if isinstance(worlds, np.ndarray) and worlds.ndim != 1:
+        raise ValueError(f"worlds={worlds!r:.200} is not one-dimensional: {expected}")
+    if not isinstance(worlds, np.ndarray | Sequence) or isinstance(worlds, str | bytes):
+        raise ValueError(f"worlds={worlds!r:.200} is not allowed: {expected}")
+    items = worlds.tolist() if isinstance(worlds, np.ndarray) else list(worlds)
+    if items and all(isinstance(x, bool | np.bool_) for x in items):
+        if len(items) != num_envs:
+            raise ValueError(f"worlds={worlds!r:.200} is a boolean mask of length {len(items)}: {expected}")
+        return np.flatnonzero(np.array(items, dtype=bool)).astype(np.int64)
+    if not all(isinstance(x, int | np.integer) and not isinstance(x, bool | np.bool_) for x in items):
+        raise ValueError(f"worlds={worlds!r:.200} is not allowed: {expected}")
+    for x in items:
+        if not 0 <= x < num_envs:
+            raise IndexError(
+                f"world index {x} is out of range: there are {num_envs} worlds [0, {num_envs - 1}]"
+            )
+    return np.unique(np.array(items, dtype=np.int64))
 
 
 def _batched_space(single: spaces.Space, num_envs: int, n_agents: int) -> spaces.Space:

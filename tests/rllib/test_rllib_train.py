@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import csv
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -12,10 +13,10 @@ import pytest
 import torch
 
 from baselines.evaluate import main as evaluate_main
+from baselines.outputs import MANIFEST, ResultsDir
 from training.rllib import ray_address
 from training.rllib_format import load_network
 from training.rllib_policy import load_trusted_ray_checkpoint
-from training.run_dir import check_out
 from training.train import main as train_main
 
 # 1 UAV + 1 UGV, 1 env runner with 1 copy, 16 env steps per iteration: 32 env-agent steps.
@@ -45,7 +46,7 @@ def test_the_run_writes_every_output_and_counts_whole_iterations(run: tuple[Path
     names = {p.name for p in out.iterdir()}
     assert names == {
         "policy.json", "policy.safetensors", "checkpoints", "run.json", "eval.csv", "returns.csv",
-        "learning_curve.png",
+        "learning_curve.png", MANIFEST,
     }  # fmt: skip
     assert (out / "checkpoints" / "final" / "rllib_checkpoint.json").is_file()
     record = json.loads((out / "run.json").read_text())
@@ -57,7 +58,7 @@ def test_the_run_writes_every_output_and_counts_whole_iterations(run: tuple[Path
         rows = list(csv.DictReader(handle))
     assert [int(r["timesteps"]) for r in rows] == [0, 64]  # start and end (eval-every 50,000)
     # The directory is a run of ours: a later run may replace it.
-    check_out(out)
+    ResultsDir.prepare(out).discard()
 
 
 def test_extractor_settings_reach_the_rllib_network(local_ray: None, tmp_path: Path) -> None:
@@ -105,7 +106,8 @@ def test_the_harness_evaluates_the_run_and_refuses_a_bare_checkpoint(
         == 0
     )
     with (tmp_path / "ev" / "episodes.csv").open() as handle:
-        assert [r["policy"] for r in csv.DictReader(handle)] == [f"learned:{out}"] * 2
+        # The policy is recorded with its path relative to the working directory.
+        assert [r["policy"] for r in csv.DictReader(handle)] == [f"learned:{os.path.relpath(out)}"] * 2
     bare = tmp_path / "bare"
     shutil.copytree(out / "checkpoints" / "final", bare)
     with pytest.raises(SystemExit) as stop:
