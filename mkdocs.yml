@@ -28,6 +28,7 @@ nav:
   - The environment: environment.md
   - Real cities: cities.md
   - The model and the paper: model.md
+  - Readings of the paper: readings.md
   - Planners: planners.md
   - Evaluation: evaluation.md
   - The paper's figures: figures.md

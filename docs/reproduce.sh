@@ -1,6 +1,10 @@
 #!/usr/bin/env bash
 # Every figure of the paper's Sections III and V (Figs. 3-14, SPEC §8) and the policy comparison,
 # as reported on the docs pages (docs/figures.md; python docs/scripts/tables.py writes their tables).
+# Figs. 4-5, the paper's diagrams of a two-step tree, are drawn as the trees the auction planner
+# searched at two real decisions (3 steps, 5 roll angles, the road moves). Fig. 2 (Section II, a
+# diagram of the target's motion model) is not drawn. The measurements of each reading of the paper
+# (docs/readings.md) are docs/readings.sh.
 # Usage: bash docs/reproduce.sh [OUT_DIR]   (default docs/results/)
 # Each baselines.evaluate run owns its folder (OUT/fig6, OUT/fig9, ...: replaced on a re-run); the
 # model and single-run figures of baselines.figures go to OUT/figures/.

@@ -76,8 +76,10 @@ def first_detections(rows: Sequence[dict[str, str]]) -> list[float]:
 
 
 def median_all_runs(rows: Sequence[dict[str, str]]) -> float:
-    """The median first detection over every run, a censored run counted as never (``inf``)."""
-    return float(np.median(first_detections(rows)))
+    """The median first detection over every run, a censored run counted as never (``inf``): the
+    earliest time by which half the runs have detected (the Kaplan-Meier median when runs are
+    censored only at their end), so always a time some run recorded, never the mean of two."""
+    return float(np.quantile(first_detections(rows), 0.5, method="inverted_cdf"))
 
 
 def sweep_values(folder: str) -> list[float]:

@@ -74,6 +74,8 @@ def test_the_median_of_all_runs_counts_a_censored_run_as_never() -> None:
     def median(*times: str) -> float:
         return tables.median_all_runs([{"first_detection_s": t} for t in times])
 
+    # The earliest time by which half the runs have detected: always a time some run recorded.
     assert median("10.0", "", "20.0") == 20.0  # 10, 20, never
-    assert median("10.0", "30.0", "20.0", "") == 25.0  # 10, 20, 30, never
-    assert median("10.0", "30.0", "", "") == math.inf  # half the runs never detect
+    assert median("10.0", "30.0", "20.0", "") == 20.0  # 10, 20, 30, never: 2 of 4 by 20 s
+    assert median("10.0", "30.0", "", "") == 30.0  # 2 of 4 by 30 s, the other half never
+    assert median("10.0", "", "", "") == math.inf  # fewer than half ever detect
