@@ -39,6 +39,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 from matplotlib.colors import LogNorm
+from matplotlib.image import AxesImage
 from matplotlib.patches import Polygon as PolygonPatch
 
 from baselines.evaluate import Group, evaluate
@@ -316,16 +317,7 @@ def snapshots_plot(
         ax.axis("off")
     for ax, (t, why) in zip(axes.ravel(), times, strict=False):
         k = round(t / trace.dt_s)
-        belief = np.clip(trace.beliefs[k], BELIEF_FLOOR, 1.0)
-        image = ax.imshow(
-            belief,
-            origin="lower",
-            extent=(-he, he, -hn, hn),
-            cmap="magma",
-            norm=LogNorm(BELIEF_FLOOR, 1.0),
-            interpolation="nearest",
-        )
-        draw_buildings(ax, world.city, fill=True)
+        image = draw_belief(ax, trace.beliefs[k], world.city, BELIEF_FLOOR)
         ax.plot(
             trace.target[max(0, k - 10) : k + 1, 1], trace.target[max(0, k - 10) : k + 1, 0], "w:", lw=1.2
         )
@@ -576,6 +568,22 @@ def first_detection_plot(
 
 
 # ---------------------------------------------------------------------- helpers
+def draw_belief(ax: plt.Axes, belief: np.ndarray, city: City, floor: float) -> AxesImage:
+    """The (rows, cols) belief marginal on a log colour scale from ``floor`` to 1 over the grid's
+    area (metres, east across, north up), with the buildings filled on top; returns the image."""
+    hn, he = city.grid.half_extent_m
+    image = ax.imshow(
+        np.clip(belief, floor, 1.0),
+        origin="lower",
+        extent=(-he, he, -hn, hn),
+        cmap="magma",
+        norm=LogNorm(floor, 1.0),
+        interpolation="nearest",
+    )
+    draw_buildings(ax, city, fill=True)
+    return image
+
+
 def draw_buildings(ax: plt.Axes, city: City, fill: bool) -> None:
     """Building footprints: filled green (as the paper draws them) or outlined in white."""
     for building in city.buildings:

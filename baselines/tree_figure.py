@@ -22,9 +22,9 @@ from pathlib import Path
 
 import matplotlib.pyplot as plt
 import numpy as np
-from matplotlib.colors import LogNorm, Normalize
+from matplotlib.colors import Normalize
 
-from baselines.figures import DPI, draw_buildings
+from baselines.figures import DPI, draw_belief
 from baselines.policies import AuctionPlanner
 from tracking_env.config import Config
 from tracking_env.env import UrbanTrackingEnv
@@ -252,18 +252,8 @@ def tree_plot(decision: TreeDecision, world: World, path: Path) -> None:
 
 
 def _map_panel(ax: plt.Axes, decision: TreeDecision, world: World, tree: VehicleTree) -> None:
-    grid = world.city.grid
-    hn, he = grid.half_extent_m
     ax.set_facecolor("black")
-    ax.imshow(
-        np.clip(decision.belief, TREE_BELIEF_FLOOR, 1.0),
-        origin="lower",
-        extent=(-he, he, -hn, hn),
-        cmap="magma",
-        norm=LogNorm(TREE_BELIEF_FLOOR, 1.0),
-        interpolation="nearest",
-    )
-    draw_buildings(ax, world.city, fill=True)
+    draw_belief(ax, decision.belief, world.city, TREE_BELIEF_FLOOR)
     positions, level, a = tree.positions, tree.level, len(tree.actions)
     reachable = np.zeros(len(positions), dtype=bool)
     for leaf in np.flatnonzero(tree.legal):
