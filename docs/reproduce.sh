@@ -1,6 +1,10 @@
 #!/usr/bin/env bash
 # Every figure of the paper's Sections III and V (Figs. 3-14, SPEC §8) and the policy comparison,
 # as reported on the docs pages (docs/figures.md; python docs/scripts/tables.py writes their tables).
+# Figs. 4-5, the paper's diagrams of a two-step tree, are drawn as the trees the auction planner
+# searched at two real decisions (3 steps, 5 roll angles, the road moves). Fig. 2 (Section II, a
+# diagram of the target's motion model) is not drawn. The measurements of each reading of the paper
+# (docs/readings.md) are docs/readings.sh.
 # Usage: bash docs/reproduce.sh [OUT_DIR]   (default docs/results/)
 # Each baselines.evaluate run owns its folder (OUT/fig6, OUT/fig9, ...: replaced on a re-run); the
 # model and single-run figures of baselines.figures go to OUT/figures/.
@@ -10,6 +14,10 @@ run() { python -m baselines.evaluate --workers 2 --quiet "$@"; }
 figures() { python -m baselines.figures "$@"; }
 # Fig. 3: P_D around a target at the origin, from the sensor model alone.
 figures fig3 --out "$out/figures/fig3"
+# Figs. 4-5: the auction planner's own look-ahead trees (every leaf's J, the chosen paths) at two
+# decisions of the fig6 run: the first (searching from the prior) and the one at 12 s.
+figures tree --scenario fig6 --seed 0 --step 0 --out "$out/figures/fig4-5/t0"
+figures tree --scenario fig6 --seed 0 --step 6 --out "$out/figures/fig4-5/t12"
 # Figs. 6-8 and 10-11: the single runs (summary, GIF), then their snapshots, trajectories and cost J.
 run --scenario fig6 --policy auction --out "$out/fig6"
 figures run --scenario fig6 --seed 0 --out "$out/figures/fig6"
