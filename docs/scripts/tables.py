@@ -515,6 +515,47 @@ def scenarios() -> str:
     return table(["scenario", "what", "episodes", "sweep"], "llrl", rows)
 
 
+PRECISION_FIGURES = ("fig9", "fig12", "fig13", "fig14")
+
+
+def precision() -> str:
+    """The auction's published results (float64 belief) beside the same runs with a float32 belief
+    (``docs/results/precision/float32/``): T_s (restricted mean) and rho with their intervals, and
+    whether each float32 mean lies inside the published interval."""
+    rows = []
+    for folder in PRECISION_FIGURES:
+        for published in (g for g in summary(folder) if g["policy"] == "auction"):
+            value = published["sweep_value"]
+            single = group(f"precision/float32/{folder}", "auction", value)
+            inside = all(
+                published[m]["ci95_low"] <= single[m]["mean"] <= published[m]["ci95_high"]
+                for m in ("first_detection_restricted_s", "rho_percent")
+            )
+            label = folder if value is None else f"{folder}, {sweep_label(folder, value)}"
+            rows.append(
+                [
+                    label,
+                    with_ci(published["first_detection_restricted_s"]),
+                    with_ci(single["first_detection_restricted_s"]),
+                    with_ci(published["rho_percent"], 1),
+                    with_ci(single["rho_percent"], 1),
+                    "yes" if inside else "no",
+                ]
+            )
+    return table(
+        [
+            "figure (auction, 100 episodes)",
+            "T_s restricted, s: float64 (published)",
+            "float32",
+            "ρ %: float64 (published)",
+            "float32",
+            "float32 inside both intervals",
+        ],
+        ["l", "r", "r", "r", "r", "l"],
+        rows,
+    )
+
+
 def generators() -> dict[str, Callable[[], str]]:
     """Every table by the name its region carries."""
     found: dict[str, Callable[[], str]] = {
@@ -532,6 +573,7 @@ def generators() -> dict[str, Callable[[], str]]:
         "heldout:fig12": lambda: heldout("heldout/fig12"),
         "config": config_reference,
         "scenarios": scenarios,
+        "precision": precision,
     }
     for s in HELDOUT_SETS:
         for t in TEAMS:
