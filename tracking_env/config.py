@@ -4,9 +4,10 @@ Every number of the model lives here as a default. A config is a tree of frozen
 dataclasses: :class:`Config` holds the team and episode settings and one section per
 subsystem (:class:`GridConfig`, :class:`CityConfig`, :class:`UAVConfig`,
 :class:`UGVConfig`, :class:`SensorConfig`, :class:`TargetConfig`, :class:`BeliefConfig`,
-:class:`RenderConfig`). Each field declares its allowed range or choices; a value outside
-them, an unknown key, or a value of the wrong type raises :class:`ConfigError` at
-construction with a message naming the field, the value and what is allowed.
+:class:`CommsConfig`, :class:`RenderConfig`). Each field declares its allowed range or
+choices; a value outside them, an unknown key, or a value of the wrong type raises
+:class:`ConfigError` at construction with a message naming the field, the value and what is
+allowed.
 
 Configs round-trip through plain dicts (JSON / YAML friendly)::
 
@@ -543,6 +544,45 @@ class BeliefConfig(_Section):
 
 
 @dataclass(frozen=True)
+class CommsConfig(_Section):
+    """Who hears whom: the radio links between the vehicles, and what travels over them.
+
+    ``model="full"`` (the paper's assumption, Section II): every vehicle hears every other, the
+    team keeps one shared belief. ``"range"``: two vehicles are linked when their antennas lie
+    within ``range_m`` of each other (3D distance). ``"los"``: within ``range_m`` and the straight
+    radio path between the antennas clear of every building (the cameras' line-of-sight test,
+    :mod:`tracking_env.visibility`). A UAV's antenna is ``uav_antenna_offset_m`` above its flight
+    altitude, a UGV's ``ugv_antenna_height_m`` above the ground. Under ``"range"`` and ``"los"``
+    every vehicle keeps its own belief (see :mod:`tracking_env.comms`).
+
+    ``loss``: the probability that a link drops what one vehicle sends the other in a step (each
+    direction of each link, each step, independently, from the episode's own comms stream).
+    ``relay``: messages travel over several hops within a connected group (flooding), or only to
+    direct neighbours.
+    """
+
+    _name: ClassVar[str] = "comms."
+    model: str = _choice(
+        "full",
+        ("full", "range", "los"),
+        "full: everyone hears everyone (one shared belief); range: links within range_m; los: within "
+        "range_m and clear of buildings",
+    )
+    range_m: float = _num(150.0, 0.0, 1e6, "largest antenna-to-antenna distance of a link (m)")
+    loss: float = _num(0.0, 0.0, 1.0, "probability that a link drops one direction's messages in a step")
+    relay: bool = _flag(True, "messages hop across a connected group; false: direct neighbours only")
+    uav_antenna_offset_m: float = _num(
+        0.0, -1000.0, 1000.0, "height of a UAV's antenna above its flight altitude (m)"
+    )
+    ugv_antenna_height_m: float = _num(1.5, 0.0, 1000.0, "height of a UGV's antenna above the ground (m)")
+
+    @property
+    def limited(self) -> bool:
+        """Whether links are limited (any model but ``"full"``): a belief per vehicle."""
+        return self.model != "full"
+
+
+@dataclass(frozen=True)
 class RenderConfig(_Section):
     """How frames are drawn; never changes the simulation."""
 
@@ -580,6 +620,7 @@ class Config(_Section):
     sensor: SensorConfig = field(default_factory=SensorConfig)
     target: TargetConfig = field(default_factory=TargetConfig)
     belief: BeliefConfig = field(default_factory=BeliefConfig)
+    comms: CommsConfig = field(default_factory=CommsConfig)
     render: RenderConfig = field(default_factory=RenderConfig)
 
     def _validate_section(self) -> None:
@@ -594,6 +635,13 @@ class Config(_Section):
             self._fail("duration_s", self.duration_s, f"a whole multiple of dt_s ({self.dt_s})")
         self._check_table_bytes()
         self._check_points_in_area()
+        antenna = self.uav.altitude_m + self.comms.uav_antenna_offset_m
+        if self.n_uav and antenna <= 0.0:
+            self._fail(
+                "comms.uav_antenna_offset_m",
+                self.comms.uav_antenna_offset_m,
+                f"a number > {-self.uav.altitude_m} (-uav.altitude_m): a UAV's antenna must be above the ground",
+            )
 
     def _check_points_in_area(self) -> None:
         """Fixed starts and the point prior lie in the half-open area the grid covers, north in

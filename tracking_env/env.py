@@ -16,6 +16,7 @@ import shapely
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from tracking_env.comms import Network, groups
 from tracking_env.config import Config, make_config, short_repr
 from tracking_env.observations import MAP_CHANNELS, POSITION_CLIP, VECTOR_FIELDS, ObservationBuilder
 from tracking_env.spaces import ObservationFormat
@@ -26,6 +27,7 @@ from tracking_env.world import (
     StepEvents,
     Streams,
     TeamKnowledge,
+    VehicleKnowledge,
     World,
     WorldState,
 )
@@ -394,8 +396,13 @@ class UrbanTrackingEnv(ParallelEnv):
         batch, events = self._batch, self._batch_events
         assert batch is not None and events is not None
         positions = np.ascontiguousarray(batch.vehicles[:, :, :2])
-        maps = self._observe.maps(events.marginal, events.pd_corners, events.pd_windows, positions)[0]
-        vectors = self._observe.vectors(batch.vehicles, batch.step, events.detected)[0]
+        heard = self._observe.heard(batch, events)
+        maps = self._observe.maps(
+            events.marginal, events.pd_corners, events.pd_windows, positions, heard=heard
+        )[0]
+        vectors = self._observe.vectors(
+            batch.vehicles, batch.step, events.detected, heard=None if heard is None else heard.now
+        )[0]
         masks = events.action_masks[0].astype(np.int8)
         live = self.agents
         everyone = len(live) == len(self.possible_agents)
@@ -427,6 +434,10 @@ class UrbanTrackingEnv(ParallelEnv):
         expected_pd = events.expected_pd[0]
         blocked = events.blocked[0].tolist()
         masks = events.action_masks[0].astype(np.int8)
+        comms = comms_infos(batch, events, dt)
+        if comms is not None:
+            scalars["messages"] = int(comms.pop("messages")[0])
+            scalars["message_bytes"] = int(comms.pop("message_bytes")[0])
         live = self.agents
         everyone = len(live) == len(self.possible_agents)
         infos = {}
@@ -442,6 +453,8 @@ class UrbanTrackingEnv(ParallelEnv):
                     "blocked": blocked[i],
                     "action_mask": masks[i, :n].copy(),
                 }
+                if comms is not None:
+                    infos[agent].update({key: value[0].copy() for key, value in comms.items()})
         return infos
 
     def state(self) -> np.ndarray:
@@ -451,7 +464,10 @@ class UrbanTrackingEnv(ParallelEnv):
         hn, he = self.world.city.grid.half_extent_m
         parts = [np.clip(np.asarray(state.target.position) / (hn, he), -POSITION_CLIP, POSITION_CLIP)]
         parts.extend(self._observe.kinematics(self.world.pack(state).vehicles)[0])
-        parts.append(self.world.belief.marginal(state.belief).ravel())
+        marginal = self.world.belief.marginal(state.belief)
+        if marginal.ndim == 3:  # one belief per vehicle: their mean
+            marginal = marginal.mean(axis=0)
+        parts.append(marginal.ravel())
         return np.concatenate(parts).astype(np.float32)
 
     @property
@@ -461,8 +477,27 @@ class UrbanTrackingEnv(ParallelEnv):
 
     def team_knowledge(self) -> TeamKnowledge:
         """What the vehicles know now (their states and the shared belief, not the target): the
-        only view of the world that planners read."""
+        view of the world that planners read under ``comms.model="full"``.
+
+        Raises:
+            ValueError: under a limited ``comms.model`` (there is no team view: see
+                :meth:`vehicle_knowledge` and :meth:`network`).
+        """
         return self.world.knowledge(self.world_state)
+
+    def vehicle_knowledge(self, agent: str) -> VehicleKnowledge:
+        """What ``agent``'s vehicle knows now: its own state and belief (copies), never a teammate's
+        or the target; what it learns of the others comes over :meth:`network`."""
+        self._check_agent_name(agent)
+        return self.world.vehicle_knowledge(self.world_state, self._index[agent])
+
+    def network(self) -> Network:
+        """The links of this step for the planners' messages: under a limited ``comms.model`` those
+        that carried this step's measurements (the same losses), else everyone to everyone."""
+        events = self.last_events
+        if events.heard is None or events.links is None:
+            return Network.full(len(self.possible_agents))
+        return Network(events.heard, events.links, self.config.comms.relay)
 
     @property
     def last_events(self) -> StepEvents:
@@ -507,6 +542,25 @@ class UrbanTrackingEnv(ParallelEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def comms_infos(batch: Batch, events: BatchEvents, dt_s: float) -> dict[str, np.ndarray] | None:
+    """The infos of a limited ``comms.model`` for every world, None under ``"full"``: ``links`` and
+    ``heard`` (B, N, N) bool ``[receiver, sender]``, ``heard_age_s`` (B, N, N) float64 the age of
+    the receiver's last message from the sender (s; +inf: none yet), ``groups`` (B, N) int64
+    each vehicle's connected group (its smallest agent index), ``messages`` and ``message_bytes``
+    (B,) int64 this step's measurement messages and their bytes."""
+    if events.links is None or events.heard is None or batch.heard_step is None:
+        return None
+    age = (batch.step[:, None, None] - batch.heard_step) * dt_s
+    return {
+        "links": events.links.copy(),
+        "heard": events.heard.copy(),
+        "heard_age_s": np.where(batch.heard_step < 0, np.inf, age).astype(np.float64),
+        "groups": groups(events.links),
+        "messages": np.asarray(events.messages, dtype=np.int64).copy(),
+        "message_bytes": np.asarray(events.message_bytes, dtype=np.int64).copy(),
+    }
 
 
 def _seed_sequence(seed: Any) -> np.random.SeedSequence:

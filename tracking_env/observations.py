@@ -13,11 +13,21 @@ Per agent, three parts (see :class:`~tracking_env.env.UrbanTrackingEnv` for thei
 Vehicle states enter as one ``(B, N, 6)`` float64 array, agents in order (UAVs first): a UAV
 row is (north, east, altitude, heading, airspeed, roll), a UGV row (north, east, heading,
 speed) padded with two zeros.
+
+Under a limited ``comms.model`` (see :mod:`tracking_env.comms`) an agent observes what it
+knows: its belief channels are its own belief; the teammate channels hold the teammates at the
+positions of their last message to it, with the value ``1 / (1 + age)`` (age in steps: 1 for a
+teammate heard this step, 1/2 for one heard a step ago, …; a teammate never heard is absent);
+``team_pd`` is the joint P_D of the teammates heard this step; ``team_detected`` is a detection
+among the measurements it has. The spaces are the same as under ``"full"`` whatever the model,
+so a policy trained under one runs under any other.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -55,6 +65,24 @@ VECTOR_FIELDS: tuple[str, ...] = (
 POSITION_CLIP = 4.0
 
 
+@dataclass(frozen=True)
+class Heard:
+    """What each agent heard, for its observation under a limited ``comms.model``.
+
+    Attributes:
+        now: (B, N, N) bool ``[receiver, sender]``: the sender's message of this step reached
+            the receiver (the diagonal True).
+        step: (B, N, N) int64 the step of the receiver's last message from the sender, -1 none.
+        position: (B, N, N, 2) float64 the sender's (north, east) metres in that message.
+        steps: (B,) int64 each world's current step.
+    """
+
+    now: np.ndarray
+    step: np.ndarray
+    position: np.ndarray
+    steps: np.ndarray
+
+
 class ObservationBuilder:
     """The observation kernels' constants for one config and its city, built once.
 
@@ -85,6 +113,8 @@ class ObservationBuilder:
         self.uav_speed = float(config.uav.speed_mps)
         self.ugv_speed = float(config.ugv.speed_mps)
         self.max_steps = int(config.max_steps)
+        # The all-True (B, N, N) "heard" of full communication, per (B, N) seen.
+        self._everyone: dict[tuple[int, int], np.ndarray] = {}
 
     def maps(
         self,
@@ -93,16 +123,20 @@ class ObservationBuilder:
         pd_windows: np.ndarray,
         positions: np.ndarray,
         out: np.ndarray | None = None,
+        heard: Heard | None = None,
     ) -> np.ndarray:
         """Every agent's ``map`` channels.
 
         Args:
-            marginal: (B, rows, cols) float64 the posterior belief's marginal of each world.
+            marginal: (B, rows, cols) float64 the posterior belief's marginal of each world, or
+                (B, N, rows, cols) each agent's own (with ``heard``).
             pd_corners: (B, N, 2) int64 corners of each vehicle's P_D window.
             pd_windows: (B, N, S, S) float64 each vehicle's P_D window (see
                 :meth:`SensorModel.pd_windows <tracking_env.sensors.SensorModel.pd_windows>`).
             positions: (B, N, 2) float64 (north, east) metres of each vehicle.
             out: optional (B, N, 8, rows, cols) float32 C-contiguous array to fill.
+            heard: under a limited ``comms.model``, what each agent heard (see the module
+                docstring); None: everyone hears everyone.
 
         Returns:
             ``out`` (a new array when not given).
@@ -110,6 +144,26 @@ class ObservationBuilder:
         b, n = positions.shape[:2]
         if out is None:
             out = np.empty((b, n, len(MAP_CHANNELS), self.rows, self.cols), dtype=np.float32)
+        if heard is not None:
+            over_chunks(
+                _fill_heard_maps,
+                b,
+                out,
+                marginal,
+                self.heights,
+                pd_corners,
+                pd_windows,
+                self.window_sizes,
+                positions,
+                heard.now,
+                heard.step,
+                heard.position,
+                heard.steps,
+                self.cell_m,
+                self.is_uav,
+                self._misses,
+            )
+            return out
         over_chunks(
             _fill_maps,
             b,
@@ -127,8 +181,21 @@ class ObservationBuilder:
         )
         return out
 
+    @staticmethod
+    def heard(batch: Any, events: Any) -> Heard | None:
+        """What each agent of a :class:`~tracking_env.world.Batch` and its
+        :class:`~tracking_env.world.BatchEvents` heard, for :meth:`maps`; None under ``"full"``."""
+        if events.heard is None:
+            return None
+        return Heard(events.heard, batch.heard_step, batch.heard_position, batch.step)
+
     def vectors(
-        self, vehicles: np.ndarray, steps: np.ndarray, detected: np.ndarray, out: np.ndarray | None = None
+        self,
+        vehicles: np.ndarray,
+        steps: np.ndarray,
+        detected: np.ndarray,
+        out: np.ndarray | None = None,
+        heard: np.ndarray | None = None,
     ) -> np.ndarray:
         """Every agent's ``vector`` entries (:data:`VECTOR_FIELDS`).
 
@@ -137,6 +204,8 @@ class ObservationBuilder:
             steps: (B,) int64 env steps since reset.
             detected: (B, N) bool detections drawn in the last step.
             out: optional (B, N, 11) float32 C-contiguous array to fill.
+            heard: under a limited ``comms.model``, (B, N, N) bool ``[receiver, sender]`` whose
+                measurements each agent has (its ``team_detected``); None: everyone's.
 
         Returns:
             ``out`` (a new array when not given).
@@ -144,11 +213,16 @@ class ObservationBuilder:
         b, n = vehicles.shape[:2]
         if out is None:
             out = np.empty((b, n, len(VECTOR_FIELDS)), dtype=np.float32)
+        if heard is None:
+            heard = self._everyone.get((b, n))
+            if heard is None:
+                heard = self._everyone[(b, n)] = np.ones((b, n, n), dtype=np.bool_)
         _fill_vectors(
             out,
             vehicles,
             steps,
             detected,
+            heard,
             self.is_uav,
             self.half_extent[0],
             self.half_extent[1],
@@ -230,6 +304,7 @@ def _fill_vectors(
     vehicles: np.ndarray,
     steps: np.ndarray,
     detected: np.ndarray,
+    heard: np.ndarray,
     is_uav: np.ndarray,
     half_north: float,
     half_east: float,
@@ -238,18 +313,19 @@ def _fill_vectors(
     max_roll: float,
     max_steps: float,
 ) -> None:
-    """Fill ``out`` (B, N, 11) float32 with every agent's :data:`VECTOR_FIELDS`.
+    """Fill ``out`` (B, N, 11) float32 with every agent's :data:`VECTOR_FIELDS`; agent i's
+    ``team_detected`` is a detection among the vehicles j with ``heard[b, i, j]``.
 
     The entries are computed in float64 and rounded to float32 once, on the store.
     """
     row = np.empty(6)
     for b in range(vehicles.shape[0]):
-        team = 0.0
-        for i in range(vehicles.shape[1]):
-            if detected[b, i]:
-                team = 1.0
         time_fraction = steps[b] / max_steps
         for i in range(vehicles.shape[1]):
+            team = 0.0
+            for j in range(vehicles.shape[1]):
+                if detected[b, j] and heard[b, i, j]:
+                    team = 1.0
             _kinematics_row(
                 row, vehicles[b, i], is_uav[i], half_north, half_east, uav_speed, ugv_speed, max_roll
             )
@@ -278,6 +354,14 @@ def _peak(values: np.ndarray) -> float:
     peak = np.empty(1, dtype=np.int64)
     peak[0] = top
     return peak.view(np.float64)[0]
+
+
+@jit
+def _cell(north: float, east: float, cell_m: float, rows: int, cols: int) -> int:
+    """The flat index of the grid cell holding (north, east) metres, -1 off the grid."""
+    r = math.floor(north / cell_m + rows / 2.0)
+    c = math.floor(east / cell_m + cols / 2.0)
+    return r * cols + c if (0 <= r < rows and 0 <= c < cols) else -1
 
 
 @jit(nogil=True)
@@ -324,6 +408,7 @@ def _fill_maps(
     for k in range(n_cells):
         shared[2, k] = h[k]
     cells = np.empty(n, dtype=np.int64)
+    everyone = np.ones(n, dtype=np.bool_)
     for b in range(lo, hi):
         m = marginal[b].ravel()
         peak = _peak(m)
@@ -333,9 +418,7 @@ def _fill_maps(
         for k in range(n_cells):
             shared[1, k] = m[k] * scale
         for i in range(n):
-            r = math.floor(positions[b, i, 0] / cell_m + rows / 2.0)
-            c = math.floor(positions[b, i, 1] / cell_m + cols / 2.0)
-            cells[i] = r * cols + c if (0 <= r < rows and 0 <= c < cols) else -1
+            cells[i] = _cell(positions[b, i, 0], positions[b, i, 1], cell_m, rows, cols)
         for i in range(n):
             out = maps[b, i].reshape(n_channels, n_cells)
             for channel in range(3):
@@ -355,7 +438,65 @@ def _fill_maps(
                 else:
                     out[4 if is_uav[j] else 5, cells[j]] = 1.0
             _window_into(out[6], rows, cols, corners[b, i], windows[b, i], sizes[i])
-            _team_pd_into(out[7], rows, cols, corners[b], windows[b], sizes, i, misses[chunk])
+            _team_pd_into(out[7], rows, cols, corners[b], windows[b], sizes, i, everyone, misses[chunk])
+
+
+@jit(nogil=True)
+def _fill_heard_maps(
+    maps: np.ndarray,
+    marginal: np.ndarray,
+    heights: np.ndarray,
+    corners: np.ndarray,
+    windows: np.ndarray,
+    sizes: np.ndarray,
+    positions: np.ndarray,
+    heard_now: np.ndarray,
+    heard_step: np.ndarray,
+    heard_position: np.ndarray,
+    steps: np.ndarray,
+    cell_m: float,
+    is_uav: np.ndarray,
+    misses: np.ndarray,
+    chunk: int,
+    lo: int,
+    hi: int,
+) -> None:
+    """:func:`_fill_maps` under a limited ``comms.model``: each agent's channels from what it knows
+    (see the module docstring and :class:`Heard`); ``marginal`` (B, N, rows, cols) float64 each
+    agent's own posterior marginal."""
+    n, n_channels, rows, cols = maps.shape[1], maps.shape[2], maps.shape[3], maps.shape[4]
+    n_cells = rows * cols
+    h = heights.ravel()
+    for b in range(lo, hi):
+        for i in range(n):
+            out = maps[b, i].reshape(n_channels, n_cells)
+            m = marginal[b, i].ravel()
+            peak = _peak(m)
+            scale = 1.0 / peak if peak > 0.0 else 0.0
+            for k in range(n_cells):
+                out[0, k] = min(m[k], 1.0)
+            for k in range(n_cells):
+                out[1, k] = m[k] * scale
+            for k in range(n_cells):
+                out[2, k] = h[k]
+            for channel in range(3, n_channels):
+                dst = out[channel]
+                for k in range(n_cells):
+                    dst[k] = 0.0
+            own = _cell(positions[b, i, 0], positions[b, i, 1], cell_m, rows, cols)
+            if own >= 0:
+                out[3, own] = 1.0
+            for j in range(n):
+                if j == i or heard_step[b, i, j] < 0:
+                    continue
+                cell = _cell(heard_position[b, i, j, 0], heard_position[b, i, j, 1], cell_m, rows, cols)
+                if cell < 0:
+                    continue
+                channel = 4 if is_uav[j] else 5
+                fresh = 1.0 / (1.0 + (steps[b] - heard_step[b, i, j]))
+                out[channel, cell] = max(out[channel, cell], fresh)
+            _window_into(out[6], rows, cols, corners[b, i], windows[b, i], sizes[i])
+            _team_pd_into(out[7], rows, cols, corners[b], windows[b], sizes, i, heard_now[b, i], misses[chunk])
 
 
 @jit
@@ -380,19 +521,22 @@ def _team_pd_into(
     windows: np.ndarray,
     sizes: np.ndarray,
     own: int,
+    heard: np.ndarray,
     misses: np.ndarray,
 ) -> None:
-    """Write the teammates' joint P_D ``1 - Π_{j != own} (1 - P_D,j)`` into the flat zero (rows *
-    cols,) float32 ``plane`` (one teammate: its window as it is). ``misses`` (rows * cols,) float64
-    all ones holds the product over the windows' bounding box and is left all ones."""
+    """Write the teammates' joint P_D ``1 - Π_{j != own, heard[j]} (1 - P_D,j)`` into the flat zero
+    (rows * cols,) float32 ``plane`` (one teammate: its window as it is); ``heard`` (N,) bool the
+    teammates whose pose the agent knows. ``misses`` (rows * cols,) float64 all ones holds the
+    product over the windows' bounding box and is left all ones."""
     n = corners.shape[0]
     if n == 2:
         other = 1 - own
-        _window_into(plane, rows, cols, corners[other], windows[other], sizes[other])
+        if heard[other]:
+            _window_into(plane, rows, cols, corners[other], windows[other], sizes[other])
         return
     top, bottom, left, right = rows, 0, cols, 0
     for j in range(n):
-        if j == own:
+        if j == own or not heard[j]:
             continue
         r0, c0 = corners[j, 0], corners[j, 1]
         r_lo, r_hi = max(0, -r0), min(sizes[j], rows - r0)

@@ -13,7 +13,7 @@ from typing import Any, ClassVar
 import numpy as np
 from gymnasium import spaces
 
-from tracking_env.env import UrbanTrackingEnv, _parse_starts
+from tracking_env.env import UrbanTrackingEnv, _parse_starts, comms_infos
 from tracking_env.observations import MAP_CHANNELS, VECTOR_FIELDS, ObservationBuilder
 from tracking_env.world import Batch, BatchEvents, Streams, merge
 
@@ -121,7 +121,8 @@ class VectorTrackingEnv:
         self.agents = list(self.possible_agents)
         grid = self.world.city.grid
         n = len(self.possible_agents)
-        self._check_memory(num_envs, n, grid.n_cells, self.world.belief.dtype.itemsize)
+        beliefs = n if self.config.comms.limited else 1
+        self._check_memory(num_envs, n, grid.n_cells, self.world.belief.dtype.itemsize * beliefs)
         n_actions = [single.action_space(agent).n for agent in self.possible_agents]
         self._n_actions = np.array(n_actions, dtype=np.int64)
         width = max(n_actions)
@@ -154,7 +155,8 @@ class VectorTrackingEnv:
     @staticmethod
     def _check_memory(num_envs: int, n_agents: int, n_cells: int, belief_bytes: int) -> None:
         """Refuse a batch whose per-step buffers would not fit in the machine's memory
-        (``belief_bytes``: bytes per belief entry, 8 or 4)."""
+        (``belief_bytes``: bytes per belief entry of a world, 8 or 4, times N under a limited
+        ``comms.model``)."""
         # Per world: 4 belief-sized buffers (state, posterior, the caller's last one, and a
         # margin for the filter's scratch), float64 P_D maps, float32 observation maps twice
         # (returned and written).
@@ -262,6 +264,20 @@ class VectorTrackingEnv:
                 ("expected_pd", np.float64),
             )
         }
+        if "links" in infos:
+            scalars["messages"] = int(infos["messages"][b])
+            scalars["message_bytes"] = int(infos["message_bytes"][b])
+            arrays.update(
+                {
+                    key: np.array(infos[key][b], dtype=dtype)
+                    for key, dtype in (
+                        ("links", bool),
+                        ("heard", bool),
+                        ("heard_age_s", np.float64),
+                        ("groups", np.int64),
+                    )
+                }
+            )
         return {
             agent: {
                 **scalars,
@@ -332,15 +348,21 @@ class VectorTrackingEnv:
         batch, events = self._batch, self._events
         assert batch is not None and events is not None
         positions = np.ascontiguousarray(batch.vehicles[:, :, :2])
+        heard = self._observe.heard(batch, events)
         maps = self._observe.maps(
             events.marginal,
             events.pd_corners,
             events.pd_windows,
             positions,
             None if self.copy else self._maps,
+            heard,
         )
         vectors = self._observe.vectors(
-            batch.vehicles, batch.step, events.detected, None if self.copy else self._vectors
+            batch.vehicles,
+            batch.step,
+            events.detected,
+            None if self.copy else self._vectors,
+            None if heard is None else heard.now,
         )
         masks = events.action_masks.astype(np.int8)
         if self.observation_format == "flat":
@@ -356,7 +378,9 @@ class VectorTrackingEnv:
         assert batch is not None and events is not None
         dt = self.config.dt_s
         first = batch.first_detection_step
+        comms = comms_infos(batch, events, dt) or {}
         return {
+            **comms,
             "time_s": batch.step * dt,
             "target_position": batch.target_position.copy(),
             "observed": events.observed.any(axis=1),

@@ -48,6 +48,7 @@ import numpy as np
 from tracking_env._jit import jit
 from tracking_env.belief import BeliefFilter, predict_update_batch
 from tracking_env.city import City, build_city
+from tracking_env.comms import MEASUREMENT_BYTES, LinkModel, deliver, reach, sends
 from tracking_env.config import Config
 from tracking_env.grid import window_slices
 from tracking_env.parallel import n_threads, over_chunks, over_worlds
@@ -80,14 +81,13 @@ class Streams:
     starts: np.random.Generator
     target: np.random.Generator
     sensing: np.random.Generator
+    #: The messages a link drops (``comms.loss``).
+    comms: np.random.Generator
 
     @classmethod
     def from_seed(cls, seed: int | np.random.SeedSequence | None) -> Streams:
         root = seed if isinstance(seed, np.random.SeedSequence) else np.random.SeedSequence(seed)
-        starts, target, sensing = root.spawn(3)
-        return cls(
-            np.random.default_rng(starts), np.random.default_rng(target), np.random.default_rng(sensing)
-        )
+        return cls(*(np.random.default_rng(child) for child in root.spawn(4)))
 
 
 @dataclass(frozen=True)
@@ -99,8 +99,13 @@ class WorldState:
         vehicles: one state array per vehicle, in agent order (UAV rows (6,), UGV rows (4,);
             see :mod:`tracking_env.vehicles`).
         target: the true target.
-        belief: (8, rows, cols) posterior over (last move direction, cell).
+        belief: (8, rows, cols) the team's posterior over (last move direction, cell); under a
+            limited ``comms.model``, (N, 8, rows, cols) each vehicle's own.
         first_detection_step: step of the first drawn detection, -1 before it.
+        heard_step: under a limited ``comms.model``, (N, N) int64 ``[receiver, sender]`` the step
+            of the last message the receiver got from the sender (-1: none yet); else None.
+        heard_position: under a limited ``comms.model``, (N, N, 2) float64 the sender's (north,
+            east) metres in that message; else None.
     """
 
     step: int
@@ -108,6 +113,8 @@ class WorldState:
     target: TargetState
     belief: np.ndarray
     first_detection_step: int = -1
+    heard_step: np.ndarray | None = None
+    heard_position: np.ndarray | None = None
 
 
 @dataclass(frozen=True)
@@ -130,6 +137,29 @@ class TeamKnowledge:
 
 
 @dataclass(frozen=True)
+class VehicleKnowledge:
+    """What one vehicle knows at a decision: its own state and its own belief, nothing of its
+    teammates (what it learns of them comes in messages) and never the target.
+
+    Attributes:
+        step: env steps since reset.
+        agent: its name.
+        index: its index in agent order.
+        kind: "uav" or "ugv".
+        vehicle: its state (a copy).
+        belief: (8, rows, cols) its posterior (a copy): its own under a limited
+            ``comms.model``, the team's shared one under ``"full"``.
+    """
+
+    step: int
+    agent: str
+    index: int
+    kind: str
+    vehicle: np.ndarray
+    belief: np.ndarray
+
+
+@dataclass(frozen=True)
 class StepEvents:
     """What happened in one step (or at reset), per vehicle in agent order.
 
@@ -137,18 +167,27 @@ class StepEvents:
         pd_corners: (N, 2) int64 corner (row, col) of each vehicle's P_D window, at its new pose.
         pd_windows: (N, S, S) float64 each vehicle's P_D of a target in the window's cells (S the
             largest window side; a smaller window is padded with zeros): see :attr:`pd_maps`.
-        marginal: (rows, cols) float64 the posterior belief's marginal over cells.
+        marginal: (rows, cols) float64 the posterior belief's marginal over cells; under a limited
+            ``comms.model``, (N, rows, cols) each vehicle's.
         p_detect: (N,) P_D of each vehicle at the true target cell.
         detected: (N,) drawn detection events.
         reports: per vehicle, the reported target cell (row, col) or None.
         observed: (N,) target cell inside the footprint with a clear line of sight.
         expected_pd: (N,) each vehicle's own probability of detection under the predicted
-            belief, Σ_x P_D,i(x) b(x) (Eq. 5).
-        joint_pd: the team's probability of detection under the predicted belief (Eq. 11).
+            belief, Σ_x P_D,i(x) b(x) (Eq. 5) (its own belief under a limited ``comms.model``).
+        joint_pd: the team's probability of detection under the predicted belief (Eq. 11); under
+            a limited ``comms.model``, its mean over the vehicles' own predicted beliefs.
         blocked: (N,) a masked action was sent and the vehicle stayed in place.
-        recovered: the update ruled every cell out and the belief fell back.
+        recovered: the update ruled every cell out and the belief fell back (some vehicle's,
+            under a limited ``comms.model``).
         action_masks: (N, A) bool legal actions at the new poses (A the largest action count;
             padded with False).
+        links: under a limited ``comms.model``, (N, N) bool ``[receiver, sender]`` the directions
+            that carried this step's messages (:func:`tracking_env.comms.deliver`); else None.
+        heard: under a limited ``comms.model``, (N, N) bool ``[receiver, sender]`` the sender's
+            measurement reached the receiver (:func:`tracking_env.comms.reach`); else None.
+        messages: the measurement messages sent this step (0 under ``"full"``).
+        message_bytes: their bytes (0 under ``"full"``).
     """
 
     pd_corners: np.ndarray
@@ -163,12 +202,16 @@ class StepEvents:
     blocked: np.ndarray
     recovered: bool
     action_masks: np.ndarray | None = None
+    links: np.ndarray | None = None
+    heard: np.ndarray | None = None
+    messages: int = 0
+    message_bytes: int = 0
 
     @property
     def pd_maps(self) -> np.ndarray:
         """(N, rows, cols) float64 each vehicle's P_D of a target in each cell (its window placed
         on the grid, 0 elsewhere); a new array each call."""
-        return place_windows(self.pd_corners[None], self.pd_windows[None], self.marginal.shape)[0]
+        return place_windows(self.pd_corners[None], self.pd_windows[None], self.marginal.shape[-2:])[0]
 
 
 @dataclass(frozen=True, eq=False)
@@ -182,8 +225,11 @@ class Batch:
         targets: (B,) each world's true target (the motion model's state).
         target_position: (B, 2) float64 (north, east) metres of each target.
         belief: (B, 8, rows, cols) each world's posterior, in the filter's dtype (float64, or float32
-            with ``belief.precision="float32"``).
+            with ``belief.precision="float32"``); under a limited ``comms.model``, (B, N, 8, rows,
+            cols) each vehicle's own.
         first_detection_step: (B,) int64 step of the first drawn detection, -1 before it.
+        heard_step: (B, N, N) int64 and heard_position: (B, N, N, 2) float64 under a limited
+            ``comms.model`` (see :class:`WorldState`); else None.
     """
 
     step: np.ndarray
@@ -192,6 +238,8 @@ class Batch:
     target_position: np.ndarray
     belief: np.ndarray
     first_detection_step: np.ndarray
+    heard_step: np.ndarray | None = None
+    heard_position: np.ndarray | None = None
 
     @property
     def size(self) -> int:
@@ -210,7 +258,7 @@ class BatchEvents:
     Attributes:
         pd_corners: (B, N, 2) int64.
         pd_windows: (B, N, S, S) float64.
-        marginal: (B, rows, cols) float64.
+        marginal: (B, rows, cols) float64; (B, N, rows, cols) under a limited ``comms.model``.
         p_detect: (B, N) float64.
         detected: (B, N) bool.
         reports: (B,) tuples of N reported cells (row, col) or None.
@@ -220,6 +268,8 @@ class BatchEvents:
         blocked: (B, N) bool.
         recovered: (B,) bool.
         action_masks: (B, N, A) bool legal actions at the new poses.
+        links, heard: (B, N, N) bool under a limited ``comms.model``, else None.
+        messages, message_bytes: (B,) int64 under a limited ``comms.model``, else None.
     """
 
     pd_corners: np.ndarray
@@ -234,11 +284,15 @@ class BatchEvents:
     blocked: np.ndarray
     recovered: np.ndarray
     action_masks: np.ndarray
+    links: np.ndarray | None = None
+    heard: np.ndarray | None = None
+    messages: np.ndarray | None = None
+    message_bytes: np.ndarray | None = None
 
     @property
     def pd_maps(self) -> np.ndarray:
         """(B, N, rows, cols) float64 every vehicle's P_D map (see :attr:`StepEvents.pd_maps`)."""
-        return place_windows(self.pd_corners, self.pd_windows, self.marginal.shape[1:])
+        return place_windows(self.pd_corners, self.pd_windows, self.marginal.shape[-2:])
 
     def take(self, indices: np.ndarray) -> BatchEvents:
         """The events of the worlds ``indices`` (K,), as new events of K worlds (copies)."""
@@ -269,7 +323,12 @@ def _take(item: Any, indices: np.ndarray) -> Any:
     values = {}
     for name in item.__dataclass_fields__:
         value = getattr(item, name)
-        values[name] = value[indices] if isinstance(value, np.ndarray) else tuple(value[k] for k in picked)
+        if value is None:
+            values[name] = None
+        elif isinstance(value, np.ndarray):
+            values[name] = value[indices]
+        else:
+            values[name] = tuple(value[k] for k in picked)
     return type(item)(**values)
 
 
@@ -279,7 +338,9 @@ def _merge(size: int, parts: Sequence[tuple[np.ndarray, Any]]) -> Any:
     values = {}
     for name in first.__dataclass_fields__:
         value = getattr(first, name)
-        if isinstance(value, np.ndarray):
+        if value is None:
+            values[name] = None
+        elif isinstance(value, np.ndarray):
             out = np.empty((size, *value.shape[1:]), dtype=value.dtype)
             for indices, part in parts:
                 out[indices] = getattr(part, name)
@@ -317,6 +378,9 @@ class World:
     _tiled_kinds: dict[int, np.ndarray] = field(init=False, repr=False)
     _team: TeamKernel | None = field(init=False, repr=False)
     _miss_scratch: np.ndarray = field(init=False, repr=False)
+    #: The radio links under a limited ``comms.model``; None under ``"full"``.
+    links: LinkModel | None = field(init=False, repr=False)
+    _everyone: dict[int, np.ndarray] = field(init=False, repr=False)
 
     def __post_init__(self) -> None:
         # Per vehicle, in agent order: its dynamics, camera kind code and P_D window side.
@@ -348,6 +412,10 @@ class World:
         object.__setattr__(self, "_team", team)
         # Per thread, an all-ones grid the detection terms multiply windows into (and restore).
         object.__setattr__(self, "_miss_scratch", np.ones((n_threads(), *self.city.grid.shape)))
+        limited = self.config.comms.limited
+        object.__setattr__(self, "links", LinkModel(self.config, self.city, self.kinds) if limited else None)
+        # The (B, 1, N) all-True "heard" of the shared belief, per B seen.
+        object.__setattr__(self, "_everyone", {})
 
     @classmethod
     def from_config(cls, config: Config) -> World:
@@ -416,8 +484,12 @@ class World:
                 vehicles[b, i, : row.size] = row
         targets = tuple(target for _, target in worlds)
         size = len(worlds)
-        belief = np.empty((size, *self.belief.shape), dtype=self.belief.dtype)
+        belief = np.empty((size, *self.belief_shape), dtype=self.belief.dtype)
         belief[:] = self.belief.prior()
+        heard_step = heard_position = None
+        if self.links is not None:
+            heard_step = np.full((size, n, n), -1, dtype=np.int64)
+            heard_position = np.zeros((size, n, n, 2))
         batch = Batch(
             step=np.zeros(size, dtype=np.int64),
             vehicles=vehicles,
@@ -425,6 +497,8 @@ class World:
             target_position=_target_positions(targets),
             belief=belief,
             first_detection_step=np.full(size, -1, dtype=np.int64),
+            heard_step=heard_step,
+            heard_position=heard_position,
         )
         return self._sense(batch, streams, np.zeros((size, n), dtype=bool), predict=False)
 
@@ -511,6 +585,8 @@ class World:
                 "target_position": _target_positions(targets),
                 "belief": batch.belief,
                 "first_detection_step": batch.first_detection_step,
+                "heard_step": batch.heard_step,
+                "heard_position": batch.heard_position,
             },
         )
         return self._sense(moved_batch, streams, blocked, predict=True, positions=positions, masks=masks)
@@ -571,13 +647,21 @@ class World:
         for i, row in enumerate(state.vehicles):
             row = np.asarray(row, dtype=np.float64)
             vehicles[0, i, : row.size] = row
+        heard_step = heard_position = None
+        if self.links is not None:
+            if state.heard_step is None or state.heard_position is None:
+                raise ValueError("under a limited comms.model a state carries heard_step and heard_position")
+            heard_step = np.array(state.heard_step, dtype=np.int64)[None]
+            heard_position = np.array(state.heard_position, dtype=np.float64)[None]
         return Batch(
             step=np.array([state.step], dtype=np.int64),
             vehicles=vehicles,
             targets=(state.target,),
             target_position=np.array([state.target.position], dtype=np.float64),
-            belief=np.ascontiguousarray(state.belief, dtype=self.belief.dtype).reshape(1, *self.belief.shape),
+            belief=np.ascontiguousarray(state.belief, dtype=self.belief.dtype).reshape(1, *self.belief_shape),
             first_detection_step=np.array([state.first_detection_step], dtype=np.int64),
+            heard_step=heard_step,
+            heard_position=heard_position,
         )
 
     def view(self, batch: Batch, events: BatchEvents, b: int) -> tuple[WorldState, StepEvents]:
@@ -591,6 +675,8 @@ class World:
                 "target": batch.targets[b],
                 "belief": batch.belief[b],
                 "first_detection_step": int(batch.first_detection_step[b]),
+                "heard_step": None if batch.heard_step is None else batch.heard_step[b],
+                "heard_position": None if batch.heard_position is None else batch.heard_position[b],
             },
         )
         step_events = _build(
@@ -608,13 +694,50 @@ class World:
                 "blocked": events.blocked[b],
                 "recovered": bool(events.recovered[b]),
                 "action_masks": events.action_masks[b],
+                "links": None if events.links is None else events.links[b],
+                "heard": None if events.heard is None else events.heard[b],
+                "messages": 0 if events.messages is None else int(events.messages[b]),
+                "message_bytes": 0 if events.message_bytes is None else int(events.message_bytes[b]),
             },
         )
         return state, step_events
 
+    @property
+    def belief_shape(self) -> tuple[int, ...]:
+        """The shape of one world's beliefs: (8, rows, cols), or (N, 8, rows, cols) one per vehicle
+        under a limited ``comms.model``."""
+        if self.links is None:
+            return self.belief.shape
+        return (len(self.agents), *self.belief.shape)
+
     def knowledge(self, state: WorldState) -> TeamKnowledge:
-        """The team's view of a state: everything but the target."""
+        """The team's view of a state: everything but the target.
+
+        Raises:
+            ValueError: under a limited ``comms.model``, where there is no shared belief (see
+                :meth:`vehicle_knowledge`).
+        """
+        if self.links is not None:
+            raise ValueError(
+                f"comms.model={self.config.comms.model!r}: each vehicle keeps its own belief and there is "
+                "no team view; read each vehicle's with vehicle_knowledge(state, i)"
+            )
         return TeamKnowledge(state.step, self.agents, self.kinds, state.vehicles, state.belief)
+
+    def vehicle_knowledge(self, state: WorldState, index: int) -> VehicleKnowledge:
+        """What vehicle ``index`` (agent order) knows in ``state``: its own state and belief, copied."""
+        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < len(self.agents):
+            raise ValueError(f"vehicle index {index!r} is not in [0, {len(self.agents)})")
+        index = int(index)
+        belief = state.belief if self.links is None else state.belief[index]
+        return VehicleKnowledge(
+            state.step,
+            self.agents[index],
+            index,
+            self.kinds[index],
+            np.array(state.vehicles[index], dtype=np.float64),
+            np.array(belief, dtype=self.belief.dtype),
+        )
 
     def target_cell(self, target: TargetState) -> tuple[int, int]:
         """(row, col) of the target's cell (the target always stays on the grid's free cells)."""
@@ -673,6 +796,10 @@ class World:
         the measurements (:func:`_miss_likelihood`, then the hits'); the filter's prediction and
         update (:func:`~tracking_env.belief.predict_update_batch`); each vehicle's and the
         team's probability of detection under the prediction (:func:`_expected_detection`).
+
+        Under a limited ``comms.model`` the links at the new poses come before the likelihood
+        (:meth:`_exchange`): each vehicle's likelihood is the product over the measurements it
+        has (its own and those it heard), and the filter runs over the B * N beliefs at once.
         """
         size, n = batch.vehicles.shape[:2]
         cell = self.city.grid.cell_size_m
@@ -702,18 +829,34 @@ class World:
         first = batch.first_detection_step
         if np.count_nonzero(detected):
             first = np.where((first < 0) & detected.any(axis=1), batch.step, first)
-        likelihood = np.empty((size, *self.city.grid.shape), dtype=self.belief.dtype)
-        over_worlds(_miss_likelihood, size, corners, self.window_sizes, windows, likelihood)
+        comms: dict[str, Any] = dict.fromkeys(("links", "heard", "messages", "message_bytes"))
+        heard_step, heard_position = batch.heard_step, batch.heard_position
+        if self.links is None:
+            heard = self._everyone.get(size)
+            if heard is None:
+                heard = self._everyone[size] = np.ones((size, 1, n), dtype=np.bool_)
+        else:
+            comms = self._exchange(batch.vehicles, streams)
+            heard = comms["heard"]
+            assert heard_step is not None and heard_position is not None
+            heard_step = np.where(heard, batch.step[:, None, None], heard_step)
+            heard_position = np.where(heard[..., None], positions[:, None, :, :], heard_position)
+        # Receiver k's likelihood in world b: the product over the measurements it has.
+        receivers = heard.shape[1]
+        grid_shape = self.city.grid.shape
+        likelihood = np.empty((size, receivers, *grid_shape), dtype=self.belief.dtype)
+        over_worlds(_miss_likelihood, size, corners, self.window_sizes, windows, heard, likelihood)
         if np.count_nonzero(detected):
             for b in np.flatnonzero(detected.any(axis=1)).tolist():
-                likelihood[b] = self._hit_likelihood(corners[b], windows[b], reports[b])
+                for k in np.flatnonzero((heard[b] & detected[b]).any(axis=1)).tolist():
+                    likelihood[b, k] = self._hit_likelihood(corners[b], windows[b], reports[b], heard[b, k])
+        beliefs = batch.belief.reshape(size * receivers, *self.belief.shape)
+        likelihood = likelihood.reshape(size * receivers, *grid_shape)
         if predict:
-            posterior, predicted, marginal, recovered = predict_update_batch(
-                self.belief, batch.belief, likelihood
-            )
+            posterior, predicted, marginal, recovered = predict_update_batch(self.belief, beliefs, likelihood)
         else:
-            predicted = self.belief.marginal(batch.belief)
-            posterior, flags = self.belief.update(batch.belief, likelihood)
+            predicted = self.belief.marginal(beliefs)
+            posterior, flags = self.belief.update(beliefs, likelihood)
             marginal = self.belief.marginal(posterior)
             recovered = np.asarray(flags, dtype=bool)
         expected_pd = np.empty((size, n))
@@ -724,11 +867,14 @@ class World:
             corners,
             self.window_sizes,
             windows,
-            predicted,
+            predicted.reshape(size, receivers, *grid_shape),
             expected_pd,
             joint_pd,
             self._miss_scratch,
         )
+        if self.links is not None:
+            marginal = marginal.reshape(size, n, *grid_shape)
+            recovered = recovered.reshape(size, n).any(axis=1)
         events = _build(
             BatchEvents,
             {
@@ -744,6 +890,7 @@ class World:
                 "blocked": blocked,
                 "recovered": recovered,
                 "action_masks": self.legal_moves(batch.vehicles) if masks is None else masks,
+                **comms,
             },
         )
         next_batch = _build(
@@ -753,11 +900,27 @@ class World:
                 "vehicles": batch.vehicles,
                 "targets": batch.targets,
                 "target_position": batch.target_position,
-                "belief": posterior,
+                "belief": posterior.reshape(batch.belief.shape),
                 "first_detection_step": first,
+                "heard_step": heard_step,
+                "heard_position": heard_position,
             },
         )
         return next_batch, events
+
+    def _exchange(self, vehicles: np.ndarray, streams: Sequence[Streams]) -> dict[str, np.ndarray]:
+        """The measurement exchange of a step under a limited ``comms.model``, at the vehicles'
+        (B, N, 6) poses: the working directions (``links``), who has whose measurement
+        (``heard``), and the (B,) sends and bytes it took (``messages``, ``message_bytes``)."""
+        assert self.links is not None
+        delivered = deliver(self.links.links(vehicles), self.links.loss, [s.comms for s in streams])
+        messages = sends(delivered, self.links.relay).sum(axis=1)
+        return {
+            "links": delivered,
+            "heard": reach(delivered, self.links.relay),
+            "messages": messages,
+            "message_bytes": messages * MEASUREMENT_BYTES,
+        }
 
     def _draw(
         self,
@@ -784,12 +947,19 @@ class World:
         return tuple(reports), detected
 
     def _hit_likelihood(
-        self, corners: np.ndarray, windows: np.ndarray, reports: Sequence[tuple[int, int] | None]
+        self,
+        corners: np.ndarray,
+        windows: np.ndarray,
+        reports: Sequence[tuple[int, int] | None],
+        included: np.ndarray,
     ) -> np.ndarray:
-        """(rows, cols) Π_i of each vehicle's likelihood: 1 - P_D for a miss, P_D · P(ẑ | x) for
-        a hit, from the vehicles' (N, 2) window ``corners`` and (N, S, S) ``windows``."""
+        """(rows, cols) Π_i of the likelihood of each vehicle i with ``included[i]`` ((N,) bool): 1 -
+        P_D for a miss, P_D · P(ẑ | x) for a hit, from the vehicles' (N, 2) window ``corners`` and
+        (N, S, S) ``windows``."""
         likelihood = np.ones(self.city.grid.shape)
         for i, (kind, report) in enumerate(zip(self.kinds, reports, strict=True)):
+            if not included[i]:
+                continue
             size = self.window_sizes[i]
             window = (int(corners[i, 0]), int(corners[i, 1]), windows[i, :size, :size])
             if report is None:
@@ -884,26 +1054,36 @@ def _detect_at_target(
 
 @jit(nogil=True)
 def _miss_likelihood(
-    corners: np.ndarray, sizes: np.ndarray, windows: np.ndarray, likelihood: np.ndarray, lo: int, hi: int
+    corners: np.ndarray,
+    sizes: np.ndarray,
+    windows: np.ndarray,
+    heard: np.ndarray,
+    likelihood: np.ndarray,
+    lo: int,
+    hi: int,
 ) -> None:
-    """The likelihood of no detection, ``Π_i (1 - P_D,i)``, of the worlds ``lo .. hi - 1`` into
-    ``likelihood`` (B, rows, cols) (in its type): 1 outside every window. ``corners``, ``sizes``,
-    ``windows`` as in :func:`_detect_at_target`."""
-    rows, cols = likelihood.shape[1], likelihood.shape[2]
+    """The likelihood of no detection, ``Π_i (1 - P_D,i)`` over the vehicles i that receiver k has
+    (``heard`` (B, K, N) bool), of the worlds ``lo .. hi - 1`` into ``likelihood`` (B, K, rows,
+    cols) (in its type): 1 outside every window. ``corners``, ``sizes``, ``windows`` as in
+    :func:`_detect_at_target`; K = 1 with every vehicle heard is the team's shared likelihood."""
+    rows, cols = likelihood.shape[2], likelihood.shape[3]
     one = likelihood.dtype.type(1.0)
     for b in range(lo, hi):
-        flat = likelihood[b].ravel()
-        for k in range(flat.size):
-            flat[k] = one
-        lik = likelihood[b]
-        for i in range(corners.shape[1]):
-            r0 = corners[b, i, 0]
-            c0 = corners[b, i, 1]
-            for wi in range(max(0, -r0), min(sizes[i], rows - r0)):
-                row = lik[r0 + wi]
-                window = windows[b, i, wi]
-                for wj in range(max(0, -c0), min(sizes[i], cols - c0)):
-                    row[c0 + wj] *= one - likelihood.dtype.type(window[wj])
+        for receiver in range(likelihood.shape[1]):
+            flat = likelihood[b, receiver].ravel()
+            for k in range(flat.size):
+                flat[k] = one
+            lik = likelihood[b, receiver]
+            for i in range(corners.shape[1]):
+                if not heard[b, receiver, i]:
+                    continue
+                r0 = corners[b, i, 0]
+                c0 = corners[b, i, 1]
+                for wi in range(max(0, -r0), min(sizes[i], rows - r0)):
+                    row = lik[r0 + wi]
+                    window = windows[b, i, wi]
+                    for wj in range(max(0, -c0), min(sizes[i], cols - c0)):
+                        row[c0 + wj] *= one - likelihood.dtype.type(window[wj])
 
 
 @jit(nogil=True)
@@ -922,14 +1102,17 @@ def _expected_detection(
     """Each vehicle's probability of detection under a belief marginal, ``Σ_x P_D,i(x) b(x)``
     (Eq. 5), into ``expected`` (B, N), and the team's, ``Σ_x b(x) (1 - Π_i (1 - P_D,i(x)))``
     (Eq. 11) clipped to [0, 1] against rounding, into ``joint`` (B,), for the worlds ``lo .. hi -
-    1``; ``marginal`` (B, rows, cols) float64; ``scratch`` (threads, rows, cols) float64 all ones,
-    of which the ``chunk``-th is used (and left all ones)."""
-    rows, cols = marginal.shape[1], marginal.shape[2]
+    1``; ``marginal`` (B, K, rows, cols) float64, the team's shared marginal (K = 1) or each
+    vehicle's own (K = N: vehicle i's term under its own, the team's the mean over the K
+    marginals); ``scratch`` (threads, rows, cols) float64 all ones, of which the ``chunk``-th is
+    used (and left all ones)."""
+    rows, cols = marginal.shape[2], marginal.shape[3]
+    shared = marginal.shape[1] == 1
     miss = scratch[chunk]
     for b in range(lo, hi):
-        m = marginal[b]
         top, bottom, left, right = rows, 0, cols, 0
         for i in range(corners.shape[1]):
+            m = marginal[b, 0 if shared else i]
             r0 = corners[b, i, 0]
             c0 = corners[b, i, 1]
             r_lo, r_hi = max(0, -r0), min(sizes[i], rows - r0)
@@ -946,14 +1129,21 @@ def _expected_detection(
             if r_lo < r_hi and c_lo < c_hi:
                 top, bottom = min(top, r0 + r_lo), max(bottom, r0 + r_hi)
                 left, right = min(left, c0 + c_lo), max(right, c0 + c_hi)
-        seen = 0.0
+        team = 0.0
+        for k in range(marginal.shape[1]):
+            m = marginal[b, k]
+            seen = 0.0
+            for r in range(top, bottom):
+                row = m[r]
+                gap = miss[r]
+                for c in range(left, right):
+                    seen += row[c] * (1.0 - gap[c])
+            team += min(max(seen, 0.0), 1.0)
         for r in range(top, bottom):
-            row = m[r]
             gap = miss[r]
             for c in range(left, right):
-                seen += row[c] * (1.0 - gap[c])
                 gap[c] = 1.0
-        joint[b] = min(max(seen, 0.0), 1.0)
+        joint[b] = team / marginal.shape[1]
 
 
 @jit
