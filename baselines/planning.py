@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from baselines.tree_kernels import discount_path, joint_values, node_cells, search_tree
-from tracking_env.world import TeamKnowledge, World
+from tracking_env.world import TeamKnowledge, VehicleKnowledge, World
 
 #: How a planner picks among options of equal value (:class:`TieBreak`).
 TIE_BREAKS: tuple[str, ...] = ("first", "random")
@@ -308,7 +308,7 @@ class ReturnModel:
                 ready[er, ec] = True
         return TreeNodes(kind, self._token, level, states, legal, cell, top, left)
 
-    def predicted_beliefs(self, knowledge: TeamKnowledge) -> np.ndarray:
+    def predicted_beliefs(self, knowledge: TeamKnowledge | VehicleKnowledge) -> np.ndarray:
         """(n+1, rows, cols) float64 marginals of the belief predicted 0..n steps ahead (summed in
         float64 whatever the belief's precision, so the scores are float64 sums)."""
         stack = self.world.belief.predict_many(knowledge.belief, self.horizon)
@@ -376,6 +376,33 @@ class ReturnModel:
         Returns the path's value against the weights before the discount.
         """
         return discount_path(*self._kernel_args(kind, tree), tree.path(leaf), self._checked(weights, True))
+
+    def path_poses(self, tree: Tree, leaf: int) -> np.ndarray:
+        """(n+1, 2) float64 (north, east) metres of the poses from the root to ``leaf``: what a
+        vehicle tells its teammates of a path (:meth:`discount_poses` scores it again)."""
+        return np.ascontiguousarray(tree.nodes.states[tree.path(leaf), :2], dtype=np.float64)
+
+    def discount_poses(self, kind: str, poses: np.ndarray, weights: np.ndarray) -> float:
+        """:meth:`discount` of the path of a camera of ``kind`` through ``poses`` (n+1, 2) (north,
+        east) metres, one per depth (a path heard from a teammate; the same windows, so the
+        same numbers, as :meth:`discount` of the tree path it came from).
+
+        Raises:
+            ValueError: not n + 1 finite poses, or an unknown kind.
+        """
+        poses = np.asarray(poses, dtype=np.float64)
+        if poses.shape != (self.horizon + 1, 2) or not np.isfinite(poses).all():
+            raise ValueError(f"poses of shape {poses.shape}: expected ({self.horizon + 1}, 2) finite metres")
+        if kind not in self.radius:
+            raise ValueError(f"kind={kind!r} is not a vehicle kind of this world: {sorted(self.radius)}")
+        level = np.arange(self.horizon + 2, dtype=np.int64)
+        nodes = self._nodes(kind, level, np.ascontiguousarray(poses), np.ones(len(poses), dtype=bool))
+        return discount_path(
+            (self.store, self.base[kind], self.width[kind]),
+            (nodes.cell, nodes.top, nodes.left),
+            np.arange(self.horizon + 1, dtype=np.int64),
+            self._checked(weights, True),
+        )
 
     def joint_values(
         self, kinds: list[str], trees: list[Tree], leaves: list[np.ndarray], weights: np.ndarray

@@ -3,9 +3,12 @@
 Every policy is built from an env, ``Policy(env, **options)``, and has ``reset(seed)`` and
 ``act(observations) -> actions``. Planners read only what the vehicles know, through
 ``env.team_knowledge()`` (their own states and the shared belief), plus the known map and
-the sensor and motion models; never the true target. Every planner also exposes
-``plan(observations) -> {agent: action sequence}`` and ``joint_return(observations,
-sequences) -> float`` (Eq. 12 of any given plans from the current state).
+the sensor and motion models; never the true target. Under a limited ``comms.model`` there is
+no team view: each vehicle plans with ``env.vehicle_knowledge(agent)`` (its own state and
+belief) and the messages it receives over ``env.network()`` (the auction as messages,
+:mod:`baselines.auction`). Every planner also exposes ``plan(observations) -> {agent: action
+sequence}`` and ``joint_return(observations, sequences) -> float`` (Eq. 12 of any given plans
+from the current state).
 
 | policy | what it maximizes |
 | --- | --- |
@@ -26,9 +29,11 @@ from typing import Any
 
 import numpy as np
 
+from baselines.auction import run_auction
 from baselines.planning import ReturnModel, TieBreak, Tree
+from tracking_env.comms import BID_BYTES, plan_bytes
 from tracking_env.env import UrbanTrackingEnv
-from tracking_env.world import TeamKnowledge
+from tracking_env.world import TeamKnowledge, VehicleKnowledge
 
 Observations = Mapping[str, Any]
 Actions = dict[str, int]
@@ -93,6 +98,9 @@ class Planner(Policy):
             "first" (default: the first leaf in action order, the first bidder in agent
             order) or "random" (seeded by :meth:`reset`).
         tie_tolerance: values within this of the best count as tied (default 0: exact ties).
+
+    Under a limited ``comms.model`` each vehicle plans on its own knowledge with its own tie
+    stream (``"random"``: seeded by :meth:`reset` from the seed and its index).
     """
 
     name = "planner"
@@ -104,6 +112,13 @@ class Planner(Policy):
         self.model = ReturnModel(env.world, horizon)
         self.horizon = horizon
         self.tie_break = TieBreak(tie_break, tie_tolerance)
+        #: Whether the links are limited (``comms.model`` other than "full"): no team view.
+        self.limited = env.config.comms.limited
+        self._vehicle_ties = [TieBreak(tie_break, tie_tolerance) for _ in env.possible_agents]
+        #: Messages (sends) and their bytes of the last ``plan`` call (the auction's bids and
+        #: plans; 0 for planners that send none).
+        self.messages = 0
+        self.message_bytes = 0
         #: Single-vehicle tree optimizations run by the last ``plan`` call, per agent.
         self.optimizations: dict[str, int] = {}
         #: The last ``plan`` call's value of each first action, per agent: (A,) float64, the
@@ -114,6 +129,8 @@ class Planner(Policy):
 
     def reset(self, seed: int | None = None) -> None:
         self.tie_break.reset(seed)
+        for i, tie_break in enumerate(self._vehicle_ties):
+            tie_break.reset(None if seed is None else [seed, i])
 
     def act(self, observations: Observations) -> Actions:
         plans = self.plan(observations)
@@ -121,16 +138,28 @@ class Planner(Policy):
 
     def plan(self, observations: Observations) -> dict[str, tuple[int, ...]]:
         """Each vehicle's planned action sequence (length n) from the current state."""
-        knowledge = self.env.team_knowledge()
-        weights = self.model.predicted_beliefs(knowledge)
-        trees = self.model.trees(knowledge)
-        self.optimizations = dict.fromkeys(knowledge.agents, 0)
         self.action_values = {}
-        return self._plan(knowledge, trees, weights)
+        self.messages = self.message_bytes = 0
+        if self.limited:
+            knowledge = [self.env.vehicle_knowledge(agent) for agent in self.env.possible_agents]
+            self.optimizations = dict.fromkeys(self.env.possible_agents, 0)
+            return self._plan_each(knowledge)
+        team = self.env.team_knowledge()
+        weights = self.model.predicted_beliefs(team)
+        trees = self.model.trees(team)
+        self.optimizations = dict.fromkeys(team.agents, 0)
+        return self._plan(team, trees, weights)
 
-    def joint_return(self, observations: Observations, sequences: Mapping[str, tuple[int, ...]]) -> float:
-        """J (Eq. 12) of the given per-vehicle action sequences from the current state."""
-        knowledge = self.env.team_knowledge()
+    def joint_return(
+        self,
+        observations: Observations,
+        sequences: Mapping[str, tuple[int, ...]],
+        belief_of: str | None = None,
+    ) -> float:
+        """J (Eq. 12) of the given per-vehicle action sequences from the current state, under the
+        team's belief, or under a limited ``comms.model`` under the belief of agent ``belief_of``
+        (required there: each vehicle has its own)."""
+        knowledge = self._scoring_knowledge(belief_of)
         unknown = sorted(set(sequences) - set(knowledge.agents))
         if unknown:
             raise ValueError(
@@ -138,12 +167,33 @@ class Planner(Policy):
             )
         return self.model.joint_return(knowledge, {a: tuple(s) for a, s in sequences.items()})
 
+    def _scoring_knowledge(self, belief_of: str | None) -> TeamKnowledge:
+        """The team's states with the belief that scores a joint return (see :meth:`joint_return`)."""
+        if not self.limited:
+            if belief_of is not None:
+                raise ValueError("belief_of is for a limited comms.model: under 'full' the team shares one belief")
+            return self.env.team_knowledge()
+        if belief_of not in self.env.possible_agents:
+            raise ValueError(
+                f"belief_of={belief_of!r}: under comms.model={self.env.config.comms.model!r} each vehicle "
+                f"has its own belief, so name the agent whose belief scores, one of {self.env.possible_agents}"
+            )
+        state = self.env.world_state
+        owner = self.env.vehicle_knowledge(belief_of)
+        world = self.env.world
+        return TeamKnowledge(state.step, world.agents, world.kinds, state.vehicles, owner.belief)
+
     def _kind(self, knowledge: TeamKnowledge, agent: str) -> str:
         return knowledge.kinds[knowledge.agents.index(agent)]
 
     def _plan(
         self, knowledge: TeamKnowledge, trees: dict[str, Tree], weights: np.ndarray
     ) -> dict[str, tuple[int, ...]]:
+        raise NotImplementedError
+
+    def _plan_each(self, knowledge: list[VehicleKnowledge]) -> dict[str, tuple[int, ...]]:
+        """The plans under a limited ``comms.model``, from each vehicle's own ``knowledge`` (agent
+        order) and the messages it receives."""
         raise NotImplementedError
 
 
@@ -166,6 +216,17 @@ class LookaheadPlanner(Planner):
             path = self.model.best_path(self._kind(knowledge, agent), tree, weights, self.tie_break)
             plans[agent] = path.sequence
             self.action_values[agent] = path.first_values
+        return plans
+
+    def _plan_each(self, knowledge: list[VehicleKnowledge]) -> dict[str, tuple[int, ...]]:
+        """Each vehicle alone on its own belief (it sends and reads no message)."""
+        plans = {}
+        for own, tie_break in zip(knowledge, self._vehicle_ties, strict=True):
+            self.optimizations[own.agent] += 1
+            tree = self.model.tree(own.kind, own.vehicle)
+            path = self.model.best_path(own.kind, tree, self.model.predicted_beliefs(own), tie_break)
+            plans[own.agent] = path.sequence
+            self.action_values[own.agent] = path.first_values
         return plans
 
 
@@ -193,6 +254,13 @@ class AuctionPlanner(Planner):
     rounds of at most N single-vehicle optimizations each, instead of one optimization over
     |Θ_i|^N joint paths; Theorem 1: J is at least half the joint optimum. ``rounds`` keeps the
     last decision's bids and winners.
+
+    Under a limited ``comms.model`` the auction runs as messages over this step's links
+    (:func:`baselines.auction.run_auction`): within each group that hears itself, every vehicle
+    bids on its own belief given the plans it heard; ``rounds`` then holds one entry per winner
+    (a round may have several when hearing is partial) with the bids as sent, and ``messages``
+    and ``message_bytes`` count the sends. Under ``"full"`` they count the same protocol with
+    every vehicle hearing every other: N(N+1)/2 bids and N plans.
     """
 
     name = "auction"
@@ -229,7 +297,25 @@ class AuctionPlanner(Planner):
             plans[winner] = path.sequence
             self.action_values[winner] = path.first_values
             unassigned.remove(winner)
+        n = len(knowledge.agents)
+        self.messages = n * (n + 1) // 2 + n
+        self.message_bytes = n * (n + 1) // 2 * BID_BYTES + n * plan_bytes(self.horizon)
         return plans
+
+    def _plan_each(self, knowledge: list[VehicleKnowledge]) -> dict[str, tuple[int, ...]]:
+        """Algorithm 1 as messages over this step's links (see the class docstring)."""
+        result = run_auction(self.model, knowledge, self.env.network(), self._vehicle_ties)
+        agents = [own.agent for own in knowledge]
+        self.messages, self.message_bytes = result.messages, result.message_bytes
+        self.rounds = [
+            AuctionRound({agents[i]: value for i, value in bids.items()}, agents[w], result.sequences[w])
+            for bids, winners in result.rounds
+            for w in winners
+        ]
+        for agent, bidder, path in zip(agents, result.bidders, result.paths, strict=True):
+            self.optimizations[agent] = bidder.optimizations
+            self.action_values[agent] = path.first_values
+        return dict(zip(agents, result.sequences, strict=True))
 
 
 class CentralizedPlanner(Planner):
@@ -252,6 +338,11 @@ class CentralizedPlanner(Planner):
         tie_tolerance: float = 0.0,
     ) -> None:
         super().__init__(env, horizon, tie_break, tie_tolerance)
+        if self.limited:
+            raise ValueError(
+                f"the centralized planner optimizes the team's plans on one shared belief: it needs "
+                f"comms.model='full', got {env.config.comms.model!r} (use the auction or the independent planner)"
+            )
         sizes = [env.action_space(agent).n ** horizon for agent in env.possible_agents]
         self.joint_paths = int(np.prod(sizes, dtype=object))
         if self.joint_paths > max_joint_paths:
