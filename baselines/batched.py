@@ -51,7 +51,7 @@ def run_episodes(venv: VectorTrackingEnv, policy: Policy, seeds: Sequence[int]) 
     observations, _ = venv.reset(seed=[int(s) for s in seeds])
     for world, seed in zip(worlds, seeds, strict=True):
         world.reset(int(seed))
-    steps: list[list[tuple[bool, bool, float, list[float]]]] = [[] for _ in seeds]
+    steps: list[list[tuple[bool, bool, float, list[float], int, int]]] = [[] for _ in seeds]
     first: list[float | None] = [None] * len(seeds)
     live = np.ones(len(seeds), dtype=bool)
     actions = np.zeros((len(seeds), len(agents)), dtype=np.int64)
@@ -61,6 +61,7 @@ def run_episodes(venv: VectorTrackingEnv, policy: Policy, seeds: Sequence[int]) 
             chosen = worlds[b].act(_world_observations(observations, b, agents, n_actions))
             actions[b] = [chosen[agent] for agent in agents]
         observations, _, terminations, truncations, infos = venv.step(actions)
+        counted = "messages" in infos
         for b in np.flatnonzero(live).tolist():
             steps[b].append(
                 (
@@ -68,14 +69,18 @@ def run_episodes(venv: VectorTrackingEnv, policy: Policy, seeds: Sequence[int]) 
                     bool(infos["detected"][b].any()),
                     float(infos["joint_pd"][b]),
                     infos["expected_pd"][b].tolist(),
+                    int(infos["messages"][b]) if counted else 0,
+                    int(infos["message_bytes"][b]) if counted else 0,
                 )
             )
             time = float(infos["first_detection_s"][b])
             first[b] = time if math.isfinite(time) else None
             if terminations[b].any() or truncations[b].any():
                 live[b] = False
+    counted = venv.config.comms.limited
     return [
-        _record(venv.config.dt_s, rows, time, tuple(agents)) for rows, time in zip(steps, first, strict=True)
+        _record(venv.config.dt_s, rows, time, tuple(agents), counted)
+        for rows, time in zip(steps, first, strict=True)
     ]
 
 
@@ -94,12 +99,13 @@ def _world_observations(observations: Any, b: int, agents: list[str], n_actions:
 
 def _record(
     dt_s: float,
-    rows: list[tuple[bool, bool, float, list[float]]],
+    rows: list[tuple[bool, bool, float, list[float], int, int]],
     first: float | None,
     agents: tuple[str, ...],
+    counted: bool,
 ) -> EpisodeRecord:
     """The :class:`EpisodeRecord` of one world's per-step rows (observed, detected, joint P_D,
-    per-vehicle P_D)."""
+    per-vehicle P_D, messages, bytes; the message counts kept when ``counted``)."""
     return EpisodeRecord(
         dt_s=dt_s,
         observed=np.array([r[0] for r in rows], dtype=bool),
@@ -108,4 +114,6 @@ def _record(
         vehicle_pd=np.array([r[3] for r in rows]).reshape(len(rows), len(agents)),
         first_detection_s=first,
         agents=agents,
+        messages=np.array([r[4] for r in rows], dtype=np.int64) if counted else None,
+        message_bytes=np.array([r[5] for r in rows], dtype=np.int64) if counted else None,
     )

@@ -76,15 +76,21 @@ def run_episode(env: UrbanTrackingEnv, policy: Policy, seed: int) -> EpisodeReco
     observations, infos = env.reset(seed=seed)
     policy.reset(seed)
     agents = tuple(env.possible_agents)
-    observed, detected, joint, vehicle = [], [], [], []
+    observed, detected, joint, vehicle, messages, message_bytes = [], [], [], [], [], []
+    counted = env.config.comms.limited
     first = None
     while env.agents:
-        observations, _, _, _, infos = env.step(policy.act(observations))
+        actions = policy.act(observations)
+        sent = (getattr(policy, "messages", 0), getattr(policy, "message_bytes", 0))
+        observations, _, _, _, infos = env.step(actions)
         info = next(iter(infos.values()))
         observed.append(info["observed"])
         detected.append(bool(info["detected"].any()))
         joint.append(info["joint_pd"])
         vehicle.append(info["expected_pd"].tolist())
+        if counted:
+            messages.append(info["messages"] + sent[0])
+            message_bytes.append(info["message_bytes"] + sent[1])
         # +inf until the first detection.
         first = info["first_detection_s"] if math.isfinite(info["first_detection_s"]) else None
     return EpisodeRecord(
@@ -95,6 +101,8 @@ def run_episode(env: UrbanTrackingEnv, policy: Policy, seed: int) -> EpisodeReco
         vehicle_pd=np.array(vehicle).reshape(len(joint), len(agents)),
         first_detection_s=first,
         agents=agents,
+        messages=np.array(messages, dtype=np.int64) if counted else None,
+        message_bytes=np.array(message_bytes, dtype=np.int64) if counted else None,
     )
 
 
@@ -380,7 +388,8 @@ def _finite(value: Any) -> Any:
 
 
 def _write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
-    fields = [k for k in rows[0] if k != "observed_percent_per_window"]
+    # Every row's keys in first-seen order (the message counts are only in limited-comms groups).
+    fields = [k for k in dict.fromkeys(k for row in rows for k in row) if k != "observed_percent_per_window"]
     width = max(len(r["observed_percent_per_window"]) for r in rows)
     header = fields + [f"observed_pct_w{k}" for k in range(width)]
     with path.open("w", newline="") as handle:
@@ -388,7 +397,7 @@ def _write_csv(path: Path, rows: Sequence[dict[str, Any]]) -> None:
         writer.writerow(header)
         for row in rows:
             windows = list(row["observed_percent_per_window"])
-            values = ["" if row[f] is None else row[f] for f in fields]
+            values = ["" if row.get(f) is None else row[f] for f in fields]
             writer.writerow(values + [f"{w:.2f}" for w in windows] + [""] * (width - len(windows)))
 
 

@@ -10,6 +10,8 @@
 - observed % per window: the percentage of samples in each ``window_s`` (20 s) window in which
   the target is observed (Figs. 9, 12).
 - returns: the joint and per-vehicle probability of detection under the belief, per step (Fig. 8).
+- messages (under a limited ``comms.model``): the sends and bytes per step, the measurements the
+  env exchanged and the messages the policy sent (the auction's bids and plans).
 
 Samples are taken after every env step, at t = dt, 2 dt, …, T; sample k (1-based) belongs to the
 window ``(k - 1) * dt // window_s``.
@@ -39,6 +41,9 @@ class EpisodeRecord:
         vehicle_pd: (T, N) each vehicle's own probability of detection under the belief.
         first_detection_s: time of the first detection (reset included), None if none.
         agents: the N agent names.
+        messages: under a limited ``comms.model``, (T,) int64 the messages (sends) of each step:
+            the env's measurements and the policy's own; else None.
+        message_bytes: their (T,) int64 bytes, or None.
     """
 
     dt_s: float
@@ -48,6 +53,8 @@ class EpisodeRecord:
     vehicle_pd: np.ndarray
     first_detection_s: float | None
     agents: tuple[str, ...]
+    messages: np.ndarray | None = None
+    message_bytes: np.ndarray | None = None
 
     @property
     def duration_s(self) -> float:
@@ -88,8 +95,9 @@ def observed_percent_per_window(record: EpisodeRecord, window_s: float = DEFAULT
 
 
 def episode_metrics(record: EpisodeRecord, window_s: float = DEFAULT_WINDOW_S) -> dict[str, object]:
-    """The scalar metrics of one episode and its per-window observed %."""
-    return {
+    """The scalar metrics of one episode and its per-window observed %; with message counts, also
+    the mean messages and bytes per step."""
+    metrics: dict[str, object] = {
         "first_detection_s": record.first_detection_s,
         "censored": record.first_detection_s is None,
         "detected": int(record.first_detection_s is not None),
@@ -97,8 +105,12 @@ def episode_metrics(record: EpisodeRecord, window_s: float = DEFAULT_WINDOW_S) -
         "rho_percent": not_observed_percent(record),
         "rho_after_detection_percent": not_observed_after_detection_percent(record),
         "mean_joint_pd": float(np.mean(record.joint_pd)),
-        "observed_percent_per_window": observed_percent_per_window(record, window_s).tolist(),
     }
+    if record.messages is not None and record.message_bytes is not None:
+        metrics["messages_per_step"] = float(np.mean(record.messages))
+        metrics["bytes_per_step"] = float(np.mean(record.message_bytes))
+    metrics["observed_percent_per_window"] = observed_percent_per_window(record, window_s).tolist()
+    return metrics
 
 
 def confidence_interval(values: Sequence[float], level: float = 0.95, seed: int = 0) -> tuple[float, float]:
@@ -148,7 +160,13 @@ def summarize(rows: Sequence[dict[str, object]]) -> dict[str, object]:
     width = min((len(w) for w in windows), default=0)
     stacked = np.stack([w[:width] for w in windows]) if windows and width else np.zeros((0, 0))
     per_window = [describe(stacked[:, k].tolist()) for k in range(width)]
+    messages = {
+        key: describe([r[key] for r in rows])
+        for key in ("messages_per_step", "bytes_per_step")
+        if rows and all(key in r for r in rows)
+    }
     return {
+        **messages,
         "episodes": len(rows),
         "detected_fraction": float(np.mean([d is not None for d in detections])) if rows else math.nan,
         "censored_runs": sum(d is None for d in detections),

@@ -2,7 +2,7 @@
 
 The paper assumes that every vehicle hears every other (Section II). Under ``comms.model``
 ``"range"`` or ``"los"`` the links of a step are those the geometry allows at the vehicles'
-new poses (:class:`LinkModel`: antennas within ``range_m``, and for ``"los"`` the straight path
+new poses (:class:`LinkModel`: antennas closer than ``range_m``, so none at 0, and for ``"los"`` the straight path
 between them clear of every building, tested by the cameras' own kernel,
 :func:`tracking_env.visibility._blocked`), less the directions that ``loss`` drops this step
 (:func:`deliver`, one uniform draw per ordered pair of vehicles and step from the episode's
@@ -136,7 +136,7 @@ def _links(
     breaks: np.ndarray,
     out: np.ndarray,
 ) -> None:
-    """Fill ``out`` (B, N, N) bool: antennas (B, N, 3) within ``range_m`` (3D), and with ``los`` the
+    """Fill ``out`` (B, N, N) bool: antennas (B, N, 3) closer than ``range_m`` (3D), and with ``los`` the
     segment between them through no building's interior (the occluder arrays of
     :class:`~tracking_env.visibility.Occluders`; ``breaks`` its scratch)."""
     reach2 = range_m * range_m
@@ -146,7 +146,7 @@ def _links(
                 dn = antennas[b, j, 0] - antennas[b, i, 0]
                 de = antennas[b, j, 1] - antennas[b, i, 1]
                 dz = antennas[b, j, 2] - antennas[b, i, 2]
-                linked = dn * dn + de * de + dz * dz <= reach2
+                linked = dn * dn + de * de + dz * dz < reach2
                 if linked and los:
                     linked = not _blocked(
                         antennas[b, i, 0],

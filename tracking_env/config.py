@@ -549,7 +549,7 @@ class CommsConfig(_Section):
 
     ``model="full"`` (the paper's assumption, Section II): every vehicle hears every other, the
     team keeps one shared belief. ``"range"``: two vehicles are linked when their antennas lie
-    within ``range_m`` of each other (3D distance). ``"los"``: within ``range_m`` and the straight
+    closer than ``range_m`` to each other (3D distance; 0: no link). ``"los"``: as close, and the straight
     radio path between the antennas clear of every building (the cameras' line-of-sight test,
     :mod:`tracking_env.visibility`). A UAV's antenna is ``uav_antenna_offset_m`` above its flight
     altitude, a UGV's ``ugv_antenna_height_m`` above the ground. Under ``"range"`` and ``"los"``
@@ -568,7 +568,7 @@ class CommsConfig(_Section):
         "full: everyone hears everyone (one shared belief); range: links within range_m; los: within "
         "range_m and clear of buildings",
     )
-    range_m: float = _num(150.0, 0.0, 1e6, "largest antenna-to-antenna distance of a link (m)")
+    range_m: float = _num(150.0, 0.0, 1e6, "antennas closer than this are linked (m, 3D; 0: no link)")
     loss: float = _num(0.0, 0.0, 1.0, "probability that a link drops one direction's messages in a step")
     relay: bool = _flag(True, "messages hop across a connected group; false: direct neighbours only")
     uav_antenna_offset_m: float = _num(
