@@ -171,7 +171,9 @@ class Planner(Policy):
         """The team's states with the belief that scores a joint return (see :meth:`joint_return`)."""
         if not self.limited:
             if belief_of is not None:
-                raise ValueError("belief_of is for a limited comms.model: under 'full' the team shares one belief")
+                raise ValueError(
+                    "belief_of is for a limited comms.model: under 'full' the team shares one belief"
+                )
             return self.env.team_knowledge()
         if belief_of not in self.env.possible_agents:
             raise ValueError(

@@ -496,7 +496,9 @@ def _fill_heard_maps(
                 fresh = 1.0 / (1.0 + (steps[b] - heard_step[b, i, j]))
                 out[channel, cell] = max(out[channel, cell], fresh)
             _window_into(out[6], rows, cols, corners[b, i], windows[b, i], sizes[i])
-            _team_pd_into(out[7], rows, cols, corners[b], windows[b], sizes, i, heard_now[b, i], misses[chunk])
+            _team_pd_into(
+                out[7], rows, cols, corners[b], windows[b], sizes, i, heard_now[b, i], misses[chunk]
+            )
 
 
 @jit

@@ -726,7 +726,11 @@ class World:
 
     def vehicle_knowledge(self, state: WorldState, index: int) -> VehicleKnowledge:
         """What vehicle ``index`` (agent order) knows in ``state``: its own state and belief, copied."""
-        if isinstance(index, bool) or not isinstance(index, (int, np.integer)) or not 0 <= index < len(self.agents):
+        if (
+            isinstance(index, bool)
+            or not isinstance(index, (int, np.integer))
+            or not 0 <= index < len(self.agents)
+        ):
             raise ValueError(f"vehicle index {index!r} is not in [0, {len(self.agents)})")
         index = int(index)
         belief = state.belief if self.links is None else state.belief[index]
