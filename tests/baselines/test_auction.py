@@ -202,7 +202,7 @@ def test_joint_return_under_limited_links_names_the_belief_it_scores_on() -> Non
     values = [planner.joint_return(observations, plans, belief_of=agent) for agent in env.possible_agents]
     assert all(0.0 <= v <= 4.0 for v in values)
     full = AuctionPlanner(tracking_env.parallel_env(**TEAM))
-    with pytest.raises(ValueError, match="belief_of is for a limited comms.model"):
+    with pytest.raises(ValueError, match=r"belief_of is for a limited comms\.model"):
         full.joint_return({}, {}, belief_of="uav_0")
 
 

@@ -182,7 +182,7 @@ def test_relay_reaches_every_vehicle_joined_by_working_directions(bits: list[boo
     assert np.array_equal(direct, delivered[0] | np.eye(n, dtype=bool))
     # Each relayed message takes at most one send per vehicle it reaches, and one without relay.
     counts = sends(delivered, True)[0]
-    assert (1 <= counts).all() and (counts <= _closure_by_search(delivered[0]).sum(axis=0)).all()
+    assert (counts >= 1).all() and (counts <= _closure_by_search(delivered[0]).sum(axis=0)).all()
     assert (sends(delivered, False)[0] == 1).all()
 
 
