@@ -15,6 +15,9 @@ up and east right, below a two-line header:
   the target, and the outline of the cell it reports when it detects it;
 - the true target (a red star) and the trails of the last ``render.trail_steps`` positions
   of every vehicle and of the target;
+- under a limited ``comms.model``, the live radio links of the step (a line between two
+  vehicles that hear each other, a thin one where only one direction works), and as the belief
+  the mean of the vehicles' own marginals;
 - the header: time (s), step, joint P_D, first-detection time, and which vehicles observe
   and detect the target this step; at its right the colour bars of building height and
   belief; below, a key of every symbol (UAV, UGV, camera footprints, target, line of sight,
@@ -96,6 +99,10 @@ GIF_COLOURS = 128
 GIF_PALETTE_SAMPLES = 16
 #: Labels of the header's key, in the order drawn.
 KEY_LABELS: tuple[str, ...] = ("UAV", "UGV", "cameras", "target", "line of sight", "reported cell", "trails")
+#: The key's last entry under a limited ``comms.model``.
+LINK_LABEL = "radio link"
+#: Radio links between vehicles (a limited ``comms.model``).
+LINK_COLOUR: Colour = (214, 40, 170)
 _OUTLINE: Colour = (16, 16, 16)
 _WHITE: Colour = (255, 255, 255)
 
@@ -364,7 +371,10 @@ class Renderer:
                     surface, shade, (x0, centre_y), (x0 + 1.2 * box / TRAIL_SHADES, centre_y), line_w
                 )
 
-        symbols = (
+        def link_symbol(c: tuple[float, float]) -> None:
+            pygame.draw.line(surface, LINK_COLOUR, (c[0] - 0.5 * box, c[1]), (c[0] + 0.5 * box, c[1]), line_w)
+
+        symbols = [
             uav_symbol,
             ugv_symbol,
             camera_symbol,
@@ -372,10 +382,15 @@ class Renderer:
             sight_symbol,
             report_symbol,
             trail_symbol,
-        )
-        widths = (1.0, 1.0, 1.6, 1.0, 1.2, 1.0, 1.4)
+        ]
+        widths = [1.0, 1.0, 1.6, 1.0, 1.2, 1.0, 1.4]
+        labels = list(KEY_LABELS)
+        if self.world.links is not None:
+            symbols.append(link_symbol)
+            widths.append(1.2)
+            labels.append(LINK_LABEL)
         x = float(pad)
-        for symbol, width, label in zip(symbols, widths, KEY_LABELS, strict=True):
+        for symbol, width, label in zip(symbols, widths, labels, strict=True):
             ground.size = (round(width * box), box)
             ground.topleft = (round(x), y)
             surface.fill(GROUND_COLOUR, ground)
@@ -436,6 +451,8 @@ class Renderer:
         for trail, colour in zip(self._vehicle_trails, self._colours, strict=True):
             self._draw_trail(trail, colour)
         line_w = max(1, round(2 * self._unit))
+        if events.links is not None:
+            self._draw_links(events.links, positions, line_w)
         config = world.config
         for kind, centre, colour in zip(world.kinds, positions, self._colours, strict=True):
             if kind == "uav":
@@ -476,8 +493,18 @@ class Renderer:
         self._draw_header(state, events)
         return frame
 
+    def _draw_links(self, links: np.ndarray, positions: Sequence[tuple[float, float]], width: int) -> None:
+        """A line between every two vehicles that hear each other over ``links`` ((N, N) bool
+        ``[receiver, sender]``), a thin one where only one direction works."""
+        for i, j in zip(*np.nonzero(np.triu(links | links.T, 1)), strict=True):
+            both = bool(links[i, j] and links[j, i])
+            pygame.draw.line(self._frame, LINK_COLOUR, positions[i], positions[j], width if both else 1)
+
     def _draw_belief(self, belief: np.ndarray) -> None:
-        marginal = self.world.belief.marginal(belief)[::-1]
+        marginal = self.world.belief.marginal(belief)
+        if marginal.ndim == 3:  # one belief per vehicle: their mean
+            marginal = marginal.mean(axis=0)
+        marginal = marginal[::-1]
         peak = float(marginal.max())
         if not peak > 0.0:
             return
@@ -562,10 +589,13 @@ class Renderer:
         first_text = f"{first * dt:.1f} s" if first >= 0 else "none yet"
         observed = [a for a, seen in zip(agents, events.observed, strict=True) if seen]
         detected = [a for a, hit in zip(agents, events.detected, strict=True) if hit]
+        second = f"observed: {', '.join(observed) or 'no'}   detected: {', '.join(detected) or 'no'}"
+        if events.links is not None:
+            second += f"   messages: {events.messages}"
         lines = (
             f"t = {state.step * dt:.1f} s  (step {state.step})   joint P_D {events.joint_pd:.3f}   "
             f"first detection: {first_text}",
-            f"observed: {', '.join(observed) or 'no'}   detected: {', '.join(detected) or 'no'}",
+            second,
         )
         line = self._font.get_linesize()
         self._frame.set_clip(self._text_rect)

@@ -421,3 +421,39 @@ def test_the_team_view_is_refused_and_each_vehicle_knows_only_itself() -> None:
     assert not np.shares_memory(own.vehicle, env.world.pack(env.world_state).vehicles)
     with pytest.raises(ValueError, match="unknown agent 'ugv_7'"):
         env.vehicle_knowledge("ugv_7")
+
+
+def test_vector_infos_per_agent_are_the_parallel_envs_under_limited_links() -> None:
+    kwargs = {"scenario": "fig12", "n_uav": 2, "n_ugv": 1, "comms": {**LOS, "loss": 0.2}}
+    vector = tracking_env.vector_env(num_envs=2, **kwargs)
+    single = tracking_env.parallel_env(**kwargs)
+    _, v_infos = vector.reset(seed=3)
+    _, s_infos = single.reset(seed=4)
+    rng = np.random.default_rng(2)
+    for _ in range(8):
+        per_agent = vector.agent_infos(v_infos, 1)
+        assert per_agent.keys() == s_infos.keys()
+        for agent, info in s_infos.items():
+            assert per_agent[agent].keys() == info.keys()
+            for key, value in info.items():
+                assert type(per_agent[agent][key]) is type(value), key
+                np.testing.assert_array_equal(per_agent[agent][key], value)
+        actions = {a: int(rng.integers(5)) for a in single.agents}
+        _, _, _, _, s_infos = single.step(actions)
+        _, _, _, _, v_infos = vector.step(np.array([[0, 0, 0], list(actions.values())]))
+
+
+@pytest.mark.parametrize(("range_m", "drawn"), [(150.0, True), (0.0, False)])
+def test_rendering_draws_the_live_links(range_m: float, drawn: bool) -> None:
+    """Two UGVs 100 m apart on one street: a link line half way between them when they hear each
+    other, none when they do not."""
+    from tracking_env.render import LINK_COLOUR, Renderer
+
+    env = tracking_env.parallel_env(
+        scenario="fig12", n_uav=0, n_ugv=2, render_mode="rgb_array", comms={"model": "los", "range_m": range_m}
+    )
+    env.reset(seed=0, options={"starts": {"ugv_0": (0.0, -50.0), "ugv_1": (0.0, 50.0)}})
+    frame = env.render()
+    x, y = Renderer(env.world, "rgb_array").to_pixels(np.array([[0.0, -25.0]]))[0]
+    patch = frame[round(y) - 2 : round(y) + 3, round(x) - 2 : round(x) + 3].reshape(-1, 3)
+    assert (patch == LINK_COLOUR).all(axis=1).any() == drawn

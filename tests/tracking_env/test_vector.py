@@ -30,6 +30,11 @@ CASES = [
         3,
         id="fig12-9-actions-capture-detection-reward",
     ),
+    pytest.param(
+        {"scenario": "fig12", "n_uav": 2, "n_ugv": 2, "comms": {"model": "los", "range_m": 120.0, "loss": 0.3}},
+        3,
+        id="fig12-2+2-los-loss",
+    ),
 ]
 
 
@@ -70,6 +75,9 @@ def _assert_world(vector: tuple, single: tuple, b: int, agents: list[str]) -> No
     assert v_info["belief_recovered"][b] == info["belief_recovered"]
     first = v_info["first_detection_s"][b]
     assert first == info["first_detection_s"]  # inf == inf before the first detection
+    if "links" in info:  # a limited comms.model: the link graph and the message counts
+        for key in ("links", "heard", "heard_age_s", "groups", "messages", "message_bytes"):
+            assert np.array_equal(v_info[key][b], info[key]), key
 
 
 def _reset_view(obs: dict, infos: dict) -> tuple:
