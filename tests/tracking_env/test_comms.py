@@ -450,7 +450,11 @@ def test_rendering_draws_the_live_links(range_m: float, drawn: bool) -> None:
     from tracking_env.render import LINK_COLOUR, Renderer
 
     env = tracking_env.parallel_env(
-        scenario="fig12", n_uav=0, n_ugv=2, render_mode="rgb_array", comms={"model": "los", "range_m": range_m}
+        scenario="fig12",
+        n_uav=0,
+        n_ugv=2,
+        render_mode="rgb_array",
+        comms={"model": "los", "range_m": range_m},
     )
     env.reset(seed=0, options={"starts": {"ugv_0": (0.0, -50.0), "ugv_1": (0.0, 50.0)}})
     frame = env.render()

@@ -31,7 +31,12 @@ CASES = [
         id="fig12-9-actions-capture-detection-reward",
     ),
     pytest.param(
-        {"scenario": "fig12", "n_uav": 2, "n_ugv": 2, "comms": {"model": "los", "range_m": 120.0, "loss": 0.3}},
+        {
+            "scenario": "fig12",
+            "n_uav": 2,
+            "n_ugv": 2,
+            "comms": {"model": "los", "range_m": 120.0, "loss": 0.3},
+        },
         3,
         id="fig12-2+2-los-loss",
     ),
