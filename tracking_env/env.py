@@ -99,7 +99,24 @@ class UrbanTrackingEnv(ParallelEnv):
     stays in ``env.dict_observation_spaces[agent]`` and the name in ``env.observation_format``.
 
     ``state()``: Box(-4, 4, (2 + 6 N + 49·49,), float32): the true target's normalized position,
-    every vehicle's (north, east, cos, sin, speed, roll) normalized, and the belief.
+    every vehicle's (north, east, cos, sin, speed, roll) normalized, and the belief (under a
+    limited ``comms.model``, the mean of the vehicles' own beliefs).
+
+    ## Communication
+
+    ``comms.model="full"`` (default) is the paper's assumption: every vehicle hears every other
+    and the team shares one belief. Under ``"range"`` or ``"los"`` (see
+    :class:`~tracking_env.config.CommsConfig` and :mod:`tracking_env.comms`) the vehicles hear
+    each other over the links of each step, each keeps its own belief (predicted, then updated
+    with its own measurement and those it received), and an agent observes what it knows: its
+    ``belief`` and ``belief_peak`` channels are its own belief; ``uav_teammates`` and
+    ``ugv_teammates`` hold each teammate at the position of its last message, with the value 1 /
+    (1 + age in steps) (1: heard this step; absent: never heard); ``team_pd`` is the joint P_D of
+    the teammates heard this step; ``team_detected`` a detection among the measurements it has.
+    The spaces do not change, so any trained policy runs under any model. The reward's
+    ``joint_pd`` is then the mean over the vehicles of the team's P_D under each one's own
+    predicted belief. Planners read :meth:`vehicle_knowledge` and :meth:`network` instead of
+    :meth:`team_knowledge`, which is refused.
 
     ## Rewards
 
@@ -148,6 +165,17 @@ class UrbanTrackingEnv(ParallelEnv):
     | ``blocked`` | bool | this agent's own move was masked and it stayed in place |
     | ``action_mask`` | int8 (A,) | this agent's legal actions, as in its observation |
 
+    Under a limited ``comms.model`` every info also has (matrices ``[receiver, sender]``):
+
+    | key | type, shape | meaning |
+    | --- | --- | --- |
+    | ``links`` | bool (N, N) | the directions that carried this step's messages (in range, in sight for "los", not lost) |
+    | ``heard`` | bool (N, N) | the sender's measurement reached the receiver (relayed or direct; the diagonal True) |
+    | ``heard_age_s`` | float64 (N, N) | age of the receiver's last message from the sender (s), +inf before the first |
+    | ``groups`` | int64 (N,) | each vehicle's connected group, labelled by its smallest agent index |
+    | ``messages`` | int | the measurement messages sent this step (broadcasts, relays included) |
+    | ``message_bytes`` | int | their bytes (21 each, :data:`tracking_env.comms.MEASUREMENT_BYTES`) |
+
     ``first_detection_s`` is +inf, not NaN, until the first detection (a time-to-event that has
     not happened yet), because PettingZoo's ``seed_test`` and ``parallel_seed_test`` compare
     infos with Gymnasium's ``data_equivalence``, where NaN != NaN; test it with
@@ -160,7 +188,8 @@ class UrbanTrackingEnv(ParallelEnv):
     ``scenario`` names a preset of :data:`tracking_env.config.SCENARIOS` (fig6, fig9, fig10, fig12,
     fig13, fig14) or None for the plain defaults; ``config`` a :class:`~tracking_env.config.Config`
     (or its dict) used instead; ``overrides`` any config field, root (``n_uav=2``) or section
-    (``target={"motion": "evasive"}``); ``render_mode`` None, "rgb_array" or "human" (``render()``
+    (``target={"motion": "evasive"}``, ``comms={"model": "los", "range_m": 100}``); ``render_mode``
+    None, "rgb_array" or "human" (``render()``
     also takes it positionally, as ``render(env.render_mode)``); ``observation`` "dict", "flat" or
     "image" (see Observation space).
 

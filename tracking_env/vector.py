@@ -69,6 +69,10 @@ class VectorTrackingEnv:
     | belief_recovered | (B,) bool | the update fell back |
     | action_mask | (B, N, A) int8 | the legal actions (as in the observations) |
 
+    Under a limited ``comms.model`` also ``links``, ``heard`` (B, N, N) bool, ``heard_age_s``
+    (B, N, N) float64, ``groups`` (B, N) int64, ``messages`` and ``message_bytes`` (B,) int64, as
+    the parallel env's (see its Infos).
+
     Every world always has every key, so Gymnasium's ``_key`` masks are not needed.
 
     ## Autoreset
