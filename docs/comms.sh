@@ -8,8 +8,9 @@
 #   (default docs/results/comms and training/models/mppo_mixed_dagger_ppo). The environment
 #   variables TEAMS, RANGES, LOSSES, LOSS_RANGE and EPISODES choose the points (defaults: the
 #   full sweep, "2 4", "0 50 100 150 200 300", "0.25 0.5", 150 and 100; the results in the docs
-#   are TEAMS="2 4" RANGES="0 100 200" LOSSES="0.3" LOSS_RANGE=200); WORKERS the worker processes
-#   (default 2). Then python docs/comms_figure.py OUT_DIR draws the figure and prints the table.
+#   are TEAMS="2 4" RANGES="0 150" LOSSES="0.3" LOSS_RANGE=150); WORKERS the worker processes
+#   (default 2); RESUME=1 keeps the points whose results are there already. Then
+#   python docs/comms_figure.py OUT_DIR draws the figure and prints the tables.
 set -euo pipefail
 out=${1:-docs/results/comms}
 model=${2:-training/models/mppo_mixed_dagger_ppo}
@@ -24,6 +25,10 @@ export NUMBA_NUM_THREADS=1
 run() {
   local team=$1 name=$2
   shift 2
+  if [[ ${RESUME:-0} == 1 && -f "$out/$team+$team/$name/summary.json" ]]; then
+    echo "kept $out/$team+$team/$name"
+    return
+  fi
   python -m baselines.evaluate --scenario fig12 --policy auction independent "learned:$model" \
     --episodes "$episodes" --workers "$workers" --quiet --no-gif \
     --set n_uav="$team" --set n_ugv="$team" "$@" --out "$out/$team+$team/$name"

@@ -1,10 +1,12 @@
 """The communication sweep's figure and tables, from the results of ``docs/comms.sh``.
 
-Usage: ``python docs/comms_figure.py [OUT_DIR] [FIGURE]`` (default docs/results/comms and
-docs/comms.png): draws the observed share and the time of the first detection (T_s) against the
-radio range for each team, policy and model, full communication at the right, and prints the two
-tables of docs/communication.md: every point, and what buildings cost beyond the range alone (the
-paired differences "los" less "range", over the same seeds).
+Usage: ``python docs/comms_figure.py [OUT_DIR] [FIGURE] [FRAME]`` (default docs/results/comms,
+docs/comms.png and docs/comms_frame.png): draws the observed share and the time of the first
+detection (T_s) against the radio range for each team, policy and model, full communication at
+the right; renders the page's frame (fig12, 2 + 2, line-of-sight radio of 150 m, seed 3, 25 steps
+of the auction); and prints the two tables of docs/communication.md: every point, and what
+buildings cost beyond the range alone (the paired differences "los" less "range", over the same
+seeds).
 """
 
 from __future__ import annotations
@@ -221,9 +223,30 @@ def figure(points: list[Point], path: Path) -> None:
     plt.close(fig)
 
 
+def frame(path: Path, seed: int = 3, steps: int = 25) -> None:
+    """The page's picture: fig12, 2 + 2, ``comms={"model": "los", "range_m": 150}``, ``seed``, after
+    ``steps`` steps of the auction, with its live links."""
+    from PIL import Image
+
+    import tracking_env
+    from baselines.policies import AuctionPlanner
+
+    env = tracking_env.parallel_env(
+        scenario="fig12", n_uav=2, n_ugv=2, render_mode="rgb_array", comms={"model": "los", "range_m": 150.0}
+    )
+    observations, _ = env.reset(seed=seed)
+    planner = AuctionPlanner(env)
+    planner.reset(seed)
+    for _ in range(steps):
+        observations, *_ = env.step(planner.act(observations))
+    Image.fromarray(env.render()).save(path)
+    env.close()
+
+
 def main(argv: list[str]) -> int:
     out = Path(argv[0]) if argv else Path("docs/results/comms")
     path = Path(argv[1]) if len(argv) > 1 else Path("docs/comms.png")
+    frame(Path(argv[2]) if len(argv) > 2 else Path("docs/comms_frame.png"))
     points = load(out)
     figure(points, path)
     print(points_table(points))

@@ -232,3 +232,32 @@ def test_rounds_end_within_n_on_any_hearing(bits: list[bool], seed: int) -> None
 
 
 _ENV: dict = {}
+
+
+def test_the_metrics_count_each_steps_messages_env_and_planner() -> None:
+    """An episode's record holds, per step, the env's measurement messages plus the auction's bids
+    and plans of the decision before it (recomputed here from the infos and the planner); the
+    episode's metrics and a group's summary carry their means; full communication records none."""
+    from baselines.evaluate import run_episode
+    from baselines.metrics import episode_metrics, summarize
+
+    kwargs = {**TEAM, "max_cycles": 12, "comms": {"model": "los", "range_m": 150.0, "loss": 0.2}}
+    env = tracking_env.parallel_env(**kwargs)
+    record = run_episode(env, AuctionPlanner(env), seed=5)
+    replay = tracking_env.parallel_env(**kwargs)
+    planner = AuctionPlanner(replay)
+    observations, _ = replay.reset(seed=5)
+    planner.reset(5)
+    expected, expected_bytes = [], []
+    while replay.agents:
+        actions = planner.act(observations)
+        observations, _, _, _, infos = replay.step(actions)
+        expected.append(infos["uav_0"]["messages"] + planner.messages)
+        expected_bytes.append(infos["uav_0"]["message_bytes"] + planner.message_bytes)
+    assert record.messages.tolist() == expected and record.message_bytes.tolist() == expected_bytes
+    metrics = episode_metrics(record)
+    assert metrics["messages_per_step"] == np.mean(expected)
+    assert metrics["bytes_per_step"] == np.mean(expected_bytes)
+    assert summarize([metrics, metrics])["messages_per_step"]["mean"] == np.mean(expected)
+    full = tracking_env.parallel_env(**TEAM, max_cycles=3)
+    assert run_episode(full, IndependentPlanner(full), seed=0).messages is None
