@@ -144,41 +144,12 @@ class ObservationBuilder:
         b, n = positions.shape[:2]
         if out is None:
             out = np.empty((b, n, len(MAP_CHANNELS), self.rows, self.cols), dtype=np.float32)
-        if heard is not None:
-            over_chunks(
-                _fill_heard_maps,
-                b,
-                out,
-                marginal,
-                self.heights,
-                pd_corners,
-                pd_windows,
-                self.window_sizes,
-                positions,
-                heard.now,
-                heard.step,
-                heard.position,
-                heard.steps,
-                self.cell_m,
-                self.is_uav,
-                self._misses,
-            )
-            return out
-        over_chunks(
-            _fill_maps,
-            b,
-            out,
-            marginal,
-            self.heights,
-            pd_corners,
-            pd_windows,
-            self.window_sizes,
-            positions,
-            self.cell_m,
-            self.is_uav,
-            self._scratch,
-            self._misses,
-        )
+        shared = (out, marginal, self.heights, pd_corners, pd_windows, self.window_sizes, positions)
+        if heard is None:
+            over_chunks(_fill_maps, b, *shared, self.cell_m, self.is_uav, self._scratch, self._misses)
+        else:
+            moments = (heard.now, heard.step, heard.position, heard.steps)
+            over_chunks(_fill_heard_maps, b, *shared, *moments, self.cell_m, self.is_uav, self._misses)
         return out
 
     @staticmethod
