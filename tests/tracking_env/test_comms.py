@@ -461,3 +461,16 @@ def test_rendering_draws_the_live_links(range_m: float, drawn: bool) -> None:
     x, y = Renderer(env.world, "rgb_array").to_pixels(np.array([[0.0, -25.0]]))[0]
     patch = frame[round(y) - 2 : round(y) + 3, round(x) - 2 : round(x) + 3].reshape(-1, 3)
     assert (patch == LINK_COLOUR).all(axis=1).any() == drawn
+
+
+def test_pettingzoo_checkers_pass_under_limited_links() -> None:
+    import functools
+
+    from pettingzoo.test import api_test, parallel_api_test, seed_test
+
+    comms = {"model": "los", "range_m": 150.0, "loss": 0.3}
+    parallel_api_test(
+        tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=1, comms=comms), num_cycles=20
+    )
+    api_test(tracking_env.env(scenario="fig12", n_uav=1, n_ugv=1, comms=comms), num_cycles=20)
+    seed_test(functools.partial(tracking_env.env, max_cycles=10, n_uav=2, comms=comms), num_cycles=10)
