@@ -205,7 +205,8 @@ class UrbanTrackingEnv(ParallelEnv):
 
     * v0: first release. Infos hold numbers and arrays (per-vehicle arrays instead of dicts over
       agents, inf instead of None before the first detection, the action mask added); the
-      ``observation`` argument.
+      ``observation`` argument; the ``comms`` section (limited radio links, a belief per vehicle;
+      the default, ``"full"``, changes nothing).
     """
 
     metadata: ClassVar[dict[str, Any]] = {
