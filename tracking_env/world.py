@@ -39,7 +39,7 @@ from __future__ import annotations
 
 import itertools
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, TypeVar
 
@@ -54,7 +54,8 @@ from tracking_env.grid import window_slices
 from tracking_env.parallel import n_threads, over_chunks, over_worlds
 from tracking_env.roads import street_layout_city
 from tracking_env.sensors import KINDS, SensorModel
-from tracking_env.target import TargetMotion, TargetState, make_target
+from tracking_env.streams import addresses, uniform
+from tracking_env.target import TargetArrays, TargetMotion, TargetState, make_target
 from tracking_env.vehicles import (
     Dynamics,
     RoadUGVDynamics,
@@ -222,8 +223,7 @@ class Batch:
     Attributes:
         step: (B,) int64 env steps since each world's reset.
         vehicles: (B, N, 6) float64 vehicle states in agent order (UGV rows padded with zeros).
-        targets: (B,) each world's true target (the motion model's state).
-        target_position: (B, 2) float64 (north, east) metres of each target.
+        target: each world's true target (the motion model's state), as arrays.
         belief: (B, 8, rows, cols) each world's posterior, in the filter's dtype (float64, or float32
             with ``belief.precision="float32"``); under a limited ``comms.model``, (B, N, 8, rows,
             cols) each vehicle's own.
@@ -234,8 +234,7 @@ class Batch:
 
     step: np.ndarray
     vehicles: np.ndarray
-    targets: tuple[TargetState, ...]
-    target_position: np.ndarray
+    target: TargetArrays
     belief: np.ndarray
     first_detection_step: np.ndarray
     heard_step: np.ndarray | None = None
@@ -245,6 +244,16 @@ class Batch:
     def size(self) -> int:
         """B, the number of worlds."""
         return len(self.step)
+
+    @property
+    def target_position(self) -> np.ndarray:
+        """(B, 2) float64 (north, east) metres of each target."""
+        return self.target.position
+
+    @property
+    def targets(self) -> tuple[TargetState, ...]:
+        """Each world's target as a :class:`~tracking_env.target.TargetState` (built on demand)."""
+        return tuple(self.target.state(b) for b in range(self.size))
 
     def take(self, indices: np.ndarray) -> Batch:
         """The worlds ``indices`` (K,) of this batch, as a new batch of K worlds (copies)."""
@@ -317,8 +326,48 @@ def merge(size: int, parts: Sequence[tuple[np.ndarray, Batch, BatchEvents]]) -> 
     return _merge(size, [(i, b) for i, b, _ in parts]), _merge(size, [(i, e) for i, _, e in parts])
 
 
+def overwrite(
+    batch: Batch,
+    events: BatchEvents,
+    indices: np.ndarray,
+    fresh: tuple[Batch, BatchEvents],
+    previous: tuple[Batch, BatchEvents],
+) -> tuple[Batch, BatchEvents]:
+    """``batch`` and ``events`` with the worlds ``indices`` (K,) replaced by the K worlds of
+    ``fresh``, written into their own arrays (a step's new arrays, which nobody else holds yet),
+    except an array that shares memory with ``previous`` (the batch the step came from), which is
+    copied first."""
+    return (
+        _overwrite(batch, indices, fresh[0], previous[0]),
+        _overwrite(events, indices, fresh[1], previous[1]),
+    )
+
+
+def _overwrite(item: Any, indices: np.ndarray, fresh: Any, previous: Any) -> Any:
+    """:func:`overwrite` of one :class:`Batch`, :class:`BatchEvents` or
+    :class:`~tracking_env.target.TargetArrays`."""
+    values = {}
+    for name in item.__dataclass_fields__:
+        value, new, old = getattr(item, name), getattr(fresh, name), getattr(previous, name)
+        if value is None:
+            values[name] = None
+        elif isinstance(value, TargetArrays):
+            values[name] = _overwrite(value, indices, new, old)
+        elif isinstance(value, np.ndarray):
+            target = value.copy() if np.shares_memory(value, old) else value
+            target[indices] = new
+            values[name] = target
+        else:
+            entries = list(value)
+            for k, entry in zip(indices.tolist(), new, strict=True):
+                entries[k] = entry
+            values[name] = tuple(entries)
+    return _build(type(item), values)
+
+
 def _take(item: Any, indices: np.ndarray) -> Any:
-    """A :class:`Batch` or :class:`BatchEvents` of the worlds ``indices``."""
+    """A :class:`Batch`, :class:`BatchEvents` or :class:`~tracking_env.target.TargetArrays` of the
+    worlds ``indices``."""
     picked = indices.tolist()
     values = {}
     for name in item.__dataclass_fields__:
@@ -327,19 +376,24 @@ def _take(item: Any, indices: np.ndarray) -> Any:
             values[name] = None
         elif isinstance(value, np.ndarray):
             values[name] = value[indices]
+        elif isinstance(value, TargetArrays):
+            values[name] = _take(value, indices)
         else:
             values[name] = tuple(value[k] for k in picked)
     return type(item)(**values)
 
 
 def _merge(size: int, parts: Sequence[tuple[np.ndarray, Any]]) -> Any:
-    """A :class:`Batch` or :class:`BatchEvents` of ``size`` worlds assembled from its parts."""
+    """A :class:`Batch`, :class:`BatchEvents` or :class:`~tracking_env.target.TargetArrays` of
+    ``size`` worlds assembled from its parts."""
     first = parts[0][1]
     values = {}
     for name in first.__dataclass_fields__:
         value = getattr(first, name)
         if value is None:
             values[name] = None
+        elif isinstance(value, TargetArrays):
+            values[name] = _merge(size, [(indices, getattr(part, name)) for indices, part in parts])
         elif isinstance(value, np.ndarray):
             out = np.empty((size, *value.shape[1:]), dtype=value.dtype)
             for indices, part in parts:
@@ -378,6 +432,7 @@ class World:
     _tiled_kinds: dict[int, np.ndarray] = field(init=False, repr=False)
     _team: TeamKernel | None = field(init=False, repr=False)
     _miss_scratch: np.ndarray = field(init=False, repr=False)
+    _exact_reports: bool = field(init=False, repr=False)
     #: The radio links under a limited ``comms.model``; None under ``"full"``.
     links: LinkModel | None = field(init=False, repr=False)
     _everyone: dict[int, np.ndarray] = field(init=False, repr=False)
@@ -412,6 +467,9 @@ class World:
         object.__setattr__(self, "_team", team)
         # Per thread, an all-ones grid the detection terms multiply windows into (and restore).
         object.__setattr__(self, "_miss_scratch", np.ones((n_threads(), *self.city.grid.shape)))
+        # Every camera reports the target's cell exactly: the detections are drawn in a kernel.
+        noise = [self.sensors.camera(kind).report_noise_cells for kind in set(self.kinds)]
+        object.__setattr__(self, "_exact_reports", all(value == 0.0 for value in noise))
         limited = self.config.comms.limited
         object.__setattr__(self, "links", LinkModel(self.config, self.city, self.kinds) if limited else None)
         # The (B, 1, N) all-True "heard" of the shared belief, per B seen.
@@ -482,7 +540,7 @@ class World:
         for b, (rows, _) in enumerate(worlds):
             for i, row in enumerate(rows):
                 vehicles[b, i, : row.size] = row
-        targets = tuple(target for _, target in worlds)
+        target = TargetArrays.pack([t for _, t in worlds], self.target_motion.route_capacity)
         size = len(worlds)
         belief = np.empty((size, *self.belief_shape), dtype=self.belief.dtype)
         belief[:] = self.belief.prior()
@@ -493,8 +551,7 @@ class World:
         batch = Batch(
             step=np.zeros(size, dtype=np.int64),
             vehicles=vehicles,
-            targets=targets,
-            target_position=_target_positions(targets),
+            target=target,
             belief=belief,
             first_detection_step=np.full(size, -1, dtype=np.int64),
             heard_step=heard_step,
@@ -542,6 +599,7 @@ class World:
         streams: Sequence[Streams],
         legal: np.ndarray | None = None,
         checked: bool = False,
+        empty: Callable[[tuple[int, ...], Any], np.ndarray] = np.empty,
     ) -> tuple[Batch, BatchEvents]:
         """Advance every world of ``batch`` one planning interval; ``batch`` is not modified.
 
@@ -553,6 +611,9 @@ class World:
             legal: optional (B, N, A) bool legal actions of ``batch`` (the ``action_masks`` of
                 the events that came with it), saving their computation.
             checked: the caller checked ``actions`` with :meth:`check_actions` already.
+            empty: how the step makes its largest arrays, those of every world's belief and
+                marginals (``np.empty``, or a :meth:`Recycler.empty
+                <tracking_env.buffers.Recycler.empty>`, which hands out again arrays nobody holds).
 
         Raises:
             ValueError: actions of the wrong shape or type, or outside an agent's action range
@@ -569,27 +630,22 @@ class World:
         else:
             vehicles, blocked = self._advance_by_kind(batch.vehicles, actions, legal)
         positions = np.ascontiguousarray(vehicles[:, :, :2])
-        motion = self.target_motion
-        targets = tuple(
-            [
-                motion.step(target, s.target, dt, position)
-                for target, s, position in zip(batch.targets, streams, positions, strict=True)
-            ]
-        )
+        target = self.target_motion.step_batch(batch.target, [s.target for s in streams], dt, positions)
         moved_batch = _build(
             Batch,
             {
                 "step": batch.step + 1,
                 "vehicles": vehicles,
-                "targets": targets,
-                "target_position": _target_positions(targets),
+                "target": target,
                 "belief": batch.belief,
                 "first_detection_step": batch.first_detection_step,
                 "heard_step": batch.heard_step,
                 "heard_position": batch.heard_position,
             },
         )
-        return self._sense(moved_batch, streams, blocked, predict=True, positions=positions, masks=masks)
+        return self._sense(
+            moved_batch, streams, blocked, predict=True, positions=positions, masks=masks, empty=empty
+        )
 
     def _advance_by_kind(
         self, vehicles: np.ndarray, actions: np.ndarray, legal: np.ndarray | None
@@ -656,8 +712,7 @@ class World:
         return Batch(
             step=np.array([state.step], dtype=np.int64),
             vehicles=vehicles,
-            targets=(state.target,),
-            target_position=np.array([state.target.position], dtype=np.float64),
+            target=TargetArrays.pack([state.target], self.target_motion.route_capacity),
             belief=np.ascontiguousarray(state.belief, dtype=self.belief.dtype).reshape(1, *self.belief_shape),
             first_detection_step=np.array([state.first_detection_step], dtype=np.int64),
             heard_step=heard_step,
@@ -672,7 +727,7 @@ class World:
             {
                 "step": int(batch.step[b]),
                 "vehicles": tuple(batch.vehicles[b, i, :width] for i, width in enumerate(self._widths)),
-                "target": batch.targets[b],
+                "target": batch.target.state(b),
                 "belief": batch.belief[b],
                 "first_detection_step": int(batch.first_detection_step[b]),
                 "heard_step": None if batch.heard_step is None else batch.heard_step[b],
@@ -788,11 +843,13 @@ class World:
         predict: bool,
         positions: np.ndarray | None = None,
         masks: np.ndarray | None = None,
+        empty: Callable[[tuple[int, ...], Any], np.ndarray] = np.empty,
     ) -> tuple[Batch, BatchEvents]:
         """Sense the target from every vehicle of every world of ``batch`` and update its belief,
         predicted first when ``predict`` (a step; not at reset). ``positions`` (B, N, 2)
         C-contiguous and ``masks`` (B, N, A) are the vehicles' positions and legal actions when
-        the caller has them already.
+        the caller has them already; ``empty`` makes the belief-sized arrays (see
+        :meth:`step_batch`).
 
         In order: the cameras' P_D windows and each one's P_D at the target's cell
         (:func:`_detect_at_target`); the detections, drawn in vehicle order from each world's
@@ -848,16 +905,18 @@ class World:
         # Receiver k's likelihood in world b: the product over the measurements it has.
         receivers = heard.shape[1]
         grid_shape = self.city.grid.shape
-        likelihood = np.empty((size, receivers, *grid_shape), dtype=self.belief.dtype)
+        likelihood = empty((size, receivers, *grid_shape), self.belief.dtype)
         over_worlds(_miss_likelihood, size, corners, self.window_sizes, windows, heard, likelihood)
         if np.count_nonzero(detected):
             for b in np.flatnonzero(detected.any(axis=1)).tolist():
                 for k in np.flatnonzero((heard[b] & detected[b]).any(axis=1)).tolist():
                     likelihood[b, k] = self._hit_likelihood(corners[b], windows[b], reports[b], heard[b, k])
-        beliefs = batch.belief.reshape(size * receivers, *self.belief.shape)
+        beliefs = batch.belief if self.links is None else batch.belief.reshape(size * n, *self.belief.shape)
         likelihood = likelihood.reshape(size * receivers, *grid_shape)
         if predict:
-            posterior, predicted, marginal, recovered = predict_update_batch(self.belief, beliefs, likelihood)
+            posterior, predicted, marginal, recovered = predict_update_batch(
+                self.belief, beliefs, likelihood, empty
+            )
         else:
             predicted = self.belief.marginal(beliefs)
             posterior, flags = self.belief.update(beliefs, likelihood)
@@ -902,9 +961,8 @@ class World:
             {
                 "step": batch.step,
                 "vehicles": batch.vehicles,
-                "targets": batch.targets,
-                "target_position": batch.target_position,
-                "belief": posterior.reshape(batch.belief.shape),
+                "target": batch.target,
+                "belief": posterior if self.links is None else posterior.reshape(batch.belief.shape),
                 "first_detection_step": first,
                 "heard_step": heard_step,
                 "heard_position": heard_position,
@@ -933,21 +991,36 @@ class World:
         target_rows: np.ndarray,
         target_cols: np.ndarray,
     ) -> tuple[tuple[tuple[tuple[int, int] | None, ...], ...], np.ndarray]:
-        """The drawn reports of every world (a draw only for a P_D > 0) and the (B, N) bool
-        detections."""
+        """The drawn reports of every world (a draw only for a P_D > 0, in vehicle order, from the
+        world's sensing stream) and the (B, N) bool detections.
+
+        With exact reports every draw is made in one kernel (:func:`_draw_detections`); a camera
+        whose reports carry noise draws them in :meth:`SensorModel.draw_detection
+        <tracking_env.sensors.SensorModel.draw_detection>`, world by world.
+        """
         nothing = (None,) * len(self.agents)
         reports = [nothing] * len(streams)
+        seen = np.flatnonzero((p_detect > 0.0).any(axis=1))
+        if not seen.size:
+            return tuple(reports), np.zeros(p_detect.shape, dtype=bool)
+        if self._exact_reports:
+            detected = np.zeros(p_detect.shape, dtype=bool)
+            functions, states = addresses([streams[b].sensing for b in seen.tolist()])
+            _draw_detections(p_detect, seen, functions, states, detected)
+            for b in np.flatnonzero(detected.any(axis=1)).tolist():
+                cell = (int(target_rows[b]), int(target_cols[b]))
+                reports[b] = tuple(cell if hit else None for hit in detected[b].tolist())
+            return tuple(reports), detected
         detected = np.zeros(p_detect.shape, dtype=bool)
         draw = self.sensors.draw_detection
-        for b in np.flatnonzero((p_detect > 0.0).any(axis=1)).tolist():
+        for b in seen.tolist():
             rng, tr, tc = streams[b].sensing, int(target_rows[b]), int(target_cols[b])
             world_reports = tuple(
                 draw(rng, p, kind, tr, tc) if p > 0.0 else None
                 for p, kind in zip(p_detect[b].tolist(), self.kinds, strict=True)
             )
             reports[b] = world_reports
-            if any(report is not None for report in world_reports):
-                detected[b] = [report is not None for report in world_reports]
+            detected[b] = [report is not None for report in world_reports]
         return tuple(reports), detected
 
     def _hit_likelihood(
@@ -990,12 +1063,6 @@ def _belief_city(config: Config, city: City) -> City:
     route = [*config.target.waypoints, config.target.waypoints[0]]
     on_streets = all(streets.segment_free(a, b) for a, b in itertools.pairwise(route))
     return streets if on_streets else city
-
-
-def _target_positions(targets: Sequence[TargetState]) -> np.ndarray:
-    """(B, 2) float64 positions of B targets."""
-    positions = np.array([target.position for target in targets], dtype=np.float64)
-    return positions if positions.ndim == 2 else positions.reshape(len(targets), 2)
 
 
 def _advance(
@@ -1054,6 +1121,22 @@ def _detect_at_target(
             wj = col - corners[b, i, 1]
             inside = 0 <= wi < sizes[i] and 0 <= wj < sizes[i]
             p_detect[b, i] = windows[b, i, wi, wj] if inside else 0.0
+
+
+@jit
+def _draw_detections(
+    p_detect: np.ndarray, worlds: np.ndarray, functions: np.ndarray, states: np.ndarray, detected: np.ndarray
+) -> None:
+    """For each of the (K,) ``worlds`` (the k-th's sensing stream at ``states[k]``) and each of its
+    vehicles in order with a P_D > 0, one uniform draw: detected when it falls below the P_D (as
+    :meth:`SensorModel.draw_detection <tracking_env.sensors.SensorModel.draw_detection>` draws
+    it). ``p_detect`` and ``detected`` (B, N)."""
+    for k in range(worlds.size):
+        b = worlds[k]
+        for i in range(p_detect.shape[1]):
+            p = p_detect[b, i]
+            if p > 0.0:
+                detected[b, i] = uniform(functions, states[k]) < p
 
 
 @jit(nogil=True)

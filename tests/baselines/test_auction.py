@@ -134,7 +134,7 @@ def test_a_vehicles_decision_is_a_function_of_its_knowledge_and_its_inbox() -> N
     env = tracking_env.parallel_env(
         scenario="fig12", n_uav=3, n_ugv=3, comms={"model": "los", "range_m": 150.0}
     )
-    observations, _ = env.reset(seed=6)
+    observations, infos = env.reset(seed=6)
     rng = np.random.default_rng(6)
     planner = AuctionPlanner(env)
     several = 0
@@ -158,8 +158,8 @@ def test_a_vehicles_decision_is_a_function_of_its_knowledge_and_its_inbox() -> N
                         alone.receive(message)
             assert alone.assigned.sequence == bidder.assigned.sequence
             assert np.array_equal(plan.positions, planner.model.path_poses(bidder.tree, bidder.assigned.leaf))
-        actions = {a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in observations.items()}
-        observations, *_ = env.step(actions)
+        actions = {a: int(rng.choice(np.flatnonzero(infos[a]["action_mask"]))) for a in observations}
+        observations, _, _, _, infos = env.step(actions)
     assert several > 0, "some round had several winners that did not hear each other"
 
 

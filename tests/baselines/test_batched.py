@@ -12,7 +12,8 @@ import pytest
 import tracking_env
 from baselines.batched import can_batch, run_episodes
 from baselines.evaluate import main, run_episode
-from baselines.policies import AuctionPlanner, RandomPolicy
+from baselines.policies import AuctionPlanner, RandomPolicy, make_policy
+from baselines.provenance import portable_value
 from tracking_env.config import make_config
 
 MODEL = Path(__file__).resolve().parents[2] / "training" / "models" / "mppo_mixed_dagger_ppo"
@@ -46,6 +47,25 @@ def test_random_episodes_on_batched_worlds_are_the_single_envs(
         assert len({len(r.joint_pd) for r in records}) > 1, "some world should end early"
 
 
+@pytest.mark.parametrize("spec", ["random", "learned"])
+def test_the_default_format_gives_the_dict_formats_episodes(spec: str) -> None:
+    """Our observation-only policies read any format: on the flat default they play, one at a time
+    and batched, exactly the episodes they play on the "dict" format (the evaluation's numbers do
+    not depend on the format)."""
+    if spec == "learned":
+        pytest.importorskip("torch")
+        spec = f"learned:{MODEL}"
+    config = make_config("fig12", n_uav=2, n_ugv=1, duration_s=40.0)
+    seeds = [3, 4, 5]
+    plain = tracking_env.parallel_env(config=config, observation="dict")
+    expected = [run_episode(plain, make_policy(spec, plain), seed) for seed in seeds]
+    flat = tracking_env.parallel_env(config=config)
+    assert flat.observation_format == "flat"
+    _assert_same([run_episode(flat, make_policy(spec, flat), seed) for seed in seeds], expected)
+    venv = tracking_env.vector_env(num_envs=len(seeds), config=config, observation="flat")
+    _assert_same(run_episodes(venv, make_policy(spec, flat), seeds), expected)
+
+
 def test_planners_and_mismatched_seeds_are_refused() -> None:
     env = tracking_env.parallel_env(scenario="fig12")
     venv = tracking_env.vector_env(num_envs=2, scenario="fig12")
@@ -63,20 +83,17 @@ def _rows(path: Path) -> list[dict[str, str]]:
 
 
 def test_the_cli_gives_the_same_csv_batched_or_not(tmp_path: Path) -> None:
-    policies = ["random"]
-    try:
-        import torch  # noqa: F401
-
-        policies.append(f"learned:{MODEL}")
-    except ImportError:
-        pass
+    # The shipped learned policy is batched too (the suite runs with the training extra).
+    policies = ["random", f"learned:{MODEL}"]
     argv = ["--scenario", "fig12", "--policy", *policies, "--episodes", "6", "--set", "duration_s=40"]
     argv += ["--no-gif", "--quiet"]
     main([*argv, "--workers", "1", "--batch-worlds", "1", "--out", str(tmp_path / "one")])
     main([*argv, "--workers", "2", "--batch-worlds", "4", "--out", str(tmp_path / "batched")])
     one, batched = _rows(tmp_path / "one" / "episodes.csv"), _rows(tmp_path / "batched" / "episodes.csv")
-    assert len(one) == 6 * len(policies) and one == batched
-    assert [row["seed"] for row in batched[:6]] == [str(s) for s in range(6)]
+    assert len(one) == 12 and one == batched
+    # The learned policy's spec is recorded with its path relative to where the command ran.
+    assert [row["policy"] for row in batched] == ["random"] * 6 + [portable_value(f"learned:{MODEL}")] * 6
+    assert [row["seed"] for row in batched] == [str(s) for s in range(6)] * 2
 
 
 def test_bad_batch_sizes_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

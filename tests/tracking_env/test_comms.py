@@ -59,12 +59,12 @@ def test_a_uav_antenna_inside_the_buildings_is_refused_under_los() -> None:
     with pytest.raises(
         ConfigError, match=r"comms\.uav_antenna_offset_m=0\.0 is not allowed: expected a number > 10"
     ):
-        tracking_env.parallel_env(scenario="fig12", city=city, comms={"model": "los"})
+        tracking_env.parallel_env(observation="dict", scenario="fig12", city=city, comms={"model": "los"})
     # Raised 11 m above the airframe the antenna clears the roofs; "range" ignores buildings.
-    tracking_env.parallel_env(
+    tracking_env.parallel_env(observation="dict", 
         scenario="fig12", city=city, comms={"model": "los", "uav_antenna_offset_m": 11.0}
     )
-    tracking_env.parallel_env(scenario="fig12", city=city, comms={"model": "range"})
+    tracking_env.parallel_env(observation="dict", scenario="fig12", city=city, comms={"model": "range"})
 
 
 def test_the_default_is_full_communication_and_round_trips() -> None:
@@ -94,13 +94,13 @@ def test_line_of_sight_links_on_the_streets_of_the_paper_map() -> None:
     """Two UGVs on one street see each other 200 m apart; a UGV on the parallel street behind a
     40 m block is blocked from both and from a UAV over the first street (its radio path dips
     to 21 m over the block's edge)."""
-    env = tracking_env.parallel_env(
+    env = tracking_env.parallel_env(observation="dict", 
         scenario="fig12", n_uav=1, n_ugv=3, comms={"model": "los", "range_m": 1000.0}
     )
     vehicles = _vehicles([[0, 0, 120], [0, 100], [0, -100], [37.5, 18.75]])
     links = env.world.links.links(vehicles)[0]
     assert links.astype(int).tolist() == [[0, 1, 1, 0], [1, 0, 1, 0], [1, 1, 0, 0], [0, 0, 0, 0]]
-    ranged = tracking_env.parallel_env(
+    ranged = tracking_env.parallel_env(observation="dict", 
         scenario="fig12", n_uav=1, n_ugv=3, comms={"model": "range", "range_m": 150.0}
     )
     # Range alone, the 3D distances between antennas (UAV at 120 m, UGVs at 1.5 m): UAV to UGVs
@@ -125,7 +125,7 @@ def test_links_are_the_range_and_the_cameras_line_of_sight_test(points: list, ra
     antenna to the other (UAV rows at altitude ``z``, antennas 0 m above them)."""
     n = len(points)
     env = _LOS_ENVS.setdefault(
-        n, tracking_env.parallel_env(scenario="fig12", n_uav=n, n_ugv=0, comms={"model": "los"})
+        n, tracking_env.parallel_env(observation="dict", scenario="fig12", n_uav=n, n_ugv=0, comms={"model": "los"})
     )
     world = env.world
     world.links.range_m = range_m
@@ -205,8 +205,8 @@ def test_with_every_link_up_each_vehicle_believes_what_the_team_does_bit_for_bit
     """Range beyond the map and no loss: every vehicle has every measurement, so each of the N
     beliefs is the full model's shared belief, and rewards and observations are the same."""
     kwargs = {"scenario": "fig12", "n_uav": 2, "n_ugv": 2}
-    full = tracking_env.parallel_env(**kwargs)
-    linked = tracking_env.parallel_env(**kwargs, comms={"model": "range", "range_m": 1e6})
+    full = tracking_env.parallel_env(observation="dict", **kwargs)
+    linked = tracking_env.parallel_env(observation="dict", **kwargs, comms={"model": "range", "range_m": 1e6})
     detections = 0
     obs_full, _ = full.reset(seed=3)
     obs_linked, _ = linked.reset(seed=3)
@@ -257,7 +257,7 @@ def _reference_posterior(env, previous: np.ndarray | None, receiver: int) -> np.
     ids=["no-links", "los-loss", "los-no-relay"],
 )
 def test_each_vehicle_updates_with_its_own_and_the_received_measurements(comms: dict) -> None:
-    env = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2, comms=comms)
+    env = tracking_env.parallel_env(observation="dict", scenario="fig12", n_uav=2, n_ugv=2, comms=comms)
     observations, _ = env.reset(seed=5)
     rng = np.random.default_rng(5)
     previous = [None] * 4
@@ -283,7 +283,7 @@ def test_every_vehicle_belief_is_a_distribution_that_never_rules_out_the_truth(s
     """The filter's consistency, per vehicle: over whole short episodes under building-blocked
     links with losses, each belief sums to 1, has no negative entry, keeps mass on the true
     target's cell, and never falls back."""
-    env = tracking_env.parallel_env(
+    env = tracking_env.parallel_env(observation="dict", 
         scenario="fig12",
         n_uav=2,
         n_ugv=2,
@@ -309,8 +309,8 @@ def test_every_vehicle_belief_is_a_distribution_that_never_rules_out_the_truth(s
 def test_loss_changes_the_beliefs_but_not_the_detections_under_the_same_actions() -> None:
     """The comms stream is the losses' own: the detections (the sensing stream) are the same."""
     kwargs = {"scenario": "fig12", "n_uav": 2, "n_ugv": 2}
-    clear = tracking_env.parallel_env(**kwargs, comms={"model": "range", "range_m": 1e6})
-    lossy = tracking_env.parallel_env(**kwargs, comms={"model": "range", "range_m": 1e6, "loss": 0.5})
+    clear = tracking_env.parallel_env(observation="dict", **kwargs, comms={"model": "range", "range_m": 1e6})
+    lossy = tracking_env.parallel_env(observation="dict", **kwargs, comms={"model": "range", "range_m": 1e6, "loss": 0.5})
     obs, _ = clear.reset(seed=3)
     lossy.reset(seed=3)
     rng = np.random.default_rng(3)
@@ -334,7 +334,7 @@ COMMS_INFO_KEYS = {
 
 
 def test_infos_carry_the_link_graph_ages_and_message_counts() -> None:
-    env = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2, comms={**LOS, "loss": 0.3})
+    env = tracking_env.parallel_env(observation="dict", scenario="fig12", n_uav=2, n_ugv=2, comms={**LOS, "loss": 0.3})
     observations, infos = env.reset(seed=2)
     rng = np.random.default_rng(2)
     last_heard = np.full((4, 4), -1)
@@ -361,7 +361,7 @@ def test_observations_show_what_each_agent_knows() -> None:
     """Belief channels are the agent's own marginal; teammates at their last heard cell with 1 /
     (1 + age in steps); team P_D from the teammates heard this step; team_detected from the
     measurements it has."""
-    env = tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=2, comms=LOS)
+    env = tracking_env.parallel_env(observation="dict", scenario="fig12", n_uav=2, n_ugv=2, comms=LOS)
     observations, infos = env.reset(seed=4)
     rng = np.random.default_rng(4)
     grid = env.world.city.grid
@@ -397,7 +397,7 @@ def test_observations_show_what_each_agent_knows() -> None:
 
 
 def test_state_holds_the_mean_of_the_vehicles_beliefs() -> None:
-    env = tracking_env.parallel_env(
+    env = tracking_env.parallel_env(observation="dict", 
         scenario="fig12", n_uav=1, n_ugv=1, comms={"model": "range", "range_m": 0.0}
     )
     env.reset(seed=0)
@@ -410,7 +410,7 @@ def test_state_holds_the_mean_of_the_vehicles_beliefs() -> None:
 
 
 def test_the_team_view_is_refused_and_each_vehicle_knows_only_itself() -> None:
-    env = tracking_env.parallel_env(scenario="fig12", n_uav=1, n_ugv=1, comms=LOS)
+    env = tracking_env.parallel_env(observation="dict", scenario="fig12", n_uav=1, n_ugv=1, comms=LOS)
     env.reset(seed=0)
     with pytest.raises(ValueError, match=r"comms\.model='los': each vehicle keeps its own belief"):
         env.team_knowledge()
@@ -426,7 +426,7 @@ def test_the_team_view_is_refused_and_each_vehicle_knows_only_itself() -> None:
 def test_vector_infos_per_agent_are_the_parallel_envs_under_limited_links() -> None:
     kwargs = {"scenario": "fig12", "n_uav": 2, "n_ugv": 1, "comms": {**LOS, "loss": 0.2}}
     vector = tracking_env.vector_env(num_envs=2, **kwargs)
-    single = tracking_env.parallel_env(**kwargs)
+    single = tracking_env.parallel_env(observation="dict", **kwargs)
     _, v_infos = vector.reset(seed=3)
     _, s_infos = single.reset(seed=4)
     rng = np.random.default_rng(2)
@@ -449,7 +449,7 @@ def test_rendering_draws_the_live_links(range_m: float, drawn: bool) -> None:
     other, none when they do not."""
     from tracking_env.render import LINK_COLOUR, Renderer
 
-    env = tracking_env.parallel_env(
+    env = tracking_env.parallel_env(observation="dict", 
         scenario="fig12",
         n_uav=0,
         n_ugv=2,
@@ -470,7 +470,7 @@ def test_pettingzoo_checkers_pass_under_limited_links() -> None:
 
     comms = {"model": "los", "range_m": 150.0, "loss": 0.3}
     parallel_api_test(
-        tracking_env.parallel_env(scenario="fig12", n_uav=2, n_ugv=1, comms=comms), num_cycles=20
+        tracking_env.parallel_env(observation="dict", scenario="fig12", n_uav=2, n_ugv=1, comms=comms), num_cycles=20
     )
     api_test(tracking_env.env(scenario="fig12", n_uav=1, n_ugv=1, comms=comms), num_cycles=20)
     seed_test(functools.partial(tracking_env.env, max_cycles=10, n_uav=2, comms=comms), num_cycles=10)
