@@ -3,8 +3,8 @@
 Run: ``python benchmarks/comms.py [steps] [repeats]``. For 2 UAV + 2 UGV and 4 + 4 on fig12
 (street target, random starts): the parallel env under ``comms.model`` "full" (one shared belief),
 "range" and "los" (``range_m`` 150, ``loss`` 0.2: a belief per vehicle, the links of every
-step), with uniform random legal actions and episodes resetting as they end; then the same with
-the auction planner choosing the actions (a decision and a step). The models are measured in
+step), with uniform random legal actions (the masks from the infos) and episodes resetting as
+they end; then the same with the auction planner choosing the actions (a decision and a step). The models are measured in
 turn, ``repeats`` times each, alternating, so that a change in the machine's load falls on all of
 them; each figure is the median. Nothing is asserted.
 """
@@ -39,21 +39,19 @@ def _runner(team: int, comms: dict[str, Any], planned: bool) -> Callable[[int], 
     env = tracking_env.parallel_env(scenario="fig12", n_uav=team, n_ugv=team, comms=comms)
     planner = AuctionPlanner(env) if planned else None
     rng = np.random.default_rng(0)
-    observations, _ = env.reset(seed=0)
+    observations, infos = env.reset(seed=0)
 
     def run(n: int) -> float:
-        nonlocal observations
+        nonlocal observations, infos
         start = time.perf_counter()
         for _ in range(n):
             if not env.agents:
-                observations, _ = env.reset()
+                observations, infos = env.reset()
             if planner is None:
-                actions = {
-                    a: int(rng.choice(np.flatnonzero(o["action_mask"]))) for a, o in observations.items()
-                }
+                actions = {a: int(rng.choice(np.flatnonzero(infos[a]["action_mask"]))) for a in observations}
             else:
                 actions = planner.act(observations)
-            observations, *_ = env.step(actions)
+            observations, _, _, _, infos = env.step(actions)
         return n / (time.perf_counter() - start)
 
     run(20)  # compiles the kernels and builds the tables
