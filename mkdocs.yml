@@ -31,6 +31,7 @@ nav:
   - Planners: planners.md
   - Evaluation: evaluation.md
   - The paper's figures: figures.md
+  - Communication: communication.md
   - Learned policies:
       - Training and the comparison: learned.md
       - Experiment log: experiment-log.md

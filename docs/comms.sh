@@ -7,16 +7,18 @@
 # Usage: bash docs/comms.sh [OUT_DIR] [MODEL_DIR]
 #   (default docs/results/comms and training/models/mppo_mixed_dagger_ppo). The environment
 #   variables TEAMS, RANGES, LOSSES, LOSS_RANGE and EPISODES choose the points (defaults: the
-#   full sweep, "2 4", "0 50 100 150 200 300", "0.25 0.5", 150 and 100; the results in the docs
-#   are TEAMS="2 4" RANGES="0 150" LOSSES="0.3" LOSS_RANGE=150); WORKERS the worker processes
-#   (default 2); RESUME=1 keeps the points whose results are there already. Then
+#   full sweep, "2 4", "0 50 100 150 200 300", "0.25 0.5", 150 and 100; LOSSES="" runs no lossy
+#   point); WORKERS the worker processes (default 2); RESUME=1 keeps the points whose results are
+#   there already. The results in the docs are TEAMS="2 4" RANGES="0 150" LOSSES="0.3"
+#   LOSS_RANGE=150, with EPISODES=100 for the 2 + 2 points "full" and "range-0-0" and EPISODES=20
+#   (RESUME=1) for the others; docs/communication.md says which. Then
 #   python docs/comms_figure.py OUT_DIR draws the figure and prints the tables.
 set -euo pipefail
 out=${1:-docs/results/comms}
 model=${2:-training/models/mppo_mixed_dagger_ppo}
 teams=${TEAMS:-2 4}
 ranges=${RANGES:-0 50 100 150 200 300}
-losses=${LOSSES:-0.25 0.5}
+losses=${LOSSES-0.25 0.5}
 loss_range=${LOSS_RANGE:-150}
 episodes=${EPISODES:-100}
 workers=${WORKERS:-2}

@@ -4,9 +4,10 @@ Usage: ``python docs/comms_figure.py [OUT_DIR] [FIGURE] [FRAME]`` (default docs/
 docs/comms.png and docs/comms_frame.png): draws the observed share and the time of the first
 detection (T_s) against the radio range for each team, policy and model, full communication at
 the right; renders the page's frame (fig12, 2 + 2, line-of-sight radio of 150 m, seed 3, 25 steps
-of the auction); and prints the two tables of docs/communication.md: every point, and what
-buildings cost beyond the range alone (the paired differences "los" less "range", over the same
-seeds).
+of the auction); and prints the episodes they hold and the two tables of docs/communication.md:
+every point, and what buildings cost beyond the range alone (the paired differences "los" less
+"range", over the same seeds). Every comparison within a team is over the seeds all of its points
+ran (:func:`common_seeds`).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ import csv
 import json
 import re
 import sys
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -42,8 +43,9 @@ class Point:
         model: "full", "range" or "los".
         range_m, loss: the point's comms.range_m and comms.loss (NaN and 0 for "full").
         policy: the short policy name.
-        summary: its group of summary.json.
-        rows: its episodes' rows of episodes.csv, by seed.
+        summary: its group of summary.json (over every episode of its folder).
+        rows: its episodes' rows of episodes.csv, by seed (after :func:`load`, the seeds every
+            point of the team ran).
     """
 
     team: int
@@ -73,7 +75,18 @@ def load(out: Path) -> list[Point]:
         for group in json.loads(folder.read_text())["groups"]:
             rows = {int(r["seed"]): r for r in episodes if r["policy"] == group["policy"]}
             points.append(Point(team, model, range_m, loss, short(group["policy"]), group, rows))
-    return sorted(points, key=_order)
+    return sorted(common_seeds(points), key=_order)
+
+
+def common_seeds(points: list[Point]) -> list[Point]:
+    """The points with their rows cut to the seeds every point of the same team ran, so that every
+    comparison within a team is over the same episodes."""
+    kept = []
+    for team in sorted({p.team for p in points}):
+        members = [p for p in points if p.team == team]
+        seeds = set.intersection(*(set(p.rows) for p in members))
+        kept += [replace(p, rows={s: p.rows[s] for s in sorted(seeds)}) for p in members]
+    return kept
 
 
 def _order(p: Point) -> tuple:
@@ -105,6 +118,24 @@ def _mean_ci(values: list[float]) -> tuple[float, float, float]:
     return float(np.mean(values)), low, high
 
 
+def seeds_summary(points: list[Point]) -> str:
+    """The episodes the tables and the figure hold, per team: "2 + 2: 20 episodes per point and
+    policy (seeds 0-19)"."""
+    parts = []
+    for team in sorted({p.team for p in points}):
+        seeds = sorted(next(p for p in points if p.team == team).rows)
+        parts.append(
+            f"{team} + {team}: {len(seeds)} episodes per point and policy (seeds {seeds[0]}-{seeds[-1]})"
+        )
+    return "; ".join(parts)
+
+
+def _column_mean(rows: list[dict[str, str]], column: str) -> float | None:
+    """The mean of an episodes.csv column over ``rows``, None where it is not counted."""
+    values = [row.get(column) or "" for row in rows]
+    return float(np.mean([float(v) for v in values])) if all(values) else None
+
+
 def _point_label(p: Point) -> str:
     if p.model == "full":
         return "full"
@@ -113,8 +144,9 @@ def _point_label(p: Point) -> str:
 
 def points_table(points: list[Point]) -> str:
     """Every point: observed share and restricted-mean T_s (a run without detection counted at
-    its length) with 95 % bootstrap intervals, the detected runs' mean T_s, and the messages per
-    step."""
+    its length) with 95 % bootstrap intervals, the detected runs' mean T_s and their count, and
+    the messages and bytes per step (none counted under full communication), over the point's
+    rows."""
     lines = [
         "| team | point | policy | observed % [95 % CI] | T_s (s) [95 % CI] | T_s detected (s) "
         "| detected | messages / step | bytes / step |",
@@ -124,12 +156,13 @@ def points_table(points: list[Point]) -> str:
         rows = list(p.rows.values())
         seen, seen_lo, seen_hi = _mean_ci([observed_percent(r) for r in rows])
         ts, ts_lo, ts_hi = _mean_ci([restricted_ts(r) for r in rows])
-        detected = p.summary["first_detection_s"]["mean"]
-        messages = p.summary.get("messages_per_step", {}).get("mean")
-        sent = p.summary.get("bytes_per_step", {}).get("mean")
+        found = [float(r["first_detection_s"]) for r in rows if r["first_detection_s"]]
+        detected = f"{np.mean(found):.0f}" if found else "-"
+        messages = _column_mean(rows, "messages_per_step")
+        sent = _column_mean(rows, "bytes_per_step")
         lines.append(
             f"| {p.team}+{p.team} | {_point_label(p)} | {p.policy} | {seen:.1f} [{seen_lo:.1f}, {seen_hi:.1f}] "
-            f"| {ts:.0f} [{ts_lo:.0f}, {ts_hi:.0f}] | {detected:.0f} | {len(rows) - p.summary['censored_runs']}/{len(rows)} "
+            f"| {ts:.0f} [{ts_lo:.0f}, {ts_hi:.0f}] | {detected} | {len(found)}/{len(rows)} "
             f"| {'-' if messages is None else f'{messages:.1f}'} | {'-' if sent is None else f'{sent:.0f}'} |"
         )
     return "\n".join(lines) + "\n"
@@ -249,6 +282,8 @@ def main(argv: list[str]) -> int:
     frame(Path(argv[2]) if len(argv) > 2 else Path("docs/comms_frame.png"))
     points = load(out)
     figure(points, path)
+    print(seeds_summary(points))
+    print()
     print(points_table(points))
     print(buildings_table(points))
     return 0

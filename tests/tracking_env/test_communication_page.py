@@ -1,10 +1,12 @@
 """docs/communication.md shows what the code prints and what the results hold: the example's
-output, the error messages it quotes, the message sizes, and the sweep's tables made from the
-result summaries."""
+output, the error messages it quotes, the message sizes, the sweep's tables and episode counts made
+from the results files, the sweep's end point without links, and the cost figures as the
+benchmark printed them."""
 
 from __future__ import annotations
 
 import contextlib
+import csv
 import importlib.util
 import io
 import sys
@@ -76,3 +78,31 @@ def test_the_sweep_tables_are_the_results() -> None:
     points = module.load(RESULTS)
     assert _table("### Every point") == module.points_table(points)
     assert _table("### What buildings cost beyond the range") == module.buildings_table(points)
+
+
+@pytest.mark.skipif(not (RESULTS / "2+2" / "full" / "summary.json").exists(), reason="no sweep results")
+def test_the_page_names_the_episodes_the_tables_hold() -> None:
+    module = _figure_module()
+    assert module.seeds_summary(module.load(RESULTS)) in " ".join(PAGE.read_text().split())
+
+
+@pytest.mark.skipif(not list(RESULTS.glob("*/range-0-0/episodes.csv")), reason="no sweep results")
+def test_with_no_link_the_sweep_has_the_auction_play_the_independent_planners_episodes() -> None:
+    """The sweep's end point: at range 0 every episode of the auction equals the independent
+    planner's on the same seed, every metric but the wall time and the messages."""
+    for path in sorted(RESULTS.glob("*/range-0-0/episodes.csv")):
+        with open(path, newline="") as handle:
+            rows = list(csv.DictReader(handle))
+        by_policy = {p: {r["seed"]: r for r in rows if r["policy"] == p} for p in ("auction", "independent")}
+        assert by_policy["auction"] and by_policy["auction"].keys() == by_policy["independent"].keys()
+        skip = {"policy", "wall_s", "messages_per_step", "bytes_per_step"}
+        for seed, row in by_policy["auction"].items():
+            other = by_policy["independent"][seed]
+            assert {k: v for k, v in row.items() if k not in skip} == {
+                k: v for k, v in other.items() if k not in skip
+            }, f"{path}, seed {seed}"
+
+
+@pytest.mark.skipif(not (RESULTS / "cost.txt").exists(), reason="no cost figures")
+def test_the_cost_figures_are_the_benchmarks_output() -> None:
+    assert _block("text", "## The cost") == (RESULTS / "cost.txt").read_text()
