@@ -366,6 +366,18 @@ def _peak(values: np.ndarray) -> float:
 
 
 @jit
+def _belief_into(marginal: np.ndarray, belief: np.ndarray, peak_scaled: np.ndarray) -> None:
+    """Write the flat (rows * cols,) float64 ``marginal`` capped at 1 into ``belief`` and over its
+    peak into ``peak_scaled`` (float32, all zeros for an all-zero marginal)."""
+    peak = _peak(marginal)
+    scale = 1.0 / peak if peak > 0.0 else 0.0
+    for k in range(marginal.size):
+        belief[k] = min(marginal[k], 1.0)
+    for k in range(marginal.size):
+        peak_scaled[k] = marginal[k] * scale
+
+
+@jit
 def _cell(north: float, east: float, cell_m: float, rows: int, cols: int) -> int:
     """The flat index of the grid cell holding (north, east) metres, -1 off the grid."""
     r = math.floor(north / cell_m + rows / 2.0)
@@ -428,13 +440,7 @@ def _fill_maps(
     cells = np.empty(n, dtype=np.int64)
     everyone = np.ones(n, dtype=np.bool_)
     for b in range(lo, hi):
-        m = marginal[b].ravel()
-        peak = _peak(m)
-        scale = 1.0 / peak if peak > 0.0 else 0.0
-        for k in range(n_cells):
-            shared[0, k] = min(m[k], 1.0)
-        for k in range(n_cells):
-            shared[1, k] = m[k] * scale
+        _belief_into(marginal[b].ravel(), shared[0], shared[1])
         for i in range(n):
             cells[i] = _cell(positions[b, i, 0], positions[b, i, 1], cell_m, rows, cols)
         for i in range(n):
@@ -499,13 +505,7 @@ def _fill_heard_maps(
     for b in range(lo, hi):
         for i in range(n):
             out = maps[b, i].reshape(n_channels, n_cells)
-            m = marginal[b, i].ravel()
-            peak = _peak(m)
-            scale = 1.0 / peak if peak > 0.0 else 0.0
-            for k in range(n_cells):
-                out[0, k] = min(m[k], 1.0)
-            for k in range(n_cells):
-                out[1, k] = m[k] * scale
+            _belief_into(marginal[b, i].ravel(), out[0], out[1])
             for k in range(n_cells):
                 out[2, k] = h[k]
             for channel in range(3, n_channels):
