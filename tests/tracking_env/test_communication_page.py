@@ -48,7 +48,7 @@ def test_the_example_prints_what_the_page_shows() -> None:
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
         exec(compile(_block("python", "The paper calls its auction"), "communication.md", "exec"), {})
-    assert out.getvalue() == _block("text", "prints")
+    assert out.getvalue() == _block("text", "The paper calls its auction")
 
 
 def test_the_quoted_errors_are_the_codes() -> None:
