@@ -61,8 +61,8 @@ def test_a_uav_antenna_inside_the_buildings_is_refused_under_los() -> None:
     ):
         tracking_env.parallel_env(observation="dict", scenario="fig12", city=city, comms={"model": "los"})
     # Raised 11 m above the airframe the antenna clears the roofs; "range" ignores buildings.
-    tracking_env.parallel_env(observation="dict", 
-        scenario="fig12", city=city, comms={"model": "los", "uav_antenna_offset_m": 11.0}
+    tracking_env.parallel_env(
+        observation="dict", scenario="fig12", city=city, comms={"model": "los", "uav_antenna_offset_m": 11.0}
     )
     tracking_env.parallel_env(observation="dict", scenario="fig12", city=city, comms={"model": "range"})
 
@@ -94,14 +94,14 @@ def test_line_of_sight_links_on_the_streets_of_the_paper_map() -> None:
     """Two UGVs on one street see each other 200 m apart; a UGV on the parallel street behind a
     40 m block is blocked from both and from a UAV over the first street (its radio path dips
     to 21 m over the block's edge)."""
-    env = tracking_env.parallel_env(observation="dict", 
-        scenario="fig12", n_uav=1, n_ugv=3, comms={"model": "los", "range_m": 1000.0}
+    env = tracking_env.parallel_env(
+        observation="dict", scenario="fig12", n_uav=1, n_ugv=3, comms={"model": "los", "range_m": 1000.0}
     )
     vehicles = _vehicles([[0, 0, 120], [0, 100], [0, -100], [37.5, 18.75]])
     links = env.world.links.links(vehicles)[0]
     assert links.astype(int).tolist() == [[0, 1, 1, 0], [1, 0, 1, 0], [1, 1, 0, 0], [0, 0, 0, 0]]
-    ranged = tracking_env.parallel_env(observation="dict", 
-        scenario="fig12", n_uav=1, n_ugv=3, comms={"model": "range", "range_m": 150.0}
+    ranged = tracking_env.parallel_env(
+        observation="dict", scenario="fig12", n_uav=1, n_ugv=3, comms={"model": "range", "range_m": 150.0}
     )
     # Range alone, the 3D distances between antennas (UAV at 120 m, UGVs at 1.5 m): UAV to UGVs
     # 1 and 2 155.1 m, to UGV 3 125.7 m; UGV 1 to 2 200 m, to 3 89.5 m; UGV 2 to 3 124.5 m.
@@ -125,7 +125,10 @@ def test_links_are_the_range_and_the_cameras_line_of_sight_test(points: list, ra
     antenna to the other (UAV rows at altitude ``z``, antennas 0 m above them)."""
     n = len(points)
     env = _LOS_ENVS.setdefault(
-        n, tracking_env.parallel_env(observation="dict", scenario="fig12", n_uav=n, n_ugv=0, comms={"model": "los"})
+        n,
+        tracking_env.parallel_env(
+            observation="dict", scenario="fig12", n_uav=n, n_ugv=0, comms={"model": "los"}
+        ),
     )
     world = env.world
     world.links.range_m = range_m
@@ -283,7 +286,8 @@ def test_every_vehicle_belief_is_a_distribution_that_never_rules_out_the_truth(s
     """The filter's consistency, per vehicle: over whole short episodes under building-blocked
     links with losses, each belief sums to 1, has no negative entry, keeps mass on the true
     target's cell, and never falls back."""
-    env = tracking_env.parallel_env(observation="dict", 
+    env = tracking_env.parallel_env(
+        observation="dict",
         scenario="fig12",
         n_uav=2,
         n_ugv=2,
@@ -310,7 +314,9 @@ def test_loss_changes_the_beliefs_but_not_the_detections_under_the_same_actions(
     """The comms stream is the losses' own: the detections (the sensing stream) are the same."""
     kwargs = {"scenario": "fig12", "n_uav": 2, "n_ugv": 2}
     clear = tracking_env.parallel_env(observation="dict", **kwargs, comms={"model": "range", "range_m": 1e6})
-    lossy = tracking_env.parallel_env(observation="dict", **kwargs, comms={"model": "range", "range_m": 1e6, "loss": 0.5})
+    lossy = tracking_env.parallel_env(
+        observation="dict", **kwargs, comms={"model": "range", "range_m": 1e6, "loss": 0.5}
+    )
     obs, _ = clear.reset(seed=3)
     lossy.reset(seed=3)
     rng = np.random.default_rng(3)
@@ -334,7 +340,9 @@ COMMS_INFO_KEYS = {
 
 
 def test_infos_carry_the_link_graph_ages_and_message_counts() -> None:
-    env = tracking_env.parallel_env(observation="dict", scenario="fig12", n_uav=2, n_ugv=2, comms={**LOS, "loss": 0.3})
+    env = tracking_env.parallel_env(
+        observation="dict", scenario="fig12", n_uav=2, n_ugv=2, comms={**LOS, "loss": 0.3}
+    )
     observations, infos = env.reset(seed=2)
     rng = np.random.default_rng(2)
     last_heard = np.full((4, 4), -1)
@@ -397,8 +405,8 @@ def test_observations_show_what_each_agent_knows() -> None:
 
 
 def test_state_holds_the_mean_of_the_vehicles_beliefs() -> None:
-    env = tracking_env.parallel_env(observation="dict", 
-        scenario="fig12", n_uav=1, n_ugv=1, comms={"model": "range", "range_m": 0.0}
+    env = tracking_env.parallel_env(
+        observation="dict", scenario="fig12", n_uav=1, n_ugv=1, comms={"model": "range", "range_m": 0.0}
     )
     env.reset(seed=0)
     env.step({"uav_0": 2, "ugv_0": 0})
@@ -449,7 +457,8 @@ def test_rendering_draws_the_live_links(range_m: float, drawn: bool) -> None:
     other, none when they do not."""
     from tracking_env.render import LINK_COLOUR, Renderer
 
-    env = tracking_env.parallel_env(observation="dict", 
+    env = tracking_env.parallel_env(
+        observation="dict",
         scenario="fig12",
         n_uav=0,
         n_ugv=2,
@@ -470,7 +479,8 @@ def test_pettingzoo_checkers_pass_under_limited_links() -> None:
 
     comms = {"model": "los", "range_m": 150.0, "loss": 0.3}
     parallel_api_test(
-        tracking_env.parallel_env(observation="dict", scenario="fig12", n_uav=2, n_ugv=1, comms=comms), num_cycles=20
+        tracking_env.parallel_env(observation="dict", scenario="fig12", n_uav=2, n_ugv=1, comms=comms),
+        num_cycles=20,
     )
     api_test(tracking_env.env(scenario="fig12", n_uav=1, n_ugv=1, comms=comms), num_cycles=20)
     seed_test(functools.partial(tracking_env.env, max_cycles=10, n_uav=2, comms=comms), num_cycles=10)
