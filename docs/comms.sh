@@ -9,7 +9,7 @@
 #   variables TEAMS, RANGES, LOSSES, LOSS_RANGE and EPISODES choose the points (defaults: the
 #   full sweep, "2 4", "0 50 100 150 200 300", "0.25 0.5", 150 and 100; LOSSES="" runs no lossy
 #   point); WORKERS the worker processes (default 2); RESUME=1 keeps the points whose results are
-#   there already. The results in the docs are TEAMS="2 4" RANGES="0 150" LOSSES="0.3"
+#   there already. The results in the docs are TEAMS="2 4" RANGES="0 50 150 300" LOSSES="0.3"
 #   LOSS_RANGE=150, with EPISODES=100 for the 2 + 2 points "full" and "range-0-0" and EPISODES=20
 #   (RESUME=1) for the others; docs/communication.md says which. Then
 #   python docs/comms_figure.py OUT_DIR draws the figure and prints the tables.

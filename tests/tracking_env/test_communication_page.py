@@ -9,6 +9,7 @@ import contextlib
 import csv
 import importlib.util
 import io
+import re
 import sys
 from pathlib import Path
 
@@ -106,3 +107,38 @@ def test_with_no_link_the_sweep_has_the_auction_play_the_independent_planners_ep
 @pytest.mark.skipif(not (RESULTS / "cost.txt").exists(), reason="no cost figures")
 def test_the_cost_figures_are_the_benchmarks_output() -> None:
     assert _block("text", "## The cost") == (RESULTS / "cost.txt").read_text()
+
+
+REPLAYS = {"2+2-full": "2+2/full", "2+2-los-150-0": "2+2/los-150-0"}
+
+
+@pytest.mark.skipif(not (RESULTS / "rerun").exists(), reason="no replayed episodes")
+def test_the_page_says_how_many_replayed_episodes_are_the_sweeps() -> None:
+    """The replays of docs/results/comms/rerun against the sweep's episodes of the same policy and
+    seed: the page gives, per point, how many are identical in every column but the wall time."""
+    text = " ".join(PAGE.read_text().split())
+    for replay, point in REPLAYS.items():
+        rows = {}
+        for folder in (RESULTS / "rerun" / replay, RESULTS / point):
+            with open(folder / "episodes.csv", newline="") as handle:
+                rows[folder] = {(r["policy"], r["seed"]): r for r in csv.DictReader(handle)}
+        replayed, swept = rows.values()
+        same = sum(
+            {k: v for k, v in row.items() if k != "wall_s"}
+            == {k: v for k, v in swept[key].items() if k != "wall_s"}
+            for key, row in replayed.items()
+        )
+        assert f"{point}: {same} of {len(replayed)}" in text
+
+
+@pytest.mark.skipif(not (RESULTS / "2+2" / "full" / "summary.json").exists(), reason="no sweep results")
+def test_every_figure_the_findings_quote_is_in_the_tables() -> None:
+    module = _figure_module()
+    points = module.load(RESULTS)
+    tables = module.points_table(points) + module.buildings_table(points)
+    text = PAGE.read_text()
+    findings = text[text.index("### What the sweep shows") : text.index("## The cost")]
+    quoted = re.findall(r"[-+]?\d+\.\d+", findings)
+    assert quoted, "the findings quote the tables"
+    for number in quoted:
+        assert number in tables, number
