@@ -35,6 +35,7 @@ nav:
   - Communication: communication.md
   - Learned policies:
       - Training and the comparison: learned.md
+      - Learned leaf values for the planners: leaf-values.md
       - Experiment log: experiment-log.md
   - Libraries:
       - SB3, TorchRL, AgileRL, PettingZoo: libraries.md

@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from baselines.auction import run_auction
+from baselines.leaf_value import LeafValueModel
 from baselines.planning import ReturnModel, TieBreak, Tree
 from tracking_env.comms import BID_BYTES, plan_bytes
 from tracking_env.env import UrbanTrackingEnv
@@ -114,6 +115,9 @@ class Planner(BasePolicy):
             "first" (default: the first leaf in action order, the first bidder in agent
             order) or "random" (seeded by :meth:`reset`).
         tie_tolerance: values within this of the best count as tied (default 0: exact ties).
+        leaf_value: a learned estimate of what the team detects after each leaf, added to the
+            leaf's return (:mod:`baselines.leaf_value`; default None: the paper's tree alone);
+            under ``comms.model="full"`` only (refused under a limited model).
 
     Under a limited ``comms.model`` each vehicle plans on its own knowledge with its own tie
     stream (``"random"``: seeded by :meth:`reset` from the seed and its index).
@@ -122,10 +126,22 @@ class Planner(BasePolicy):
     name = "planner"
 
     def __init__(
-        self, env: UrbanTrackingEnv, horizon: int = 3, tie_break: str = "first", tie_tolerance: float = 0.0
+        self,
+        env: UrbanTrackingEnv,
+        horizon: int = 3,
+        tie_break: str = "first",
+        tie_tolerance: float = 0.0,
+        leaf_value: LeafValueModel | None = None,
     ) -> None:
         super().__init__(env)
+        if leaf_value is not None and env.config.comms.limited:
+            raise ValueError(
+                f"leaf_value is for comms.model='full': under comms.model={env.config.comms.model!r} "
+                "the vehicles plan on their own beliefs without a leaf value"
+            )
         self.model = ReturnModel(env.world, horizon)
+        #: The leaf value bound to this env's world, or None.
+        self.leaf_scorer = None if leaf_value is None else leaf_value.bind(env.world, horizon)
         self.horizon = horizon
         self.tie_break = TieBreak(tie_break, tie_tolerance)
         #: Whether the links are limited (``comms.model`` other than "full"): no team view.
@@ -204,6 +220,32 @@ class Planner(BasePolicy):
     def _kind(self, knowledge: TeamKnowledge, agent: str) -> str:
         return knowledge.kinds[knowledge.agents.index(agent)]
 
+    def _leaf_values(
+        self,
+        knowledge: TeamKnowledge,
+        trees: dict[str, Tree],
+        agents: list[str],
+        weights: np.ndarray,
+        teammates: list[np.ndarray],
+    ) -> dict[str, np.ndarray | None]:
+        """The leaf value of every legal leaf of the ``agents``' trees (0 at the others, whose
+        paths are never chosen) against the last depth's ``weights``, with the (2,) leaf positions
+        of the ``teammates`` already assigned: one batched call; None per agent without a leaf value."""
+        if self.leaf_scorer is None:
+            return dict.fromkeys(agents)
+        legal = [trees[agent].legal[-1] for agent in agents]
+        requests = [
+            (self._kind(knowledge, agent), trees[agent].states[-1][mask])
+            for agent, mask in zip(agents, legal, strict=True)
+        ]
+        positions = np.array(teammates, dtype=np.float64).reshape(-1, 2)
+        values = self.leaf_scorer.values(weights[-1], knowledge.step, requests, positions)
+        out: dict[str, np.ndarray | None] = {}
+        for agent, mask, value in zip(agents, legal, values, strict=True):
+            out[agent] = np.zeros(len(mask))
+            out[agent][mask] = value
+        return out
+
     def _plan(
         self, knowledge: TeamKnowledge, trees: dict[str, Tree], weights: np.ndarray
     ) -> dict[str, tuple[int, ...]]:
@@ -229,9 +271,12 @@ class LookaheadPlanner(Planner):
         self, knowledge: TeamKnowledge, trees: dict[str, Tree], weights: np.ndarray
     ) -> dict[str, tuple[int, ...]]:
         plans = {}
+        leaf_values = self._leaf_values(knowledge, trees, list(trees), weights, [])
         for agent, tree in trees.items():
             self.optimizations[agent] += 1
-            path = self.model.best_path(self._kind(knowledge, agent), tree, weights, self.tie_break)
+            path = self.model.best_path(
+                self._kind(knowledge, agent), tree, weights, self.tie_break, leaf_values[agent]
+            )
             plans[agent] = path.sequence
             self.action_values[agent] = path.first_values
         return plans
@@ -271,7 +316,9 @@ class AuctionPlanner(Planner):
     fixed and bids its value; the best bidder (ties: see ``tie_break``) is assigned its path. N
     rounds of at most N single-vehicle optimizations each, instead of one optimization over
     |Θ_i|^N joint paths; Theorem 1: J is at least half the joint optimum. ``rounds`` keeps the
-    last decision's bids and winners.
+    last decision's bids and winners. With a ``leaf_value``, each round scores the unassigned
+    vehicles' leaves in one call against the round's residual weights and the assigned vehicles'
+    leaf positions, and a bid is the path's return plus its leaf value.
 
     Under a limited ``comms.model`` the auction runs as messages over this step's links
     (:func:`baselines.auction.run_auction`): within each group that hears itself, every vehicle
@@ -284,9 +331,14 @@ class AuctionPlanner(Planner):
     name = "auction"
 
     def __init__(
-        self, env: UrbanTrackingEnv, horizon: int = 3, tie_break: str = "first", tie_tolerance: float = 0.0
+        self,
+        env: UrbanTrackingEnv,
+        horizon: int = 3,
+        tie_break: str = "first",
+        tie_tolerance: float = 0.0,
+        leaf_value: LeafValueModel | None = None,
     ) -> None:
-        super().__init__(env, horizon, tie_break, tie_tolerance)
+        super().__init__(env, horizon, tie_break, tie_tolerance, leaf_value)
         self.rounds: list[AuctionRound] = []
 
     def _plan(
@@ -297,12 +349,14 @@ class AuctionPlanner(Planner):
         unassigned = list(knowledge.agents)
         plans: dict[str, tuple[int, ...]] = {}
         self.rounds = []
+        teammates: list[np.ndarray] = []
         while unassigned:
+            leaf_values = self._leaf_values(knowledge, trees, unassigned, weights, teammates)
             best = {}
             for agent in unassigned:
                 self.optimizations[agent] += 1
                 best[agent] = self.model.best_path(
-                    self._kind(knowledge, agent), trees[agent], weights, self.tie_break
+                    self._kind(knowledge, agent), trees[agent], weights, self.tie_break, leaf_values[agent]
                 )
             winner = unassigned[self.tie_break.pick(np.array([best[a].value for a in unassigned]))]
             path = best[winner]
@@ -312,6 +366,9 @@ class AuctionPlanner(Planner):
             assigned_value += self.model.discount(
                 self._kind(knowledge, winner), trees[winner], path.leaf, weights
             )
+            if leaf_values[winner] is not None:
+                assigned_value += float(leaf_values[winner][path.leaf])
+                teammates.append(trees[winner].states[-1][path.leaf, :2])
             plans[winner] = path.sequence
             self.action_values[winner] = path.first_values
             unassigned.remove(winner)

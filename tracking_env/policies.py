@@ -50,6 +50,7 @@ ARGUMENT = "argument"
 #: install predates the registry, which :class:`UnknownPolicyError` says.
 OWN_POLICIES = (
     "auction",
+    "auction+value",
     "centralized",
     "greedy",
     "independent",

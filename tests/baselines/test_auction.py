@@ -261,3 +261,11 @@ def test_the_metrics_count_each_steps_messages_env_and_planner() -> None:
     assert summarize([metrics, metrics])["messages_per_step"]["mean"] == np.mean(expected)
     full = tracking_env.parallel_env(**TEAM, max_cycles=3)
     assert run_episode(full, IndependentPlanner(full), seed=0).messages is None
+
+
+def test_a_leaf_value_is_refused_under_limited_links() -> None:
+    """The vehicles' own auction has no leaf value: asking for one under a limited model fails at
+    construction, naming the model, instead of planning without it."""
+    env = tracking_env.parallel_env(**TEAM, comms={"model": "los"})
+    with pytest.raises(ValueError, match=r"leaf_value is for comms.model='full': under comms.model='los'"):
+        AuctionPlanner(env, leaf_value=object())

@@ -58,7 +58,7 @@ def test_the_registry_holds_what_pyproject_registers() -> None:
     ours = {name: entry.value for name, entry in registered().items() if name in table}
     assert ours == table
     assert sorted(table) == sorted(OWN_POLICIES)
-    assert spec_names()[:4] == ["auction", "centralized", "greedy", "independent"]
+    assert spec_names()[:5] == ["auction", "auction+value:ARGUMENT", "centralized", "greedy", "independent"]
     assert "learned:ARGUMENT" in spec_names() and "learned+trust:ARGUMENT" in spec_names()
 
 
