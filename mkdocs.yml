@@ -32,6 +32,7 @@ nav:
   - Planners: planners.md
   - Evaluation: evaluation.md
   - The paper's figures: figures.md
+  - Communication: communication.md
   - Learned policies:
       - Training and the comparison: learned.md
       - Learned leaf values for the planners: leaf-values.md

@@ -16,6 +16,7 @@ import shapely
 from gymnasium import spaces
 from pettingzoo import ParallelEnv
 
+from tracking_env.comms import Network, groups
 from tracking_env.config import Config, make_config, short_repr
 from tracking_env.observations import MAP_CHANNELS, POSITION_CLIP, VECTOR_FIELDS, ObservationBuilder
 from tracking_env.spaces import DEFAULT_OBSERVATION, ObservationFormat
@@ -26,6 +27,7 @@ from tracking_env.world import (
     StepEvents,
     Streams,
     TeamKnowledge,
+    VehicleKnowledge,
     World,
     WorldState,
 )
@@ -103,7 +105,24 @@ class UrbanTrackingEnv(ParallelEnv):
     :mod:`tracking_env.spaces`). The format's name is in ``env.observation_format``.
 
     ``state()``: Box(-4, 4, (2 + 6 N + 49·49,), float32): the true target's normalized position,
-    every vehicle's (north, east, cos, sin, speed, roll) normalized, and the belief.
+    every vehicle's (north, east, cos, sin, speed, roll) normalized, and the belief (under a
+    limited ``comms.model``, the mean of the vehicles' own beliefs).
+
+    ## Communication
+
+    ``comms.model="full"`` (default) is the paper's assumption: every vehicle hears every other
+    and the team shares one belief. Under ``"range"`` or ``"los"`` (see
+    :class:`~tracking_env.config.CommsConfig` and :mod:`tracking_env.comms`) the vehicles hear
+    each other over the links of each step, each keeps its own belief (predicted, then updated
+    with its own measurement and those it received), and an agent observes what it knows: its
+    ``belief`` and ``belief_peak`` channels are its own belief; ``uav_teammates`` and
+    ``ugv_teammates`` hold each teammate at the position of its last message, with the value 1 /
+    (1 + age in steps) (1: heard this step; absent: never heard); ``team_pd`` is the joint P_D of
+    the teammates heard this step; ``team_detected`` a detection among the measurements it has.
+    The spaces do not change, so any trained policy runs under any model. The reward's
+    ``joint_pd`` is then the mean over the vehicles of the team's P_D under each one's own
+    predicted belief. Planners read :meth:`vehicle_knowledge` and :meth:`network` instead of
+    :meth:`team_knowledge`, which is refused.
 
     ## Rewards
 
@@ -152,6 +171,17 @@ class UrbanTrackingEnv(ParallelEnv):
     | ``blocked`` | bool | this agent's own move was masked and it stayed in place |
     | ``action_mask`` | int8 (A,) | this agent's legal actions, as in its observation |
 
+    Under a limited ``comms.model`` every info also has (matrices ``[receiver, sender]``):
+
+    | key | type, shape | meaning |
+    | --- | --- | --- |
+    | ``links`` | bool (N, N) | the directions that carried this step's messages (in range, in sight for "los", not lost) |
+    | ``heard`` | bool (N, N) | the sender's measurement reached the receiver (relayed or direct; the diagonal True) |
+    | ``heard_age_s`` | float64 (N, N) | age of the receiver's last message from the sender (s), +inf before the first |
+    | ``groups`` | int64 (N,) | each vehicle's connected group, labelled by its smallest agent index |
+    | ``messages`` | int | the measurement messages sent this step (broadcasts, relays included) |
+    | ``message_bytes`` | int | their bytes (21 each, :data:`tracking_env.comms.MEASUREMENT_BYTES`) |
+
     ``first_detection_s`` is +inf, not NaN, until the first detection (a time-to-event that has
     not happened yet), because PettingZoo's ``seed_test`` and ``parallel_seed_test`` compare
     infos with Gymnasium's ``data_equivalence``, where NaN != NaN; test it with
@@ -164,9 +194,10 @@ class UrbanTrackingEnv(ParallelEnv):
     ``scenario`` names a preset of :data:`tracking_env.config.SCENARIOS` (fig6, fig9, fig10, fig12,
     fig13, fig14) or None for the plain defaults; ``config`` a :class:`~tracking_env.config.Config`
     (or its dict) used instead; ``overrides`` any config field, root (``n_uav=2``) or section
-    (``target={"motion": "evasive"}``); ``render_mode`` None, "rgb_array" or "human" (``render()``
-    also takes it positionally, as ``render(env.render_mode)``); ``observation`` "flat" (default),
-    "dict" or "image" (see Observation space).
+    (``target={"motion": "evasive"}``, ``comms={"model": "los", "range_m": 100}``); ``render_mode``
+    None, "rgb_array" or "human" (``render()`` also takes it positionally, as
+    ``render(env.render_mode)``); ``observation`` "flat" (default), "dict" or "image" (see
+    Observation space).
 
     ## Usage
 
@@ -180,7 +211,9 @@ class UrbanTrackingEnv(ParallelEnv):
 
     * v0: first release. Infos hold numbers and arrays (per-vehicle arrays instead of dicts over
       agents, inf instead of None before the first detection, the action mask added); the
-      ``observation`` argument, ``"flat"`` by default (the layout the MARL libraries take).
+      ``observation`` argument, ``"flat"`` by default (the layout the MARL libraries take); the
+      ``comms`` section (limited radio links, a belief per vehicle; the default, ``"full"``,
+      changes nothing).
     """
 
     metadata: ClassVar[dict[str, Any]] = {
@@ -410,8 +443,13 @@ class UrbanTrackingEnv(ParallelEnv):
         batch, events = self._batch, self._batch_events
         assert batch is not None and events is not None
         positions = np.ascontiguousarray(batch.vehicles[:, :, :2])
-        maps = self._observe.maps(events.marginal, events.pd_corners, events.pd_windows, positions)[0]
-        vectors = self._observe.vectors(batch.vehicles, batch.step, events.detected)[0]
+        heard = self._observe.heard(batch, events)
+        maps = self._observe.maps(
+            events.marginal, events.pd_corners, events.pd_windows, positions, heard=heard
+        )[0]
+        vectors = self._observe.vectors(
+            batch.vehicles, batch.step, events.detected, heard=None if heard is None else heard.now
+        )[0]
         masks = events.action_masks[0].astype(np.int8)
         live = self.agents
         everyone = len(live) == len(self.possible_agents)
@@ -443,6 +481,10 @@ class UrbanTrackingEnv(ParallelEnv):
         expected_pd = events.expected_pd[0]
         blocked = events.blocked[0].tolist()
         masks = events.action_masks[0].astype(np.int8)
+        comms = comms_infos(batch, events, dt)
+        if comms is not None:
+            scalars["messages"] = int(comms.pop("messages")[0])
+            scalars["message_bytes"] = int(comms.pop("message_bytes")[0])
         live = self.agents
         everyone = len(live) == len(self.possible_agents)
         infos = {}
@@ -458,6 +500,8 @@ class UrbanTrackingEnv(ParallelEnv):
                     "blocked": blocked[i],
                     "action_mask": masks[i, :n].copy(),
                 }
+                if comms is not None:
+                    infos[agent].update({key: value[0].copy() for key, value in comms.items()})
         return infos
 
     def state(self) -> np.ndarray:
@@ -467,7 +511,10 @@ class UrbanTrackingEnv(ParallelEnv):
         hn, he = self.world.city.grid.half_extent_m
         parts = [np.clip(np.asarray(state.target.position) / (hn, he), -POSITION_CLIP, POSITION_CLIP)]
         parts.extend(self._observe.kinematics(self.world.pack(state).vehicles)[0])
-        parts.append(self.world.belief.marginal(state.belief).ravel())
+        marginal = self.world.belief.marginal(state.belief)
+        if marginal.ndim == 3:  # one belief per vehicle: their mean
+            marginal = marginal.mean(axis=0)
+        parts.append(marginal.ravel())
         return np.concatenate(parts).astype(np.float32)
 
     @property
@@ -477,8 +524,27 @@ class UrbanTrackingEnv(ParallelEnv):
 
     def team_knowledge(self) -> TeamKnowledge:
         """What the vehicles know now (their states and the shared belief, not the target): the
-        only view of the world that planners read."""
+        view of the world that planners read under ``comms.model="full"``.
+
+        Raises:
+            ValueError: under a limited ``comms.model`` (there is no team view: see
+                :meth:`vehicle_knowledge` and :meth:`network`).
+        """
         return self.world.knowledge(self.world_state)
+
+    def vehicle_knowledge(self, agent: str) -> VehicleKnowledge:
+        """What ``agent``'s vehicle knows now: its own state and belief (copies), never a teammate's
+        or the target; what it learns of the others comes over :meth:`network`."""
+        self._check_agent_name(agent)
+        return self.world.vehicle_knowledge(self.world_state, self._index[agent])
+
+    def network(self) -> Network:
+        """The links of this step for the planners' messages: under a limited ``comms.model`` those
+        that carried this step's measurements (the same losses), else everyone to everyone."""
+        events = self.last_events
+        if events.heard is None or events.links is None:
+            return Network.full(len(self.possible_agents))
+        return Network(events.heard, events.links, self.config.comms.relay)
 
     @property
     def last_events(self) -> StepEvents:
@@ -523,6 +589,25 @@ class UrbanTrackingEnv(ParallelEnv):
         if self._renderer is not None:
             self._renderer.close()
             self._renderer = None
+
+
+def comms_infos(batch: Batch, events: BatchEvents, dt_s: float) -> dict[str, np.ndarray] | None:
+    """The infos of a limited ``comms.model`` for every world, None under ``"full"``: ``links`` and
+    ``heard`` (B, N, N) bool ``[receiver, sender]``, ``heard_age_s`` (B, N, N) float64 the age of
+    the receiver's last message from the sender (s; +inf: none yet), ``groups`` (B, N) int64
+    each vehicle's connected group (its smallest agent index), ``messages`` and ``message_bytes``
+    (B,) int64 this step's measurement messages and their bytes."""
+    if events.links is None or events.heard is None or batch.heard_step is None:
+        return None
+    age = (batch.step[:, None, None] - batch.heard_step) * dt_s
+    return {
+        "links": events.links.copy(),
+        "heard": events.heard.copy(),
+        "heard_age_s": np.where(batch.heard_step < 0, np.inf, age).astype(np.float64),
+        "groups": groups(events.links),
+        "messages": np.asarray(events.messages, dtype=np.int64).copy(),
+        "message_bytes": np.asarray(events.message_bytes, dtype=np.int64).copy(),
+    }
 
 
 def _seed_sequence(seed: Any) -> np.random.SeedSequence:
