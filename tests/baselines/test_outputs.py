@@ -7,6 +7,7 @@ import json
 import os
 import re
 import signal
+import threading
 from pathlib import Path
 from typing import Any
 
@@ -569,7 +570,9 @@ def test_a_signal_during_the_commit_waits_for_its_end(
     def replace(*args: Any, **kwargs: Any) -> None:
         calls[0] += 1
         if calls[0] == 2:  # the old set is about to be moved aside
-            os.kill(os.getpid(), signum)
+            # To this thread, so that it has arrived when the call returns (a signal to the
+            # process may be taken by another of its threads and handled some time later).
+            signal.pthread_kill(threading.get_ident(), signum)
         real(*args, **kwargs)
 
     monkeypatch.setattr(outputs.os, "replace", replace)

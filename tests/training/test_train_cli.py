@@ -301,7 +301,9 @@ def test_a_signal_stops_a_subprocess_training_with_one_line_and_its_exit_code(
             os.killpg(trainer.pid, signal.SIGINT)
         else:
             trainer.send_signal(signal.SIGTERM)
-        _, err = trainer.communicate(timeout=60)
+        # The env copies may still be compiling their kernels (a fresh checkout, a loaded machine):
+        # the trainer ends once they have stopped.
+        _, err = trainer.communicate(timeout=300)
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(trainer.pid, signal.SIGKILL)
