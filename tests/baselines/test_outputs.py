@@ -576,7 +576,16 @@ def test_a_signal_during_the_commit_waits_for_its_end(
         real(*args, **kwargs)
 
     monkeypatch.setattr(outputs.os, "replace", replace)
-    with sigterm_as_interrupt(), pytest.raises(Terminated if signum == signal.SIGTERM else KeyboardInterrupt):
-        results.commit()
+    # Ctrl-C raises KeyboardInterrupt here whatever this process inherited (a shell starts its
+    # background jobs with SIGINT ignored).
+    interrupt = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with (
+            sigterm_as_interrupt(),
+            pytest.raises(Terminated if signum == signal.SIGTERM else KeyboardInterrupt),
+        ):
+            results.commit()
+    finally:
+        signal.signal(signal.SIGINT, interrupt)
     monkeypatch.undo()
     assert results.committed and content_of(target) == "new" and siblings(target) == []

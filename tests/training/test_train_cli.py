@@ -269,6 +269,11 @@ def test_a_second_training_into_a_busy_out_is_refused_naming_the_first(
     assert list(tmp_path.iterdir()) == []
 
 
+def _sigint_as_default() -> None:
+    """In the child before it runs: SIGINT back to its default action."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 @pytest.mark.parametrize(
     ("signum", "code", "message"),
     [(signal.SIGTERM, 143, "stopped by SIGTERM"), (signal.SIGINT, 130, "stopped by an interrupt")],
@@ -287,6 +292,9 @@ def test_a_signal_stops_a_subprocess_training_with_one_line_and_its_exit_code(
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,
+        # Ctrl-C reaches the trainer as from a terminal, whatever this process inherited (a shell
+        # starts its background jobs with SIGINT ignored, and an ignored signal stays ignored).
+        preexec_fn=_sigint_as_default,
         cwd=Path(__file__).resolve().parents[2],
     )
     try:
