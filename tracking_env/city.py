@@ -38,6 +38,7 @@ from shapely.geometry import LineString, MultiPolygon, Polygon, box
 from tracking_env.config import CityConfig, Config, short_repr
 from tracking_env.geo import check_lat_lon, make_area
 from tracking_env.grid import DIRECTIONS, Grid
+from tracking_env.safe_files import FileRefusedError, read_regular_file
 
 
 class MapError(ValueError):
@@ -503,15 +504,20 @@ _HEIGHT_RANGE = next(f for f in dataclasses.fields(CityConfig) if f.name == "hei
 #: Largest |coordinate| (m) a map may hold: far beyond any grid, so a number past it is garbage.
 _MAX_COORDINATE_M = 1e9
 _GEOMETRY_TYPES = ("Polygon", "MultiPolygon", "LineString")
+#: Largest GeoJSON map file read (bytes): a city district with every building's outline is a few
+#: MB; parsing takes about 10x the file's size in memory, so a file past this is refused unread.
+MAX_GEOJSON_BYTES: int = 64 * 2**20
 
 
 def _read_features(path: Path) -> tuple[list, str | None]:
     """The ``features`` list of the GeoJSON FeatureCollection at ``path``, and the name its
     ``crs`` member declares (GeoJSON before RFC 7946), if any."""
     try:
-        raw = path.read_bytes()
+        raw = read_regular_file(path, MAX_GEOJSON_BYTES, "GeoJSON map")
     except FileNotFoundError as err:
         raise MapError(f"GeoJSON map {path} does not exist") from err
+    except FileRefusedError as err:
+        raise MapError(f"GeoJSON map {err}") from None
     except OSError as err:
         raise MapError(f"GeoJSON map {path} cannot be read: {err}") from err
     try:

@@ -1,12 +1,16 @@
 """The city: the paper's layout by hand, the generator, GeoJSON loading and its errors."""
 
 import json
+import os
+import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from tracking_env import city as city_module
 from tracking_env.city import EXAMPLE_GEOJSON, MapError, build_city
 from tracking_env.config import make_config
 
@@ -237,6 +241,43 @@ def test_a_binary_file_fails_naming_the_path(tmp_path: Path) -> None:
         match=rf"GeoJSON map {path} is not readable JSON: not UTF-8 text \(byte 0x80 at offset 128\)",
     ):
         build_city(_geojson_config(str(path)))
+
+
+def test_a_fifo_map_is_refused_at_once_not_waited_on(tmp_path: Path) -> None:
+    """A named pipe with no writer would block a plain read forever; the loader opens it without
+    blocking and refuses it as not a regular file."""
+    path = tmp_path / "map.geojson"
+    os.mkfifo(path)
+    outcome: list[BaseException] = []
+    reader = threading.Thread(
+        target=lambda: _catch(outcome, lambda: build_city(_geojson_config(str(path)))), daemon=True
+    )
+    reader.start()
+    reader.join(timeout=20)
+    assert not reader.is_alive(), "the loader blocked on a FIFO"
+    assert len(outcome) == 1 and isinstance(outcome[0], MapError), outcome
+    assert f"GeoJSON map {path} is not a regular file (a FIFO)" in str(outcome[0])
+
+
+def test_a_map_file_over_the_size_cap_is_refused_unread(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    path = Path(_write(tmp_path, _collection(_rect(12.5, 12.5, 47.5, 47.5, 30.0))))
+    size = path.stat().st_size
+    monkeypatch.setattr(city_module, "MAX_GEOJSON_BYTES", size - 1)
+    with pytest.raises(
+        MapError, match=rf"GeoJSON map {path} is {size:,} bytes, more than the {size - 1:,} a GeoJSON map"
+    ):
+        build_city(_geojson_config(str(path)))
+    monkeypatch.setattr(city_module, "MAX_GEOJSON_BYTES", size)
+    assert build_city(_geojson_config(str(path))).buildings
+
+
+def _catch(outcome: list[BaseException], call: Callable[[], object]) -> None:
+    try:
+        call()
+    except BaseException as err:  # handed to the test thread to assert on
+        outcome.append(err)
 
 
 def test_deep_nesting_fails_as_a_map_error(tmp_path: Path) -> None:
