@@ -4,13 +4,12 @@ and gives the auction on held-out test cities what its README records."""
 from __future__ import annotations
 
 import json
-import pickle
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
-import torch
 
 import training
 from baselines.evaluate import run_episode
@@ -38,10 +37,8 @@ def test_the_shipped_leaf_value_is_our_format_and_was_fitted_on_training_distrib
 
 
 def test_the_shipped_leaf_value_scores_its_recorded_held_out_joint_pd(
-    monkeypatch: pytest.MonkeyPatch,
+    no_unpickling: Callable[[], AbstractContextManager[None]],
 ) -> None:
-    def refuse(*args: Any, **kwargs: Any) -> None:
-        raise AssertionError("something unpickled")
 
     got: dict[str, list[float]] = {"auction+value": [], "auction": []}
     for config in heldout_configs("heldout:cities")[: len(RECORDED_VALUE)]:
@@ -50,9 +47,7 @@ def test_the_shipped_leaf_value_scores_its_recorded_held_out_joint_pd(
         # before the check that the model folder unpickles nothing.
         coarse_mass(np.zeros((3, 3)), 3, np.empty((1, 1)))
         make_policy("auction", env)
-        with monkeypatch.context() as patch:
-            for owner, name in [(pickle, "loads"), (pickle, "load"), (pickle, "Unpickler"), (torch, "load")]:
-                patch.setattr(owner, name, refuse)
+        with no_unpickling():
             planner = make_policy(f"auction+value:{SHIPPED}", env)
         assert isinstance(planner, AuctionPlanner) and planner.leaf_scorer is not None
         got["auction+value"].append(float(run_episode(env, planner, 0).joint_pd.mean()))

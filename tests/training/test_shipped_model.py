@@ -6,13 +6,12 @@ and score on held-out test cities what their READMEs record: the shipped policy
 from __future__ import annotations
 
 import json
-import pickle
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
-import torch
 
 import training
 from baselines.evaluate import run_episode
@@ -63,20 +62,15 @@ def test_the_shipped_policy_is_the_clone_fine_tuned_on_the_training_distribution
 
 @pytest.mark.parametrize("model", [SHIPPED, CLONE], ids=lambda p: p.name)
 def test_shipped_model_loads_without_pickle_and_scores_its_recorded_held_out_joint_pd(
-    model: Path, monkeypatch: pytest.MonkeyPatch
+    model: Path, no_unpickling: Callable[[], AbstractContextManager[None]]
 ) -> None:
     recorded = RECORDED_JOINT_PD[model]
-
-    def refuse(*args: Any, **kwargs: Any) -> None:
-        raise AssertionError("something unpickled")
 
     cities = heldout_configs("heldout:cities")[: len(recorded)]
     learned_pd, random_pd = [], []
     for config in cities:
         env = UrbanTrackingEnv(config=config)
-        with monkeypatch.context() as patch:
-            for owner, name in [(pickle, "loads"), (pickle, "load"), (pickle, "Unpickler"), (torch, "load")]:
-                patch.setattr(owner, name, refuse)
+        with no_unpickling():
             learned = make_policy(f"learned:{model}", env)
         assert isinstance(learned, LearnedPolicy) and learned.masked
         learned_pd.append(run_episode(env, learned, 0).joint_pd.mean())

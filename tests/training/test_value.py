@@ -6,9 +6,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import pickle
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pytest
@@ -115,7 +115,7 @@ def test_targets_sum_the_discounted_rewards_after_the_leaf_up_to_the_end() -> No
 
 
 def test_the_fitted_model_folder_loads_without_pickle_and_predicts_as_fitted(
-    model: Path, leaves: Path, monkeypatch: pytest.MonkeyPatch
+    model: Path, leaves: Path, no_unpickling: Callable[[], AbstractContextManager[None]]
 ) -> None:
     names = sorted(p.name for p in model.iterdir())
     assert names == [
@@ -132,12 +132,7 @@ def test_the_fitted_model_folder_loads_without_pickle_and_predicts_as_fitted(
     )
     assert len(settings["training"]["history"]) == 3
 
-    def refuse(*args: Any, **kwargs: Any) -> None:
-        raise AssertionError("something unpickled")
-
-    with monkeypatch.context() as patch:
-        for owner, name in [(pickle, "loads"), (pickle, "load"), (pickle, "Unpickler"), (torch, "load")]:
-            patch.setattr(owner, name, refuse)
+    with no_unpickling():
         loaded = LeafValue.load(model)
     features = np.random.default_rng(0).random((7, LeafFeatures().size)).astype(np.float32)
     with torch.inference_mode():
