@@ -131,7 +131,9 @@ def test_options_of_the_sb3_backend_and_foreign_directories_are_refused_first(tm
     (thesis / "chapter1.tex").write_text("precious")
     with pytest.raises(SystemExit):
         train_main([*ARGV, "--out", str(thesis)])
-    assert "not a training run of ours" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert f"--out {thesis} is a non-empty directory (chapter1.tex) without our manifest" in err
+    assert "refusing to replace it" in err
     assert [p.name for p in thesis.iterdir()] == ["chapter1.tex"]
     with pytest.raises(SystemExit):
         train_main([*ARGV, "--batch-size", "33", "--out", str(tmp_path / "b")])
