@@ -18,8 +18,10 @@ and checks at every step that no observation holds a NaN, that every one lies in
 bounds and dtypes of each key, and Gymnasium's own ``contains`` every ``FULL_CHECK_STEPS``
 steps), that rewards are finite in [0, 1] and that every world's belief is a probability
 distribution; and that the resident memory after a warm-up stays within ``MAX_RSS_GROWTH``.
-``TRACKING_ENV_VECTOR_SOAK_STEPS`` sets its steps (default 10^5, about 70 minutes on one free
-core; ``TRACKING_ENV_SOAK_SECONDS`` applies too). A short run of it is in the default suite::
+``TRACKING_ENV_VECTOR_SOAK_STEPS`` sets its steps (default 10^5; ``TRACKING_ENV_SOAK_SECONDS``
+applies too). The same soak runs under each limited communication model of
+``COMMS_SOAK_SETTINGS`` (a belief per vehicle; every vehicle's belief is checked), 10^5 steps
+each. A short run of both is in the default suite::
 
     TRACKING_ENV_VECTOR_SOAK_STEPS=100000 python -m pytest -m slow -s \
         tests/tracking_env/test_soak.py -k vector
@@ -60,6 +62,13 @@ MAX_RSS_GROWTH = 64 * 2**20
 #: caches are bounded (``max_cached_masks`` entries per world, 65536 by default, so up to about
 #: 40 MB per world) but fill slowly, as the UGVs reach new positions: their growth is no leak.
 MASK_ENTRY_BYTES = 700
+#: The communication settings of the vector soak: distance-limited links that relay, links that
+#: buildings block with a quarter of the messages lost, and direct links only with half lost.
+COMMS_SOAK_SETTINGS = {
+    "range": {"model": "range", "range_m": 150.0},
+    "los-loss": {"model": "los", "range_m": 100.0, "loss": 0.25},
+    "los-direct": {"model": "los", "range_m": 200.0, "loss": 0.5, "relay": False},
+}
 #: Allowed distance of the belief's total mass from 1.
 BELIEF_SUM_TOLERANCE = 1e-9
 
@@ -248,8 +257,8 @@ class _VectorTally(_Tally):
         if not (np.isfinite(rewards).all() and (rewards >= 0.0).all() and (rewards <= 1.0).all()):
             self.bad_reward += 1
             self.note("reward", f"step {self.steps}: rewards {rewards.min()!r} .. {rewards.max()!r}")
-        belief = self.venv.batch.belief
-        error = float(np.abs(belief.sum(axis=(1, 2, 3), dtype=np.float64) - 1.0).max())
+        belief = self.venv.batch.belief  # (B, H, rows, cols), or (B, N, H, rows, cols) per vehicle
+        error = float(np.abs(belief.sum(axis=(-3, -2, -1), dtype=np.float64) - 1.0).max())
         self.max_belief_error = max(self.max_belief_error, error)
         if error > BELIEF_SUM_TOLERANCE or not (belief >= 0.0).all():
             self.bad_belief += 1
@@ -258,10 +267,13 @@ class _VectorTally(_Tally):
         self.steps += 1
 
 
-def _soak_vector(steps: int, warmup: int, seconds: float = math.inf) -> tuple[_VectorTally, dict[str, float]]:
+def _soak_vector(
+    steps: int, warmup: int, seconds: float = math.inf, comms: dict | None = None
+) -> tuple[_VectorTally, dict[str, float]]:
     """Run the vector soak (see the module): ``warmup`` steps, then ``steps`` more (fewer if
-    ``seconds`` pass); returns the tally and the figures (seconds, steps/s, RSS in bytes)."""
-    venv = tracking_env.vector_env(num_envs=VECTOR_WORLDS)
+    ``seconds`` pass), under the ``comms`` section given (the default's full links if None);
+    returns the tally and the figures (seconds, steps/s, RSS in bytes)."""
+    venv = tracking_env.vector_env(num_envs=VECTOR_WORLDS, **({} if comms is None else {"comms": comms}))
     rng = np.random.default_rng(20261221)
     tally = _VectorTally(venv)
     observations, _ = venv.reset(seed=int(rng.integers(2**32)))
@@ -297,10 +309,10 @@ def _soak_vector(steps: int, warmup: int, seconds: float = math.inf) -> tuple[_V
     return tally, figures
 
 
-def _report_vector(tally: _VectorTally, figures: dict[str, float], warmup: int) -> str:
+def _report_vector(tally: _VectorTally, figures: dict[str, float], warmup: int, label: str = "") -> str:
     growth = figures["rss_end"] - figures["rss_start"]
     return (
-        f"vector soak: {figures['steps']:.0f} steps (+{warmup} warm-up) of {VECTOR_WORLDS} worlds "
+        f"vector soak{label}: {figures['steps']:.0f} steps (+{warmup} warm-up) of {VECTOR_WORLDS} worlds "
         f"({(figures['steps'] + warmup) * VECTOR_WORLDS:,.0f} world steps, {tally.episodes} episodes ended), "
         f"{figures['seconds']:.0f} s ({figures['steps'] / max(figures['seconds'], 1e-9):.1f} steps/s); NaN "
         f"{tally.nan}, outside space {tally.outside_space} ({tally.full_checks} full checks), bad rewards "
@@ -323,6 +335,28 @@ def test_a_short_vector_soak_stays_clean() -> None:
 def test_soak_vector_env_64_worlds() -> None:
     tally, figures = _soak_vector(VECTOR_SOAK_STEPS, VECTOR_WARMUP_STEPS, SOAK_SECONDS)
     print("\n" + _report_vector(tally, figures, VECTOR_WARMUP_STEPS))
+    assert tally.first == {}, tally.first
+    growth = figures["rss_end"] - figures["rss_start"]
+    assert growth < MAX_RSS_GROWTH, f"resident memory grew by {growth / 2**20:.1f} MiB"
+
+
+@pytest.mark.parametrize("setting", COMMS_SOAK_SETTINGS)
+def test_a_short_vector_soak_with_limited_links_stays_clean(setting: str) -> None:
+    """An episode of 64 worlds under each limited communication model, and the autoreset."""
+    tally, figures = _soak_vector(steps=10, warmup=150, comms=COMMS_SOAK_SETTINGS[setting])
+    print("\n" + _report_vector(tally, figures, 150, f" [{setting}]"))
+    assert tally.venv.batch.belief.ndim == 5  # a belief per vehicle, each one checked
+    assert tally.first == {}, tally.first
+    assert tally.episodes == VECTOR_WORLDS and tally.full_checks == 1
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("setting", COMMS_SOAK_SETTINGS)
+def test_soak_vector_env_64_worlds_with_limited_links(setting: str) -> None:
+    tally, figures = _soak_vector(
+        VECTOR_SOAK_STEPS, VECTOR_WARMUP_STEPS, SOAK_SECONDS, comms=COMMS_SOAK_SETTINGS[setting]
+    )
+    print("\n" + _report_vector(tally, figures, VECTOR_WARMUP_STEPS, f" [{setting}]"))
     assert tally.first == {}, tally.first
     growth = figures["rss_end"] - figures["rss_start"]
     assert growth < MAX_RSS_GROWTH, f"resident memory grew by {growth / 2**20:.1f} MiB"
