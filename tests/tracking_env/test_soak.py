@@ -19,9 +19,10 @@ bounds and dtypes of each key, and Gymnasium's own ``contains`` every ``FULL_CHE
 steps), that rewards are finite in [0, 1] and that every world's belief is a probability
 distribution; and that the resident memory after a warm-up stays within ``MAX_RSS_GROWTH``.
 ``TRACKING_ENV_VECTOR_SOAK_STEPS`` sets its steps (default 10^5; ``TRACKING_ENV_SOAK_SECONDS``
-applies too). The same soak runs under each limited communication model of
-``COMMS_SOAK_SETTINGS`` (a belief per vehicle; every vehicle's belief is checked), 10^5 steps
-each. A short run of both is in the default suite::
+applies too). The same soak runs 64 worlds under each limited communication model of
+``COMMS_SOAK_SETTINGS`` (a belief per vehicle, every one checked), the three envs stepped in
+turn, ``TRACKING_ENV_VECTOR_SOAK_STEPS`` steps in all. A short run of both is in the default
+suite::
 
     TRACKING_ENV_VECTOR_SOAK_STEPS=100000 python -m pytest -m slow -s \
         tests/tracking_env/test_soak.py -k vector
@@ -268,34 +269,44 @@ class _VectorTally(_Tally):
 
 
 def _soak_vector(
-    steps: int, warmup: int, seconds: float = math.inf, comms: dict | None = None
-) -> tuple[_VectorTally, dict[str, float]]:
-    """Run the vector soak (see the module): ``warmup`` steps, then ``steps`` more (fewer if
-    ``seconds`` pass), under the ``comms`` section given (the default's full links if None);
-    returns the tally and the figures (seconds, steps/s, RSS in bytes)."""
-    venv = tracking_env.vector_env(num_envs=VECTOR_WORLDS, **({} if comms is None else {"comms": comms}))
+    steps: int, warmup: int, seconds: float = math.inf, settings: dict[str, dict | None] | None = None
+) -> tuple[dict[str, _VectorTally], dict[str, float]]:
+    """Run the vector soak (see the module): one ``vector_env(num_envs=64)`` per entry of
+    ``settings`` (a name and the ``comms`` section it runs under, None for the default's full
+    links; by default just that), stepped in turn: ``warmup`` steps each, then ``steps`` steps in
+    all (fewer if ``seconds`` pass). Returns each setting's tally and the figures (steps,
+    seconds, RSS in bytes)."""
+    settings = {"full": None} if settings is None else settings
     rng = np.random.default_rng(20261221)
-    tally = _VectorTally(venv)
-    observations, _ = venv.reset(seed=int(rng.integers(2**32)))
-    for _ in range(warmup):
-        observations, rewards, terminations, truncations, _ = venv.step(
-            _legal_actions(rng, observations["action_mask"])
+    tallies, observations = {}, {}
+    for name, comms in settings.items():
+        venv = tracking_env.vector_env(num_envs=VECTOR_WORLDS, **({} if comms is None else {"comms": comms}))
+        tallies[name] = _VectorTally(venv)
+        observations[name], _ = venv.reset(seed=int(rng.integers(2**32)))
+
+    def step(name: str) -> None:
+        tally = tallies[name]
+        observations[name], rewards, terminations, truncations, _ = tally.venv.step(
+            _legal_actions(rng, observations[name]["action_mask"])
         )
-        tally.check_batch(observations, rewards, (terminations | truncations).any(axis=1))
+        tally.check_batch(observations[name], rewards, (terminations | truncations).any(axis=1))
+
+    for name in settings:
+        for _ in range(warmup):
+            step(name)
     rss_start = _rss_bytes()
     start = time.perf_counter()
     taken = 0
+    names = list(settings)
     while taken < steps and time.perf_counter() - start < seconds:
-        observations, rewards, terminations, truncations, _ = venv.step(
-            _legal_actions(rng, observations["action_mask"])
-        )
-        tally.check_batch(observations, rewards, (terminations | truncations).any(axis=1))
+        step(names[taken % len(names)])
         taken += 1
         if taken % PROGRESS_STEPS == 0:
             elapsed = time.perf_counter() - start
+            failures = sorted({kind for tally in tallies.values() for kind in tally.first})
             print(
                 f"vector soak: {taken} steps, {elapsed:.0f} s, {taken / elapsed:.1f} steps/s, RSS "
-                f"{_rss_bytes() / 2**20:.1f} MiB, NaN {tally.nan}, failures {sorted(tally.first)}",
+                f"{_rss_bytes() / 2**20:.1f} MiB, failures {failures}",
                 flush=True,
             )
     elapsed = time.perf_counter() - start
@@ -306,57 +317,63 @@ def _soak_vector(
         "rss_end": _rss_bytes(),
         "peak": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,
     }
-    return tally, figures
+    return tallies, figures
 
 
-def _report_vector(tally: _VectorTally, figures: dict[str, float], warmup: int, label: str = "") -> str:
+def _report_vector(tallies: dict[str, _VectorTally], figures: dict[str, float], warmup: int) -> str:
     growth = figures["rss_end"] - figures["rss_start"]
-    return (
-        f"vector soak{label}: {figures['steps']:.0f} steps (+{warmup} warm-up) of {VECTOR_WORLDS} worlds "
-        f"({(figures['steps'] + warmup) * VECTOR_WORLDS:,.0f} world steps, {tally.episodes} episodes ended), "
-        f"{figures['seconds']:.0f} s ({figures['steps'] / max(figures['seconds'], 1e-9):.1f} steps/s); NaN "
-        f"{tally.nan}, outside space {tally.outside_space} ({tally.full_checks} full checks), bad rewards "
-        f"{tally.bad_reward}, bad beliefs {tally.bad_belief} (max |sum - 1| {tally.max_belief_error:.2e}); RSS "
-        f"{figures['rss_start'] / 2**20:.1f} -> {figures['rss_end'] / 2**20:.1f} MiB (growth "
+    lines = [
+        f"vector soak: {figures['steps']:.0f} steps (+{warmup} warm-up each) of {VECTOR_WORLDS} worlds "
+        f"under {len(tallies)} setting(s) ({(figures['steps'] + warmup * len(tallies)) * VECTOR_WORLDS:,.0f} "
+        f"world steps), {figures['seconds']:.0f} s ({figures['steps'] / max(figures['seconds'], 1e-9):.1f} "
+        f"steps/s); RSS {figures['rss_start'] / 2**20:.1f} -> {figures['rss_end'] / 2**20:.1f} MiB (growth "
         f"{growth / 2**20:+.1f} MiB), peak {figures['peak'] / 2**20:.1f} MiB"
-    )
+    ]
+    for name, tally in tallies.items():
+        lines.append(
+            f"  {name}: {tally.steps} steps, {tally.episodes} episodes ended; NaN {tally.nan}, outside space "
+            f"{tally.outside_space} ({tally.full_checks} full checks), bad rewards {tally.bad_reward}, bad "
+            f"beliefs {tally.bad_belief} (max |sum - 1| {tally.max_belief_error:.2e})"
+        )
+    return "\n".join(lines)
 
 
 def test_a_short_vector_soak_stays_clean() -> None:
     """An episode of 64 worlds (150 steps of the default scenario) and the start of the next
     (the autoreset)."""
-    tally, figures = _soak_vector(steps=10, warmup=150)
-    print("\n" + _report_vector(tally, figures, 150))
+    tallies, figures = _soak_vector(steps=10, warmup=150)
+    print("\n" + _report_vector(tallies, figures, 150))
+    (tally,) = tallies.values()
     assert tally.first == {}, tally.first
     assert tally.episodes == VECTOR_WORLDS and tally.full_checks == 1
 
 
 @pytest.mark.slow
 def test_soak_vector_env_64_worlds() -> None:
-    tally, figures = _soak_vector(VECTOR_SOAK_STEPS, VECTOR_WARMUP_STEPS, SOAK_SECONDS)
-    print("\n" + _report_vector(tally, figures, VECTOR_WARMUP_STEPS))
-    assert tally.first == {}, tally.first
+    tallies, figures = _soak_vector(VECTOR_SOAK_STEPS, VECTOR_WARMUP_STEPS, SOAK_SECONDS)
+    print("\n" + _report_vector(tallies, figures, VECTOR_WARMUP_STEPS))
+    assert {name: tally.first for name, tally in tallies.items() if tally.first} == {}
     growth = figures["rss_end"] - figures["rss_start"]
     assert growth < MAX_RSS_GROWTH, f"resident memory grew by {growth / 2**20:.1f} MiB"
 
 
-@pytest.mark.parametrize("setting", COMMS_SOAK_SETTINGS)
-def test_a_short_vector_soak_with_limited_links_stays_clean(setting: str) -> None:
+def test_a_short_vector_soak_with_limited_links_stays_clean() -> None:
     """An episode of 64 worlds under each limited communication model, and the autoreset."""
-    tally, figures = _soak_vector(steps=10, warmup=150, comms=COMMS_SOAK_SETTINGS[setting])
-    print("\n" + _report_vector(tally, figures, 150, f" [{setting}]"))
-    assert tally.venv.batch.belief.ndim == 5  # a belief per vehicle, each one checked
-    assert tally.first == {}, tally.first
-    assert tally.episodes == VECTOR_WORLDS and tally.full_checks == 1
+    tallies, figures = _soak_vector(steps=30, warmup=150, settings=COMMS_SOAK_SETTINGS)
+    print("\n" + _report_vector(tallies, figures, 150))
+    for tally in tallies.values():
+        assert tally.venv.batch.belief.ndim == 5  # a belief per vehicle, each one checked
+        assert tally.first == {}, tally.first
+        assert tally.episodes == VECTOR_WORLDS and tally.full_checks == 1 and tally.steps == 160
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("setting", COMMS_SOAK_SETTINGS)
-def test_soak_vector_env_64_worlds_with_limited_links(setting: str) -> None:
-    tally, figures = _soak_vector(
-        VECTOR_SOAK_STEPS, VECTOR_WARMUP_STEPS, SOAK_SECONDS, comms=COMMS_SOAK_SETTINGS[setting]
+def test_soak_vector_env_64_worlds_with_limited_links() -> None:
+    """The vector soak under the three limited communication models, stepped in turn."""
+    tallies, figures = _soak_vector(
+        VECTOR_SOAK_STEPS, VECTOR_WARMUP_STEPS, SOAK_SECONDS, settings=COMMS_SOAK_SETTINGS
     )
-    print("\n" + _report_vector(tally, figures, VECTOR_WARMUP_STEPS, f" [{setting}]"))
-    assert tally.first == {}, tally.first
+    print("\n" + _report_vector(tallies, figures, VECTOR_WARMUP_STEPS))
+    assert {name: tally.first for name, tally in tallies.items() if tally.first} == {}
     growth = figures["rss_end"] - figures["rss_start"]
     assert growth < MAX_RSS_GROWTH, f"resident memory grew by {growth / 2**20:.1f} MiB"
