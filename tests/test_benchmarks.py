@@ -256,3 +256,23 @@ def test_the_parallel_case_keeps_to_the_masks_of_the_default_env() -> None:
         assert not any(info["blocked"] for info in case.infos.values())
     assert masked > 0
     case.close()
+
+
+def test_the_filter_parts_script_prints_every_part_in_both_precisions() -> None:
+    done = subprocess.run(
+        [sys.executable, "benchmarks/filter_parts.py", "2", "1"],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT), "NUMBA_NUM_THREADS": "1"},
+        capture_output=True,
+        text=True,
+        timeout=600,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    lines = done.stdout.splitlines()
+    assert lines[0].startswith("belief filter parts, fig9")
+    parts = [line.rsplit(None, 2) for line in lines[1:]]
+    assert len(parts) == 12
+    for precision, block in (("float64", parts[:6]), ("float32", parts[6:])):
+        assert all(label.startswith(f"{precision}: ") and unit == "µs" for label, _, unit in block)
+        assert all(float(value) > 0 for _, value, _ in block)

@@ -262,19 +262,21 @@ def _move(
     lo: np.uint64,
     cells: int,
     offsets: np.ndarray,
-    keep: float,
+    keep: float | None,
     gain: float,
 ) -> None:
     """One cell move of the padded planes ``src`` (8 * PL,) with shares ``shares`` (PL,): the
     grid cells of the 8 result planes go to ``q0 .. q7`` (cells,) as ``keep src + gain T(src)``,
     the (d, cell) with no move excepted (the caller adds theirs), the result's shares to
     ``next_shares`` (cells,) (see the module docstring) and, unless it is empty, its marginal
-    (float64) to ``marginal`` (cells,)."""
+    (float64) to ``marginal`` (cells,). ``keep`` None is a whole move (``T(src)``, ``gain`` 1):
+    numba compiles that case apart and prunes the ``keep src`` terms, a load and two operations
+    per entry fewer, the same numbers (``0 src + x`` is ``x`` for finite ``src``)."""
     o0, o1, o2, o3 = offsets[0], offsets[1], offsets[2], offsets[3]
     o4, o5, o6, o7 = offsets[4], offsets[5], offsets[6], offsets[7]
     east, west = plane, plane + plane
     zero = src.dtype.type(0.0)
-    kept = src.dtype.type(keep)
+    kept = src.dtype.type(0.0 if keep is None else keep)
     gained = src.dtype.type(gain)
     s1, s2, s3, s4, s5, s6, s7 = _multiples(plane)
     with_marginal = marginal.size > 0
@@ -282,36 +284,96 @@ def _move(
         for k in range(cells):
             t = np.uint64(k)
             j = lo + t
-            v0 = kept * src[j] + gained * gates[j] * max(
-                shares[j - o0] + ahead[j - o0] * src[j - o0] + back[s4 + j - o0] * src[s4 + j - o0], zero
+            v0 = (
+                gained
+                * gates[j]
+                * max(
+                    shares[j - o0] + ahead[j - o0] * src[j - o0] + back[s4 + j - o0] * src[s4 + j - o0], zero
+                )
             )
-            v1 = kept * src[s1 + j] + gained * gates[east + j] * max(
-                shares[j - o1] + ahead[s1 + j - o1] * src[s1 + j - o1] + back[s5 + j - o1] * src[s5 + j - o1],
-                zero,
+            if keep is not None:
+                v0 = kept * src[j] + v0
+            v1 = (
+                gained
+                * gates[east + j]
+                * max(
+                    shares[j - o1]
+                    + ahead[s1 + j - o1] * src[s1 + j - o1]
+                    + back[s5 + j - o1] * src[s5 + j - o1],
+                    zero,
+                )
             )
-            v2 = kept * src[s2 + j] + gained * gates[east + j] * max(
-                shares[j - o2] + ahead[s2 + j - o2] * src[s2 + j - o2] + back[s6 + j - o2] * src[s6 + j - o2],
-                zero,
+            if keep is not None:
+                v1 = kept * src[s1 + j] + v1
+            v2 = (
+                gained
+                * gates[east + j]
+                * max(
+                    shares[j - o2]
+                    + ahead[s2 + j - o2] * src[s2 + j - o2]
+                    + back[s6 + j - o2] * src[s6 + j - o2],
+                    zero,
+                )
             )
-            v3 = kept * src[s3 + j] + gained * gates[east + j] * max(
-                shares[j - o3] + ahead[s3 + j - o3] * src[s3 + j - o3] + back[s7 + j - o3] * src[s7 + j - o3],
-                zero,
+            if keep is not None:
+                v2 = kept * src[s2 + j] + v2
+            v3 = (
+                gained
+                * gates[east + j]
+                * max(
+                    shares[j - o3]
+                    + ahead[s3 + j - o3] * src[s3 + j - o3]
+                    + back[s7 + j - o3] * src[s7 + j - o3],
+                    zero,
+                )
             )
-            v4 = kept * src[s4 + j] + gained * gates[j] * max(
-                shares[j - o4] + ahead[s4 + j - o4] * src[s4 + j - o4] + back[j - o4] * src[j - o4], zero
+            if keep is not None:
+                v3 = kept * src[s3 + j] + v3
+            v4 = (
+                gained
+                * gates[j]
+                * max(
+                    shares[j - o4] + ahead[s4 + j - o4] * src[s4 + j - o4] + back[j - o4] * src[j - o4], zero
+                )
             )
-            v5 = kept * src[s5 + j] + gained * gates[west + j] * max(
-                shares[j - o5] + ahead[s5 + j - o5] * src[s5 + j - o5] + back[s1 + j - o5] * src[s1 + j - o5],
-                zero,
+            if keep is not None:
+                v4 = kept * src[s4 + j] + v4
+            v5 = (
+                gained
+                * gates[west + j]
+                * max(
+                    shares[j - o5]
+                    + ahead[s5 + j - o5] * src[s5 + j - o5]
+                    + back[s1 + j - o5] * src[s1 + j - o5],
+                    zero,
+                )
             )
-            v6 = kept * src[s6 + j] + gained * gates[west + j] * max(
-                shares[j - o6] + ahead[s6 + j - o6] * src[s6 + j - o6] + back[s2 + j - o6] * src[s2 + j - o6],
-                zero,
+            if keep is not None:
+                v5 = kept * src[s5 + j] + v5
+            v6 = (
+                gained
+                * gates[west + j]
+                * max(
+                    shares[j - o6]
+                    + ahead[s6 + j - o6] * src[s6 + j - o6]
+                    + back[s2 + j - o6] * src[s2 + j - o6],
+                    zero,
+                )
             )
-            v7 = kept * src[s7 + j] + gained * gates[west + j] * max(
-                shares[j - o7] + ahead[s7 + j - o7] * src[s7 + j - o7] + back[s3 + j - o7] * src[s3 + j - o7],
-                zero,
+            if keep is not None:
+                v6 = kept * src[s6 + j] + v6
+            v7 = (
+                gained
+                * gates[west + j]
+                * max(
+                    shares[j - o7]
+                    + ahead[s7 + j - o7] * src[s7 + j - o7]
+                    + back[s3 + j - o7] * src[s3 + j - o7],
+                    zero,
+                )
             )
+            if keep is not None:
+                v7 = kept * src[s7 + j] + v7
             q0[t] = v0
             q1[t] = v1
             q2[t] = v2
@@ -345,28 +407,30 @@ def _move(
     for k in range(cells):
         t = np.uint64(k)
         j = lo + t
-        v0 = kept * src[j] + gained * gates[j] * max(shares[j - o0] + forward[j - o0] * src[j - o0], zero)
-        v1 = kept * src[s1 + j] + gained * gates[east + j] * max(
-            shares[j - o1] + forward[j - o1] * src[s1 + j - o1], zero
-        )
-        v2 = kept * src[s2 + j] + gained * gates[east + j] * max(
-            shares[j - o2] + forward[j - o2] * src[s2 + j - o2], zero
-        )
-        v3 = kept * src[s3 + j] + gained * gates[east + j] * max(
-            shares[j - o3] + forward[j - o3] * src[s3 + j - o3], zero
-        )
-        v4 = kept * src[s4 + j] + gained * gates[j] * max(
-            shares[j - o4] + forward[j - o4] * src[s4 + j - o4], zero
-        )
-        v5 = kept * src[s5 + j] + gained * gates[west + j] * max(
-            shares[j - o5] + forward[j - o5] * src[s5 + j - o5], zero
-        )
-        v6 = kept * src[s6 + j] + gained * gates[west + j] * max(
-            shares[j - o6] + forward[j - o6] * src[s6 + j - o6], zero
-        )
-        v7 = kept * src[s7 + j] + gained * gates[west + j] * max(
-            shares[j - o7] + forward[j - o7] * src[s7 + j - o7], zero
-        )
+        v0 = gained * gates[j] * max(shares[j - o0] + forward[j - o0] * src[j - o0], zero)
+        if keep is not None:
+            v0 = kept * src[j] + v0
+        v1 = gained * gates[east + j] * max(shares[j - o1] + forward[j - o1] * src[s1 + j - o1], zero)
+        if keep is not None:
+            v1 = kept * src[s1 + j] + v1
+        v2 = gained * gates[east + j] * max(shares[j - o2] + forward[j - o2] * src[s2 + j - o2], zero)
+        if keep is not None:
+            v2 = kept * src[s2 + j] + v2
+        v3 = gained * gates[east + j] * max(shares[j - o3] + forward[j - o3] * src[s3 + j - o3], zero)
+        if keep is not None:
+            v3 = kept * src[s3 + j] + v3
+        v4 = gained * gates[j] * max(shares[j - o4] + forward[j - o4] * src[s4 + j - o4], zero)
+        if keep is not None:
+            v4 = kept * src[s4 + j] + v4
+        v5 = gained * gates[west + j] * max(shares[j - o5] + forward[j - o5] * src[s5 + j - o5], zero)
+        if keep is not None:
+            v5 = kept * src[s5 + j] + v5
+        v6 = gained * gates[west + j] * max(shares[j - o6] + forward[j - o6] * src[s6 + j - o6], zero)
+        if keep is not None:
+            v6 = kept * src[s6 + j] + v6
+        v7 = gained * gates[west + j] * max(shares[j - o7] + forward[j - o7] * src[s7 + j - o7], zero)
+        if keep is not None:
+            v7 = kept * src[s7 + j] + v7
         q0[t] = v0
         q1[t] = v1
         q2[t] = v2
@@ -525,31 +589,16 @@ def predict_into(
     for k in range(moves):
         src = a if k % 2 == 0 else b
         dst = b if k % 2 == 0 else a
-        keep, gain = (1.0 - fraction, fraction) if k == n_sub else (0.0, 1.0)
         last = k == moves - 1
         targets = _views(out, 0, cells, cells) if last else _views(dst, start, pl, cells)
         next_shares = shares[1 - k % 2][start : start + cells]
         sums = marginal if last else no_marginal
-        _move(
-            src,
-            *targets,
-            shares[k % 2],
-            next_shares,
-            sums,
-            gates,
-            forward,
-            base,
-            spread,
-            share,
-            ahead,
-            back,
-            plane,
-            lo,
-            cells,
-            offsets,
-            keep,
-            gain,
-        )
+        model = (gates, forward, base, spread, share, ahead, back, plane, lo, cells, offsets)
+        if k == n_sub:
+            _move(src, *targets, shares[k % 2], next_shares, sums, *model, 1.0 - fraction, fraction)
+        else:
+            _move(src, *targets, shares[k % 2], next_shares, sums, *model, None, 1.0)
+        gain = fraction if k == n_sub else 1.0
         # The (d, cell) with no move keep their mass; they weigh nothing in the shares.
         for i in range(stay.size):
             kept_mass = gain * src[stay[i]]
