@@ -457,7 +457,7 @@ def _bound(x: float) -> str:
 
 
 def _allowed(f: Any) -> str:
-    """A config field's allowed values, from its metadata."""
+    """A config field's allowed values, from its metadata, else from its type."""
     meta = f.metadata
     if "range" in meta:
         lo, hi, lo_open = meta["range"]
@@ -467,7 +467,17 @@ def _allowed(f: Any) -> str:
     if "points" in meta:
         width, lo, hi = meta["points"]
         return f"rows of {width} numbers in [{_bound(lo)}, {_bound(hi)}]"
-    return ""
+    kinds = {
+        "bool": "`True`, `False`",
+        "str": "a non-empty string",
+        "str | None": "a file path, or `None`",
+        "tuple[str, ...]": "names (strings)",
+        "tuple[float, ...]": "numbers (see the meaning)",
+    }
+    annotation = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    if annotation not in kinds:
+        raise ValueError(f"config field {f.name!r} of type {annotation!r}: say what it allows in _allowed")
+    return kinds[annotation]
 
 
 def _default(value: Any) -> str:
@@ -477,28 +487,25 @@ def _default(value: Any) -> str:
 
 
 def config_reference() -> str:
-    """Every config field: its dotted name, default, allowed values and meaning."""
+    """Every config field, sections within sections expanded: its dotted name, default, allowed
+    values and meaning."""
     import dataclasses
 
     from tracking_env.config import Config
 
     rows = []
-    root = Config()
-    for f in dataclasses.fields(Config):
-        value = getattr(root, f.name)
-        if dataclasses.is_dataclass(value):
-            for g in dataclasses.fields(value):
-                if not g.name.startswith("_"):
-                    rows.append(
-                        [
-                            f"`{f.name}.{g.name}`",
-                            _default(getattr(value, g.name)),
-                            _allowed(g),
-                            g.metadata.get("doc", ""),
-                        ]
-                    )
-        else:
-            rows.append([f"`{f.name}`", _default(value), _allowed(f), f.metadata.get("doc", "")])
+
+    def add(section: Any, prefix: str) -> None:
+        for f in dataclasses.fields(section):
+            if f.name.startswith("_"):
+                continue
+            value = getattr(section, f.name)
+            if dataclasses.is_dataclass(value):
+                add(value, f"{prefix}{f.name}.")
+            else:
+                rows.append([f"`{prefix}{f.name}`", _default(value), _allowed(f), f.metadata.get("doc", "")])
+
+    add(Config(), "")
     return table(["field", "default", "allowed", "meaning"], "llll", rows)
 
 
