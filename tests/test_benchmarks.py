@@ -276,3 +276,18 @@ def test_the_filter_parts_script_prints_every_part_in_both_precisions() -> None:
     for precision, block in (("float64", parts[:6]), ("float32", parts[6:])):
         assert all(label.startswith(f"{precision}: ") and unit == "µs" for label, _, unit in block)
         assert all(float(value) > 0 for _, value, _ in block)
+
+
+def test_a_reader_that_stops_early_ends_the_report_without_a_traceback() -> None:
+    process = subprocess.Popen(
+        [sys.executable, "-m", "benchmarks", "--from-json", "docs/results/bench/2026-12-21.json"],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+    )
+    assert process.stdout is not None and process.stderr is not None
+    process.stdout.close()  # before the report's first line: its first write finds no reader
+    stderr = process.stderr.read().decode()
+    assert process.wait(timeout=120) == -13  # SIGPIPE, as `head` leaves any Unix tool
+    assert "Traceback" not in stderr and "BrokenPipeError" not in stderr
