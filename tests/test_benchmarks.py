@@ -279,15 +279,20 @@ def test_the_filter_parts_script_prints_every_part_in_both_precisions() -> None:
 
 
 def test_a_reader_that_stops_early_ends_the_report_without_a_traceback() -> None:
-    process = subprocess.Popen(
-        [sys.executable, "-m", "benchmarks", "--from-json", "docs/results/bench/2026-12-21.json"],
-        cwd=ROOT,
-        env={**os.environ, "PYTHONPATH": str(ROOT)},
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-    )
-    assert process.stdout is not None and process.stderr is not None
-    process.stdout.close()  # before the report's first line: its first write finds no reader
-    stderr = process.stderr.read().decode()
-    assert process.wait(timeout=120) == -13  # SIGPIPE, as `head` leaves any Unix tool
-    assert "Traceback" not in stderr and "BrokenPipeError" not in stderr
+    read_end, write_end = os.pipe()
+    os.close(read_end)  # no reader at all: the report's first write finds the pipe closed
+    try:
+        done = subprocess.run(
+            [sys.executable, "-m", "benchmarks", "--from-json", "docs/results/bench/2026-12-21.json"],
+            cwd=ROOT,
+            env={**os.environ, "PYTHONPATH": str(ROOT)},
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=120,
+            check=False,
+        )
+    finally:
+        os.close(write_end)
+    assert done.returncode == -13, done.stderr  # SIGPIPE, as `head` leaves any Unix tool
+    assert "Traceback" not in done.stderr and "BrokenPipeError" not in done.stderr

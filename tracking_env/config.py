@@ -49,9 +49,21 @@ def _flag(default: bool, doc: str) -> Any:
     return field(default=default, metadata={"doc": doc})
 
 
-def _points(default: tuple, width: int, doc: str, lo: float = -1e5, hi: float = 1e5) -> Any:
-    """A tuple of fixed-width numeric tuples (e.g. waypoints as (north, east))."""
-    return field(default=default, metadata={"points": (width, lo, hi), "doc": doc})
+def _points(
+    default: tuple, width: int, doc: str, lo: float = -1e5, hi: float = 1e5, allowed: str | None = None
+) -> Any:
+    """A tuple of fixed-width numeric tuples (e.g. waypoints as (north, east)); ``allowed`` states
+    a section's further rule on it (the text its check fails with), for the docs."""
+    metadata = {"points": (width, lo, hi), "doc": doc}
+    if allowed is not None:
+        metadata["allowed"] = allowed
+    return field(default=default, metadata=metadata)
+
+
+def _field(default: Any, doc: str, allowed: str) -> Any:
+    """A field that its section checks itself; ``allowed`` is the rule (the text its check
+    fails with), for the docs."""
+    return field(default=default, metadata={"doc": doc, "allowed": allowed})
 
 
 def _describe_range(lo: float, hi: float, lo_open: bool) -> str:
@@ -231,6 +243,15 @@ UGV_HIGHWAYS = (
 OSM_MAX_FILE_BYTES = 256 * 2**20
 
 
+#: The rules of the fields that their sections check themselves, as their errors state them.
+NAMES_RULE = "a list of distinct non-empty strings"
+CENTRE_RULE = "((lat, lon),) with lat in (-90, 90), lon in [-180, 180]"
+BBOX_RULE = (
+    "((south, west, north, east),) degrees with -90 < south < north < 90 and -180 <= west < east <= 180"
+)
+ROLL_ANGLES_RULE = "1 to 32 angles, each in (-90, 90) degrees"
+
+
 def _names(value: Any) -> tuple[str, ...] | None:
     """``value`` as a tuple of distinct non-empty strings, or None when it is not one."""
     if not isinstance(value, (tuple, list)) or not all(isinstance(v, str) and v for v in value):
@@ -263,10 +284,20 @@ class GeoConfig(_Section):
 
     _name: ClassVar[str] = "city.geo."
     centre_deg: tuple[tuple[float, float], ...] = _points(
-        (), 2, "the area's centre ((lat, lon),) degrees; empty: bbox_deg or the data's centre", -180.0, 180.0
+        (),
+        2,
+        "the area's centre ((lat, lon),) degrees; empty: bbox_deg or the data's centre",
+        -180.0,
+        180.0,
+        allowed=f"empty, or {CENTRE_RULE}; not with bbox_deg",
     )
     bbox_deg: tuple[tuple[float, float, float, float], ...] = _points(
-        (), 4, "the area as ((south, west, north, east),) degrees; empty: centre_deg", -180.0, 180.0
+        (),
+        4,
+        "the area as ((south, west, north, east),) degrees; empty: centre_deg",
+        -180.0,
+        180.0,
+        allowed=f"empty, or {BBOX_RULE}",
     )
     size_north_m: float = _num(0.0, 0.0, 1e6, "north side of the area round centre_deg (m); 0: the grid's")
     size_east_m: float = _num(0.0, 0.0, 1e6, "east side of the area round centre_deg (m); 0: the grid's")
@@ -274,16 +305,13 @@ class GeoConfig(_Section):
     default_height_m: float = _num(
         10.0, 0.0, 1000.0, "height of a building with no usable height or levels tag (m)", lo_open=True
     )
-    ignored_buildings: tuple[str, ...] = field(
-        default=("no", "roof"),
-        metadata={"doc": "building=* values that are not buildings (roof: open sides)"},
+    ignored_buildings: tuple[str, ...] = _field(
+        ("no", "roof"), "building=* values that are not buildings (roof: open sides)", NAMES_RULE
     )
-    target_highways: tuple[str, ...] = field(
-        default=TARGET_HIGHWAYS, metadata={"doc": "highway kinds of the target's street network"}
+    target_highways: tuple[str, ...] = _field(
+        TARGET_HIGHWAYS, "highway kinds of the target's street network", NAMES_RULE
     )
-    ugv_highways: tuple[str, ...] = field(
-        default=UGV_HIGHWAYS, metadata={"doc": "highway kinds UGVs drive on"}
-    )
+    ugv_highways: tuple[str, ...] = _field(UGV_HIGHWAYS, "highway kinds UGVs drive on", NAMES_RULE)
     road_width_m: float = _num(
         8.0,
         0.0,
@@ -298,7 +326,7 @@ class GeoConfig(_Section):
         for name in ("ignored_buildings", "target_highways", "ugv_highways"):
             names = _names(getattr(self, name))
             if names is None:
-                self._fail(name, getattr(self, name), "a list of distinct non-empty strings")
+                self._fail(name, getattr(self, name), NAMES_RULE)
             object.__setattr__(self, name, names)
         if len(self.centre_deg) > 1 or len(self.bbox_deg) > 1:
             which = "centre_deg" if len(self.centre_deg) > 1 else "bbox_deg"
@@ -306,18 +334,11 @@ class GeoConfig(_Section):
         if self.centre_deg and self.bbox_deg:
             self._fail("centre_deg/bbox_deg", (self.centre_deg, self.bbox_deg), "one of the two, not both")
         if self.centre_deg and not abs(self.centre_deg[0][0]) < 90.0:
-            self._fail(
-                "centre_deg", self.centre_deg, "((lat, lon),) with lat in (-90, 90), lon in [-180, 180]"
-            )
+            self._fail("centre_deg", self.centre_deg, CENTRE_RULE)
         if self.bbox_deg:
             south, west, north, east = self.bbox_deg[0]
             if not (-90.0 < south < north < 90.0 and west < east):
-                self._fail(
-                    "bbox_deg",
-                    self.bbox_deg,
-                    "((south, west, north, east),) degrees with -90 < south < north < 90 and "
-                    "-180 <= west < east <= 180",
-                )
+                self._fail("bbox_deg", self.bbox_deg, BBOX_RULE)
         if self.bbox_deg and (self.size_north_m or self.size_east_m):
             self._fail("size_north_m/size_east_m", (self.size_north_m, self.size_east_m), "0 with bbox_deg")
 
@@ -348,12 +369,14 @@ class CityConfig(_Section):
     height_max_m: float = _num(40.0, 0.0, 1000.0, "tallest building (m)")
     density: float = _num(1.0, 0.0, 1.0, "fraction of blocks that hold a building")
     seed: int = _num(0, 0, 2**63 - 1, "seed of the map generator (density subset, heights)")
-    geojson_path: str | None = field(default=None, metadata={"doc": "GeoJSON file of footprints"})
-    height_property: str = field(default="height", metadata={"doc": "GeoJSON height key"})
+    geojson_path: str | None = _field(None, "GeoJSON file of footprints", "a file path when layout='geojson'")
+    height_property: str = _field("height", "GeoJSON height key", "a non-empty string")
     crs: str = _choice(
         "local_m", ("local_m", "wgs84"), "GeoJSON coordinates: (east, north) metres, or RFC 7946 lon/lat"
     )
-    osm_path: str | None = field(default=None, metadata={"doc": "OpenStreetMap extract (.osm.pbf, .osm)"})
+    osm_path: str | None = _field(
+        None, "OpenStreetMap extract (.osm.pbf, .osm)", "a file path when layout='osm'"
+    )
     geo: GeoConfig = field(default_factory=GeoConfig)
     simplify_cells: float = _num(
         0.1, 0.0, 0.5, "GeoJSON footprints are simplified to this tolerance (cells); 0 keeps every vertex"
@@ -395,9 +418,8 @@ class UAVConfig(_Section):
     _name: ClassVar[str] = "uav."
     speed_mps: float = _num(10.0, 0.1, 200.0, "airspeed (m/s); it cannot stop (the turn rate divides by it)")
     altitude_m: float = _num(120.0, 0.0, 5000.0, "flight altitude (m)", lo_open=True)
-    roll_angles_deg: tuple[float, ...] = field(
-        default=(-30.0, -15.0, 0.0, 15.0, 30.0),
-        metadata={"doc": "the roll angles an action selects (deg), each in (-90, 90)"},
+    roll_angles_deg: tuple[float, ...] = _field(
+        (-30.0, -15.0, 0.0, 15.0, 30.0), "the roll angles an action selects (deg)", ROLL_ANGLES_RULE
     )
     camera_fov_deg: float = _num(40.0, 0.0, 179.0, "full field of view (deg)", lo_open=True)
     gravity_mps2: float = _num(9.81, 0.0, 100.0, "gravity (m/s²)", lo_open=True)
@@ -407,7 +429,7 @@ class UAVConfig(_Section):
         ok = isinstance(rolls, (tuple, list)) and 1 <= len(rolls) <= 32
         ok = ok and all(_is_real(a) and -90 < a < 90 for a in rolls)
         if not ok:
-            self._fail("roll_angles_deg", rolls, "1 to 32 angles, each in (-90, 90) degrees")
+            self._fail("roll_angles_deg", rolls, ROLL_ANGLES_RULE)
         object.__setattr__(self, "roll_angles_deg", tuple(float(a) for a in rolls))
 
     @property

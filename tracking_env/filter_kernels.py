@@ -586,6 +586,7 @@ def predict_into(
         for k in range(belief.size):
             marginal[k % cells] += belief[k]
     no_marginal = marginal[:0]
+    model = (gates, forward, base, spread, share, ahead, back, plane, lo, cells, offsets)
     for k in range(moves):
         src = a if k % 2 == 0 else b
         dst = b if k % 2 == 0 else a
@@ -593,7 +594,6 @@ def predict_into(
         targets = _views(out, 0, cells, cells) if last else _views(dst, start, pl, cells)
         next_shares = shares[1 - k % 2][start : start + cells]
         sums = marginal if last else no_marginal
-        model = (gates, forward, base, spread, share, ahead, back, plane, lo, cells, offsets)
         if k == n_sub:
             _move(src, *targets, shares[k % 2], next_shares, sums, *model, 1.0 - fraction, fraction)
         else:

@@ -457,8 +457,10 @@ def _bound(x: float) -> str:
 
 
 def _allowed(f: Any) -> str:
-    """A config field's allowed values, from its metadata, else from its type."""
+    """A config field's allowed values, from its metadata (booleans: both)."""
     meta = f.metadata
+    if "allowed" in meta:
+        return meta["allowed"]
     if "range" in meta:
         lo, hi, lo_open = meta["range"]
         return f"{'(' if lo_open else '['}{_bound(lo)}, {_bound(hi)}]"
@@ -467,17 +469,9 @@ def _allowed(f: Any) -> str:
     if "points" in meta:
         width, lo, hi = meta["points"]
         return f"rows of {width} numbers in [{_bound(lo)}, {_bound(hi)}]"
-    kinds = {
-        "bool": "`True`, `False`",
-        "str": "a non-empty string",
-        "str | None": "a file path, or `None`",
-        "tuple[str, ...]": "names (strings)",
-        "tuple[float, ...]": "numbers (see the meaning)",
-    }
-    annotation = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
-    if annotation not in kinds:
-        raise ValueError(f"config field {f.name!r} of type {annotation!r}: say what it allows in _allowed")
-    return kinds[annotation]
+    if f.type in ("bool", bool):
+        return "`True`, `False`"
+    raise ValueError(f"config field {f.name!r}: give it a range, choices or an allowed text")
 
 
 def _default(value: Any) -> str:

@@ -79,3 +79,42 @@ def test_the_median_of_all_runs_counts_a_censored_run_as_never() -> None:
     assert median("10.0", "30.0", "20.0", "") == 20.0  # 10, 20, 30, never: 2 of 4 by 20 s
     assert median("10.0", "30.0", "", "") == 30.0  # 2 of 4 by 30 s, the other half never
     assert median("10.0", "", "", "") == math.inf  # fewer than half ever detect
+
+
+def test_the_config_reference_has_a_row_and_an_allowed_text_for_every_field() -> None:
+    import dataclasses
+
+    from tracking_env.config import Config, ConfigError
+
+    def leaves(section: object, prefix: str) -> list[str]:
+        names = []
+        for f in dataclasses.fields(section):
+            value = getattr(section, f.name)
+            if dataclasses.is_dataclass(value):
+                names += leaves(value, f"{prefix}{f.name}.")
+            elif not f.name.startswith("_"):
+                names.append(f"{prefix}{f.name}")
+        return names
+
+    rows = {}
+    for line in tables.config_reference().splitlines()[2:]:
+        cells = [cell.strip() for cell in line.strip("|").split("|")]
+        rows[cells[0].strip("`")] = cells[2]
+    assert list(rows) == leaves(Config(), "")
+    assert "city.geo.bbox_deg" in rows and "comms.relay" in rows
+    assert all(rows.values()), [name for name, allowed in rows.items() if not allowed]
+    # The stated rule of a field its section checks is the rule its error states.
+    with pytest.raises(ConfigError) as refused:
+        Config(uav={"roll_angles_deg": ()})
+    assert rows["uav.roll_angles_deg"] in str(refused.value)
+
+
+def test_a_config_field_with_no_stated_rule_fails_the_generator() -> None:
+    import dataclasses
+
+    @dataclasses.dataclass(frozen=True)
+    class Section:
+        name: str = "x"
+
+    with pytest.raises(ValueError, match="'name': give it a range, choices or an allowed text"):
+        tables._allowed(dataclasses.fields(Section)[0])

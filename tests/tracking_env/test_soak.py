@@ -331,11 +331,18 @@ def _report_vector(tallies: dict[str, _VectorTally], figures: dict[str, float], 
     ]
     for name, tally in tallies.items():
         lines.append(
-            f"  {name}: {tally.steps} steps, {tally.episodes} episodes ended; NaN {tally.nan}, outside space "
+            f"  {name}: {tally.steps} steps (warm-up included), {tally.episodes} episodes ended; NaN {tally.nan}, outside space "
             f"{tally.outside_space} ({tally.full_checks} full checks), bad rewards {tally.bad_reward}, bad "
             f"beliefs {tally.bad_belief} (max |sum - 1| {tally.max_belief_error:.2e})"
         )
     return "\n".join(lines)
+
+
+def _assert_soaked(tallies: dict[str, _VectorTally], figures: dict[str, float]) -> None:
+    """Every setting was stepped after its warm-up, and no check failed."""
+    assert figures["steps"] >= len(tallies), figures
+    assert all(tally.steps > VECTOR_WARMUP_STEPS for tally in tallies.values())
+    assert {name: tally.first for name, tally in tallies.items() if tally.first} == {}
 
 
 def test_a_short_vector_soak_stays_clean() -> None:
@@ -352,7 +359,7 @@ def test_a_short_vector_soak_stays_clean() -> None:
 def test_soak_vector_env_64_worlds() -> None:
     tallies, figures = _soak_vector(VECTOR_SOAK_STEPS, VECTOR_WARMUP_STEPS, SOAK_SECONDS)
     print("\n" + _report_vector(tallies, figures, VECTOR_WARMUP_STEPS))
-    assert {name: tally.first for name, tally in tallies.items() if tally.first} == {}
+    _assert_soaked(tallies, figures)
     growth = figures["rss_end"] - figures["rss_start"]
     assert growth < MAX_RSS_GROWTH, f"resident memory grew by {growth / 2**20:.1f} MiB"
 
@@ -374,6 +381,6 @@ def test_soak_vector_env_64_worlds_with_limited_links() -> None:
         VECTOR_SOAK_STEPS, VECTOR_WARMUP_STEPS, SOAK_SECONDS, settings=COMMS_SOAK_SETTINGS
     )
     print("\n" + _report_vector(tallies, figures, VECTOR_WARMUP_STEPS))
-    assert {name: tally.first for name, tally in tallies.items() if tally.first} == {}
+    _assert_soaked(tallies, figures)
     growth = figures["rss_end"] - figures["rss_start"]
     assert growth < MAX_RSS_GROWTH, f"resident memory grew by {growth / 2**20:.1f} MiB"
