@@ -24,25 +24,44 @@ _OWN_REFERENCES = 3
 
 
 class Recycler:
-    """A pool of arrays of one shape and type, each handed out again once free.
+    """Pools of arrays, one per shape and type, each array handed out again once free.
+
+    A step asks for several kinds of array (a vector env's: the posterior beliefs, the two
+    marginals, the likelihoods, the observation maps), each of one shape and type every step. Each
+    kind has a pool of its own, so that asking for one kind never pushes another's free arrays
+    out (one shared pool of a few arrays is emptied by the kinds in turn, and every step then gets
+    fresh memory, page faults and all).
 
     Args:
-        keep: the most arrays kept for reuse (the oldest is dropped beyond it).
+        keep: the most arrays kept per kind (the oldest is dropped beyond it): the arrays a caller
+            still holds from earlier steps, plus one free.
+        kinds: the most kinds kept (the one asked for least recently is dropped beyond it).
     """
 
-    def __init__(self, keep: int = 3) -> None:
+    def __init__(self, keep: int = 3, kinds: int = 16) -> None:
         self.keep = keep
-        self._pool: list[np.ndarray] = []
+        self.kinds = kinds
+        self._pools: dict[tuple[tuple[int, ...], np.dtype], list[np.ndarray]] = {}
 
     def empty(self, shape: tuple[int, ...], dtype: np.dtype | type) -> np.ndarray:
         """An uninitialized array of ``shape`` and ``dtype`` that nobody else holds: a kept one if
         one is free, else a new one (kept from now on)."""
-        dtype = np.dtype(dtype)
-        for array in self._pool:
-            if sys.getrefcount(array) <= _OWN_REFERENCES and array.shape == shape and array.dtype == dtype:
+        key = (tuple(shape), np.dtype(dtype))
+        pool = self._pools.pop(key, None)
+        if pool is None:
+            pool = []
+            if len(self._pools) >= self.kinds:
+                del self._pools[next(iter(self._pools))]
+        self._pools[key] = pool  # the most recently asked kind last
+        for array in pool:
+            if sys.getrefcount(array) <= _OWN_REFERENCES:
                 return array
-        array = np.empty(shape, dtype=dtype)
-        self._pool.append(array)
-        if len(self._pool) > self.keep:
-            self._pool.pop(0)
+        array = np.empty(key[0], dtype=key[1])
+        pool.append(array)
+        if len(pool) > self.keep:
+            pool.pop(0)
         return array
+
+    def kept(self) -> int:
+        """Arrays kept over every kind."""
+        return sum(len(pool) for pool in self._pools.values())

@@ -1,5 +1,7 @@
 """Recycled arrays: handed out again only when nobody holds them, so a step's outputs stay fresh."""
 
+import weakref
+
 import numpy as np
 
 import tracking_env
@@ -45,3 +47,39 @@ def test_kept_observations_and_beliefs_of_a_vector_env_never_change() -> None:
     for (observation, belief), (map_copy, belief_copy) in zip(kept, snapshots, strict=True):
         np.testing.assert_array_equal(observation["map"], map_copy)
         np.testing.assert_array_equal(belief, belief_copy)
+
+
+def test_each_kind_keeps_its_own_free_arrays() -> None:
+    # Five kinds asked in turn, as a vector env's step asks: none pushes another's arrays out.
+    pool = Recycler(keep=2)
+    kinds = [((3, k + 1), np.float64) for k in range(5)]
+    first = {kind: pool.empty(*kind).ctypes.data for kind in kinds}
+    for _ in range(3):
+        assert {kind: pool.empty(*kind).ctypes.data for kind in kinds} == first
+    assert pool.kept() == 5
+
+
+def test_a_warm_vector_env_steps_on_the_same_buffers() -> None:
+    # Once warm, every array a step returns is one an earlier step returned (and the caller
+    # dropped): no fresh memory, whose page faults cost more than the step at 1,024 worlds.
+    venv = tracking_env.vector_env(num_envs=4, scenario="fig9")
+    obs, _ = venv.reset(seed=1)
+    rng = np.random.default_rng(0)
+
+    def step(obs: dict) -> dict:
+        mask = obs["action_mask"]
+        return venv.step(np.argmax(rng.random(mask.shape) * mask, axis=-1))[0]
+
+    def returned(obs: dict) -> list[np.ndarray]:
+        return [obs["map"], venv.batch.belief, venv._events.marginal]
+
+    for _ in range(2):
+        obs = step(obs)
+    seen = []
+    for _ in range(3):
+        obs = step(obs)
+        seen += [weakref.ref(array) for array in returned(obs)]
+    for _ in range(6):
+        obs = step(obs)
+        for array in returned(obs):
+            assert any(ref() is array for ref in seen)
