@@ -386,9 +386,15 @@ class VectorTrackingEnv:
         if self.observation_format == "flat":
             # gymnasium.spaces.flatten's order (the Dict's sorted keys) and dtype, row by row.
             b, n = masks.shape[:2]
-            return np.concatenate([masks, maps.reshape(b, n, -1), vectors], axis=2, dtype=np.float32)
+            parts = [masks, maps.reshape(b, n, -1), vectors]
+            flat = self._recycler.empty((b, n, sum(part.shape[2] for part in parts)), np.float32)
+            return np.concatenate(parts, axis=2, out=flat)
         if self.observation_format == "image":
-            maps = np.rint(maps * np.float32(255.0)).astype(np.uint8)
+            scaled = self._recycler.empty(maps.shape, np.float32)
+            np.multiply(maps, np.float32(255.0), out=scaled)
+            np.rint(scaled, out=scaled)
+            maps = self._recycler.empty(maps.shape, np.uint8)
+            np.copyto(maps, scaled, casting="unsafe")  # as astype(np.uint8)
         return {"map": maps, "vector": vectors, "action_mask": masks}
 
     def _infos(self) -> dict[str, np.ndarray]:

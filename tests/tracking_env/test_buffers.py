@@ -3,6 +3,7 @@
 import weakref
 
 import numpy as np
+import pytest
 
 import tracking_env
 from tracking_env.buffers import Recycler
@@ -31,21 +32,23 @@ def test_an_array_nobody_holds_is_handed_out_again_of_its_shape_and_type_only() 
     assert again.ctypes.data == address
 
 
-def test_kept_observations_and_beliefs_of_a_vector_env_never_change() -> None:
+@pytest.mark.parametrize("observation", ["dict", "flat", "image"])
+def test_kept_observations_and_beliefs_of_a_vector_env_never_change(observation: str) -> None:
     # The vector env hands out recycled arrays (copy=True): what a caller keeps must stay as it
     # was returned, while what it drops is reused.
-    venv = tracking_env.vector_env(num_envs=3, scenario="fig9", max_cycles=6)
-    obs, _ = venv.reset(seed=1)
+    venv = tracking_env.vector_env(num_envs=3, scenario="fig9", max_cycles=6, observation=observation)
+    obs, infos = venv.reset(seed=1)
     rng = np.random.default_rng(0)
     kept, snapshots = [], []
     for t in range(14):
-        mask = obs["action_mask"]
-        obs = venv.step(np.argmax(rng.random(mask.shape) * mask, axis=-1))[0]
+        mask = infos["action_mask"]
+        obs, _, _, _, infos = venv.step(np.argmax(rng.random(mask.shape) * mask, axis=-1))
+        observed = obs if observation == "flat" else obs["map"]
         if t % 4 == 0:
-            kept.append((obs, venv.batch.belief))
-            snapshots.append((obs["map"].copy(), venv.batch.belief.copy()))
-    for (observation, belief), (map_copy, belief_copy) in zip(kept, snapshots, strict=True):
-        np.testing.assert_array_equal(observation["map"], map_copy)
+            kept.append((observed, venv.batch.belief))
+            snapshots.append((observed.copy(), venv.batch.belief.copy()))
+    for (observed, belief), (observed_copy, belief_copy) in zip(kept, snapshots, strict=True):
+        np.testing.assert_array_equal(observed, observed_copy)
         np.testing.assert_array_equal(belief, belief_copy)
 
 
@@ -59,19 +62,24 @@ def test_each_kind_keeps_its_own_free_arrays() -> None:
     assert pool.kept() == 5
 
 
-def test_a_warm_vector_env_steps_on_the_same_buffers() -> None:
+@pytest.mark.parametrize("observation", ["dict", "flat", "image"])
+def test_a_warm_vector_env_steps_on_the_same_buffers(observation: str) -> None:
     # Once warm, every array a step returns is one an earlier step returned (and the caller
     # dropped): no fresh memory, whose page faults cost more than the step at 1,024 worlds.
-    venv = tracking_env.vector_env(num_envs=4, scenario="fig9")
-    obs, _ = venv.reset(seed=1)
+    venv = tracking_env.vector_env(num_envs=4, scenario="fig9", observation=observation)
+    obs, infos = venv.reset(seed=1)
     rng = np.random.default_rng(0)
+    masks = [infos["action_mask"]]
 
-    def step(obs: dict) -> dict:
-        mask = obs["action_mask"]
-        return venv.step(np.argmax(rng.random(mask.shape) * mask, axis=-1))[0]
+    def step(obs: dict | np.ndarray) -> dict | np.ndarray:
+        mask = masks[-1]
+        obs, _, _, _, infos = venv.step(np.argmax(rng.random(mask.shape) * mask, axis=-1))
+        masks.append(infos["action_mask"])
+        return obs
 
-    def returned(obs: dict) -> list[np.ndarray]:
-        return [obs["map"], venv.batch.belief, venv._events.marginal]
+    def returned(obs: dict | np.ndarray) -> list[np.ndarray]:
+        observed = obs if observation == "flat" else obs["map"]
+        return [observed, venv.batch.belief, venv._events.marginal]
 
     for _ in range(2):
         obs = step(obs)
