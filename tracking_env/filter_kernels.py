@@ -595,10 +595,11 @@ def predict_into(
         next_shares = shares[1 - k % 2][start : start + cells]
         sums = marginal if last else no_marginal
         if k == n_sub:
-            _move(src, *targets, shares[k % 2], next_shares, sums, *model, 1.0 - fraction, fraction)
+            gain = fraction
+            _move(src, *targets, shares[k % 2], next_shares, sums, *model, 1.0 - fraction, gain)
         else:
-            _move(src, *targets, shares[k % 2], next_shares, sums, *model, None, 1.0)
-        gain = fraction if k == n_sub else 1.0
+            gain = 1.0
+            _move(src, *targets, shares[k % 2], next_shares, sums, *model, None, gain)
         # The (d, cell) with no move keep their mass; they weigh nothing in the shares.
         for i in range(stay.size):
             kept_mass = gain * src[stay[i]]
